@@ -1,0 +1,194 @@
+"""Batched-rollout throughput: Warp (cpu 1 thread, cpu all cores, cuda) vs the NumPy float64
+reference vs ``mujoco.rollout`` on the same rigid chain driven by joint torques.
+
+    python bench/sim_throughput.py --json results.json [--batches 1,100,1000,10000,59049]
+
+Prints a table and writes one JSON row per measurement (impl, device, threads, batch, steps,
+cand_steps_per_s, seconds). Times are medians of repeated calls after a warm-up; Warp rows
+time the launch over arrays already on the device (synchronised), ``warp+copy`` rows include
+the host copies of ``Simulator.rollout``. Ratios, not absolute times, are what to quote.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import sim  # noqa: E402
+from sim import reference  # noqa: E402
+
+# Hand count of float operations per candidate-step of rollout_kernel (paper preset, 11
+# muscles, 5 bodies), counting exp/sin/cos/sqrt/div as one each: muscles 11 x 48, limits 4 x 6,
+# kinematics 8 + 2 x 24, mass matrix 18, gravity 4, centripetal 12 x 5, Cholesky solve 46,
+# ground reaction and COP 40, joint and body kinematics 3 x 12 + 5 x 24, costs 12,
+# integration 16, flags 10.
+FLOPS_PER_CAND_STEP = 11 * 48 + 24 + 56 + 18 + 4 + 60 + 46 + 40 + 36 + 120 + 12 + 16 + 10
+FP32_PEAK = {"H100 SXM": 66.9e12, "H100 PCIe": 51.2e12, "H100 NVL": 60.0e12, "H200": 66.9e12}
+
+
+def _median_time(fn, *, min_seconds=0.4, max_repeats=50, sync=lambda: None):
+    fn()
+    sync()
+    times = []
+    start = time.perf_counter()
+    while len(times) < max_repeats and (time.perf_counter() - start < min_seconds or len(times) < 3):
+        t0 = time.perf_counter()
+        fn()
+        sync()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def _inputs(model, nbatch, seed):
+    rng = np.random.default_rng(seed)
+    q = np.array([0.1, 0.3, 0.3, 0.1]) + rng.uniform(-0.2, 0.2, (nbatch, 4))
+    q[:, model.joint_locked] = 0.0
+    qd = rng.uniform(-0.5, 0.5, (nbatch, 4))
+    qd[:, model.joint_locked] = 0.0
+    act = rng.uniform(0.02, 0.4, (nbatch, model.nmuscle))
+    control = np.clip(act + rng.choice([-0.02, 0.0, 0.02], act.shape), 0.0, 1.0)
+    return q, qd, act, control
+
+
+def bench_warp(model, device, threads, nbatch, steps, seed):
+    import warp as wp
+
+    simulator = sim.Simulator(model, device=device, threads=threads)
+    q, qd, act, control = _inputs(model, nbatch, seed)
+    buf = simulator.buffers(nbatch)
+    for name, value in (("q_start", q), ("qd_start", qd), ("act_start", act), ("control", control[:, None])):
+        buf[name].assign(value.astype(np.float32))
+    sync = (lambda: wp.synchronize_device(simulator.device)) if "cuda" in simulator.device else (lambda: None)
+    kernel = _median_time(lambda: simulator.launch(buf, steps), sync=sync)
+    full = _median_time(lambda: simulator.rollout(q, qd, act, control, steps))
+    return simulator, kernel, full
+
+
+def bench_reference(model, nbatch, steps, seed):
+    q, qd, act, control = _inputs(model, nbatch, seed)
+    return _median_time(lambda: reference.rollout(model, q, qd, act, control, steps), min_seconds=0.2, max_repeats=3)
+
+
+def bench_mujoco(model, nbatch, steps, seed, threads):
+    import mujoco
+    from mujoco import rollout
+
+    from sim.mjcf import to_mjcf
+
+    mj = mujoco.MjModel.from_xml_string(to_mjcf(model))
+    datas = [mujoco.MjData(mj) for _ in range(threads)]
+    rng = np.random.default_rng(seed)
+    nstate = mujoco.mj_stateSize(mj, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    state = np.zeros((nbatch, nstate))
+    state[:, 1:1 + mj.nq] = rng.uniform(-0.2, 0.2, (nbatch, mj.nq))  # [time, qpos, qvel, ...]
+    control = rng.uniform(-20.0, 20.0, (nbatch, steps, mj.nu))
+    data = datas[0] if threads == 1 else datas
+    return _median_time(lambda: rollout.rollout(mj, data, state, control))
+
+
+def cuda_matches_cpu(model, seed=7, nbatch=2048, steps=20):
+    """Max |q_cuda - q_cpu| and max relative cost difference on the same random inputs."""
+    q, qd, act, control = _inputs(model, nbatch, seed)
+    cpu = sim.Simulator(model, device="cpu").rollout(q, qd, act, control, steps)
+    gpu = sim.Simulator(model, device="cuda").rollout(q, qd, act, control, steps)
+    ok = cpu.flags == 0
+    return {
+        "max_abs_q_diff_rad": float(np.abs(cpu.q - gpu.q).max()),
+        "max_abs_qd_diff": float(np.abs(cpu.qd - gpu.qd).max()),
+        "max_rel_cost_diff": float((np.abs(cpu.cost - gpu.cost) / np.maximum(np.abs(cpu.cost), 1e-9)).max()),
+        "flags_equal_fraction": float((cpu.flags == gpu.flags).mean()),
+        "max_abs_margin_diff_feasible_m": float(np.abs(cpu.cop_margin[ok] - gpu.cop_margin[ok]).max()) if ok.any() else None,
+    }
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--json", type=Path, help="write the rows here")
+    parser.add_argument("--batches", default="1,100,1000,10000,59049")
+    parser.add_argument("--steps", type=int, default=20)
+    parser.add_argument("--preset", default="paper")
+    parser.add_argument("--skip", default="", help="comma list of impls to skip (numpy,mujoco,cuda)")
+    args = parser.parse_args(argv)
+    import warp as wp
+
+    wp.config.quiet = True
+    wp.init()
+    model = sim.preset(args.preset)
+    batches = [int(b) for b in args.batches.split(",")]
+    skip = set(filter(None, args.skip.split(",")))
+    cores = os.cpu_count() or 1
+    has_cuda = wp.is_cuda_available() and "cuda" not in skip
+    rows = []
+
+    def add(impl, device, threads, nbatch, seconds):
+        rows.append({"impl": impl, "device": device, "threads": threads, "batch": nbatch,
+                     "steps": args.steps, "seconds": seconds,
+                     "cand_steps_per_s": nbatch * args.steps / seconds})
+        r = rows[-1]
+        print(f"{impl:10s} {device:8s} {threads:3d} {nbatch:7d} {r['cand_steps_per_s']:12.4g}", flush=True)
+
+    print(f"{'impl':10s} {'device':8s} {'thr':>3s} {'batch':>7s} {'cand-steps/s':>12s}")
+    for nbatch in batches:
+        for threads in sorted({1, cores}):
+            _, kernel, full = bench_warp(model, "cpu", threads, nbatch, args.steps, seed=nbatch)
+            add("warp", "cpu", threads, nbatch, kernel)
+            add("warp+copy", "cpu", threads, nbatch, full)
+        if has_cuda:
+            _, kernel, full = bench_warp(model, "cuda", 1, nbatch, args.steps, seed=nbatch)
+            add("warp", "cuda", 1, nbatch, kernel)
+            add("warp+copy", "cuda", 1, nbatch, full)
+        if "numpy" not in skip:
+            add("numpy-f64", "cpu", 1, nbatch, bench_reference(model, nbatch, args.steps, nbatch))
+        if "mujoco" not in skip:
+            for threads in sorted({1, cores}):
+                add("mujoco", "cpu", threads, nbatch, bench_mujoco(model, nbatch, args.steps, nbatch, threads))
+
+    def rate(impl, device, threads, nbatch):
+        hits = [r["cand_steps_per_s"] for r in rows if (r["impl"], r["device"], r["threads"], r["batch"])
+                == (impl, device, threads, nbatch)]
+        return hits[0] if hits else None
+
+    summary = {"machine": platform.node(), "cpu_cores": cores, "preset": args.preset,
+               "flops_per_cand_step": FLOPS_PER_CAND_STEP}
+    big = [b for b in batches if b >= 10000]
+    for nbatch in big:
+        w1, m1 = rate("warp", "cpu", 1, nbatch), rate("mujoco", "cpu", 1, nbatch)
+        wn = rate("warp", "cpu", cores, nbatch)
+        if w1 and m1:
+            summary[f"warp_cpu1_over_mujoco1_batch{nbatch}"] = w1 / m1
+        if w1 and wn:
+            summary[f"warp_cpu{cores}_over_cpu1_batch{nbatch}"] = wn / w1
+        numpy_rate = rate("numpy-f64", "cpu", 1, nbatch)
+        if w1 and numpy_rate:
+            summary[f"warp_cpu1_over_numpy_batch{nbatch}"] = w1 / numpy_rate
+    if has_cuda:
+        name = wp.get_device("cuda").name
+        summary["cuda_device"] = name
+        top = max(batches)
+        cuda_rate = rate("warp", "cuda", 1, top)
+        summary[f"cuda_cand_steps_per_s_batch{top}"] = cuda_rate
+        peak = next((v for k, v in FP32_PEAK.items() if all(p in name for p in k.split())), None)
+        if peak:
+            summary["cuda_fp32_peak_fraction"] = cuda_rate * FLOPS_PER_CAND_STEP / peak
+            summary["cuda_fp32_peak_assumed"] = peak
+        summary["cuda_vs_cpu"] = cuda_matches_cpu(model)
+    print(json.dumps(summary, indent=2))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        tmp = args.json.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"rows": rows, "summary": summary}, indent=2))
+        tmp.replace(args.json)
+
+
+if __name__ == "__main__":
+    main()

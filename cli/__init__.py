@@ -1,0 +1,1 @@
+"""cli: the ``muscleplan`` command line (entry point ``cli.main:main``; ``muscleplan --help``)."""

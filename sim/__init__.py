@@ -1,0 +1,20 @@
+"""sim: batched planar musculoskeletal simulator (Hill-Stroeve muscles) in NVIDIA Warp.
+
+Public face: load a model (``preset``, ``load_model``, ``build_model``), then simulate many
+candidate futures at once with ``Simulator.rollout``. ``sim.reference`` is the float64 NumPy
+oracle of the same equations; ``evaluate`` gives every derived quantity at given states.
+"""
+
+from sim.model_io import PRESETS, BodySpec, build_model, load_model, model_from_dict, preset, validate
+from sim.reference import Dynamics, dynamics as evaluate, energy, kinematics, mass_matrix
+from sim.simulator import Simulator
+from sim.statics import gravity_torque, hold_activations
+from sim.types import (FLAG_BALANCE, FLAG_JOINT_LIMIT, FLAG_NONFINITE, JOINT_NAMES, JOINT_SIGN,
+                       LINK_NAMES, NJOINT, Model, RolloutResult, Trajectory)
+
+__all__ = [
+    "FLAG_BALANCE", "FLAG_JOINT_LIMIT", "FLAG_NONFINITE", "JOINT_NAMES", "JOINT_SIGN",
+    "LINK_NAMES", "NJOINT", "PRESETS", "BodySpec", "Dynamics", "Model", "RolloutResult",
+    "Simulator", "Trajectory", "build_model", "energy", "evaluate", "gravity_torque",
+    "hold_activations", "kinematics", "load_model", "mass_matrix", "model_from_dict", "preset", "validate",
+]

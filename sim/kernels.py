@@ -1,0 +1,399 @@
+"""Warp kernels of the batched simulator: scalar physics as ``@wp.func``, one rollout kernel.
+
+One thread simulates one candidate for all its steps (the step loop is inside the kernel).
+Equations: method.md sections 4-5; the float64 oracle is ``sim.reference``.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from sim.types import FLAG_BALANCE, FLAG_JOINT_LIMIT, FLAG_NONFINITE
+
+# Rollouts are never differentiated: skip adjoint code (smaller, faster to compile).
+wp.set_module_options({"enable_backward": False})
+
+_BALANCE = wp.constant(FLAG_BALANCE)
+_JOINT_LIMIT = wp.constant(FLAG_JOINT_LIMIT)
+_NONFINITE = wp.constant(FLAG_NONFINITE)
+
+
+mat24 = wp.types.matrix(shape=(2, 4), dtype=wp.float32)
+
+
+@wp.struct
+class Muscle:
+    """One muscle's parameters, packed so a step loads them together (units: sim.types.Model)."""
+
+    moment_arm: wp.vec4
+    length_offset: float
+    """l_rest + r . theta_rest - l_tendon: then l_ce = length_offset - r . q [m]."""
+    l_opt: float
+    inv_width: float
+    """1 / l_cesh [1/m]."""
+    f_max: float
+    v_sh: float
+    v_shl: float
+    v_ml: float
+    v_vm: float
+    v_er: float
+    pe_rate: float
+    """k_pe / (eps0 l_opt) [1/m]."""
+    pe_norm: float
+    """1 / (exp(k_pe) - 1)."""
+
+
+@wp.struct
+class Body:
+    link: int
+    mass: float
+    com: wp.vec2
+    inertia: float
+
+
+@wp.struct
+class ModelArrays:
+    """The model on the device (float32), see ``sim.types.Model`` for units."""
+
+    nbody: int
+    nmuscle: int
+    gravity: float
+    ankle_height: float
+    heel_x: float
+    toe_x: float
+    foot_mass: float
+    foot_com: wp.vec2
+    joint_min: wp.vec4
+    joint_max: wp.vec4
+    joint_free: wp.vec4
+    joint_damping: wp.vec4
+    limit_stiffness: float
+    limit_angle_scale: float
+    limit_damping: float
+    link_next: mat24
+    """Next-joint vectors n_k of links 0..2 as columns [m] (column 3 zero), link frames."""
+    link_moment: mat24
+    """v_k = sum_{b on k} m_b com_b + (mass above link k) n_k as columns [kg·m], link frames."""
+    link_diag: wp.vec4
+    """M_phi[k, k] = sum_{b on k} (m_b |com_b|^2 + I_b) + (mass above k) |n_k|^2 [kg·m^2]."""
+    total_mass: float
+    """Mass of all moving bodies [kg]."""
+    bodies: wp.array(dtype=Body)
+    muscles: wp.array(dtype=Muscle)
+    tau_activation: float
+    tau_deactivation: float
+    activation_min: float
+
+
+# --- muscle curves (method.md section 4) ---------------------------------------------------
+
+@wp.func
+def force_length(l_ce: float, l_opt: float, inv_width: float):
+    """F_lce = exp(-((l_ce - l_ce0) / l_cesh)^2), given inv_width = 1 / l_cesh."""
+    x = (l_ce - l_opt) * inv_width
+    return wp.exp(-x * x)
+
+
+@wp.func
+def max_velocity(a: float, f_lce: float, v_vm: float, v_er: float):
+    """v_max = V_vm (1 - V_er (1 - a F_lce)) [m/s]."""
+    return v_vm * (1.0 - v_er * (1.0 - a * f_lce))
+
+
+@wp.func
+def force_velocity(v: float, v_max: float, v_sh: float, v_shl: float, v_ml: float):
+    """Hill-Stroeve F_vce; v > 0 is lengthening [m/s]."""
+    if v <= -v_max:
+        return 0.0
+    if v > 0.0:
+        c = v_sh * v_shl * v_max
+        return (c + v_ml * v) / (c + v)
+    return v_sh * (v_max + v) / (v_sh * v_max - v)
+
+
+@wp.func
+def passive_force(l_ce: float, l_opt: float, pe_rate: float, pe_norm: float):
+    """Parallel-elastic force / F_max, (exp(k_pe eps / eps0) - 1) / (exp(k_pe) - 1), eps > 0;
+    pe_rate = k_pe / (eps0 l_opt), pe_norm = 1 / (exp(k_pe) - 1)."""
+    stretch = l_ce - l_opt
+    if stretch <= 0.0:
+        return 0.0
+    return (wp.exp(pe_rate * stretch) - 1.0) * pe_norm
+
+
+@wp.func
+def limit_torque(q: float, qd: float, lo: float, hi: float, k: float, s: float, c: float):
+    """Passive joint-limit torque: stiff exponential spring and damper past the range [N·m]."""
+    if q > hi:
+        return -k * (wp.exp((q - hi) / s) - 1.0) - c * qd
+    if q < lo:
+        return k * (wp.exp((lo - q) / s) - 1.0) - c * qd
+    return 0.0
+
+
+# --- rigid chain ---------------------------------------------------------------------------
+
+@wp.func
+def rotate(phi_cos: float, phi_sin: float, v: wp.vec2):
+    """(forward, along) in a frame tilted by phi -> world (x, y)."""
+    return wp.vec2(v[0] * phi_cos + v[1] * phi_sin, -v[0] * phi_sin + v[1] * phi_cos)
+
+
+@wp.func
+def solve_spd4(m: wp.mat44, b: wp.vec4):
+    """Solve m x = b for a symmetric positive-definite 4x4 m by Cholesky (m = L L^T)."""
+    l00 = wp.sqrt(m[0, 0])
+    l10 = m[1, 0] / l00
+    l20 = m[2, 0] / l00
+    l30 = m[3, 0] / l00
+    l11 = wp.sqrt(m[1, 1] - l10 * l10)
+    l21 = (m[2, 1] - l20 * l10) / l11
+    l31 = (m[3, 1] - l30 * l10) / l11
+    l22 = wp.sqrt(m[2, 2] - l20 * l20 - l21 * l21)
+    l32 = (m[3, 2] - l30 * l20 - l31 * l21) / l22
+    l33 = wp.sqrt(m[3, 3] - l30 * l30 - l31 * l31 - l32 * l32)
+    y0 = b[0] / l00
+    y1 = (b[1] - l10 * y0) / l11
+    y2 = (b[2] - l20 * y0 - l21 * y1) / l22
+    y3 = (b[3] - l30 * y0 - l31 * y1 - l32 * y2) / l33
+    x3 = y3 / l33
+    x2 = (y2 - l32 * x3) / l22
+    x1 = (y1 - l21 * x2 - l31 * x3) / l11
+    x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3) / l00
+    return wp.vec4(x0, x1, x2, x3)
+
+
+
+
+@wp.func
+def perp(v: wp.vec2):
+    """d R(phi) v / d phi = (v_y, -v_x) for our forward-tilt angle phi."""
+    return wp.vec2(v[1], -v[0])
+
+
+@wp.func
+def cross(a: wp.vec2, b: wp.vec2):
+    return a[0] * b[1] - a[1] * b[0]
+
+
+@wp.func
+def rotate_columns(cosp: wp.vec4, sinp: wp.vec4, local: mat24):
+    """Column k of ``local`` (a link-frame vector of link k) rotated into the world."""
+    out = mat24(0.0)
+    for k in range(4):
+        out[0, k] = local[0, k] * cosp[k] + local[1, k] * sinp[k]
+        out[1, k] = -local[0, k] * sinp[k] + local[1, k] * cosp[k]
+    return out
+
+
+@wp.func
+def chain_mass_matrix(w: mat24, u: mat24, diag: wp.vec4):
+    """M_phi of the planar chain: M_lm = w_l . u_m for l < m, constant diagonal.
+
+    Turning link l moves every body above it like a point on link l's far joint, so the
+    coupling with link m > l is w_l . sum_{b above m-1} m_b d_mb = w_l . u_m.
+    """
+    mass = wp.mat44(0.0)
+    for l in range(4):
+        mass[l, l] = diag[l]
+        for m in range(l + 1, 4):
+            value = w[0, l] * u[0, m] + w[1, l] * u[1, m]
+            mass[l, m] = value
+            mass[m, l] = value
+    return mass
+
+
+@wp.func
+def chain_gravity_force(u: mat24, gravity: float):
+    """Q_l = sum_b m_b g_vec . perp(d_lb) = g (u_l)_x: gravity's moment about joint l."""
+    return gravity * wp.vec4(u[0, 0], u[0, 1], u[0, 2], u[0, 3])
+
+
+@wp.func
+def chain_centripetal_force(w: mat24, u: mat24, phid: wp.vec4):
+    """Q_l = -sum_{m>l} phid_m^2 (w_l x u_m) - sum_{m<l} phid_m^2 (u_l x w_m)."""
+    out = wp.vec4(0.0)
+    for l in range(4):
+        total = float(0.0)
+        for m in range(4):
+            sq = phid[m] * phid[m]
+            if m > l:
+                total -= sq * cross(wp.vec2(w[0, l], w[1, l]), wp.vec2(u[0, m], u[1, m]))
+            elif m < l:
+                total -= sq * cross(wp.vec2(u[0, l], u[1, l]), wp.vec2(w[0, m], w[1, m]))
+        out[l] = total
+    return out
+
+
+@wp.func
+def fold_locked(mass: wp.mat44, rhs: wp.vec4, free: wp.vec4):
+    """Merge each locked joint's outer link into the link below (distal to proximal order
+    reversed, so chains of locked joints fold correctly); the outer link gets an identity row."""
+    for jj in range(3):
+        j = 3 - jj
+        if free[j] == 0.0:
+            for i in range(4):
+                mass[j - 1, i] = mass[j - 1, i] + mass[j, i]
+            for i in range(4):
+                mass[i, j - 1] = mass[i, j - 1] + mass[i, j]
+            rhs[j - 1] = rhs[j - 1] + rhs[j]
+            for i in range(4):
+                mass[j, i] = 0.0
+                mass[i, j] = 0.0
+            mass[j, j] = 1.0
+            rhs[j] = 0.0
+    return mass, rhs
+
+
+@wp.kernel
+def rollout_kernel(
+    model: ModelArrays,
+    q_start: wp.array(dtype=wp.vec4),
+    qd_start: wp.array(dtype=wp.vec4),
+    act_start: wp.array2d(dtype=float),
+    control: wp.array3d(dtype=float),
+    steps: int,
+    dt: float,
+    activation_dynamics: int,
+    record_every: int,
+    offset: int,
+    # outputs
+    q_out: wp.array(dtype=wp.vec4),
+    qd_out: wp.array(dtype=wp.vec4),
+    act_out: wp.array2d(dtype=float),
+    work_out: wp.array(dtype=wp.vec4),
+    margin_out: wp.array(dtype=float),
+    flags_out: wp.array(dtype=int),
+    traj_q: wp.array2d(dtype=wp.vec4),
+    traj_qd: wp.array2d(dtype=wp.vec4),
+    traj_act: wp.array3d(dtype=float),
+):
+    tid = wp.tid() + offset
+    q = q_start[tid]
+    qd = qd_start[tid]
+    for i in range(model.nmuscle):
+        act_out[tid, i] = act_start[tid, i]
+    per_segment = steps // control.shape[1]
+    gravity = wp.vec2(0.0, -model.gravity)
+    work = wp.vec4(0.0)
+    margin = float(1.0e30)
+    flags = int(0)
+    for step in range(steps):
+        segment = step // per_segment
+        # 1. activations used this step (excitation -> activation when switched on)
+        effort = float(0.0)
+        # 2-3. muscle lengths, forces and joint torques
+        torque = wp.vec4(0.0)
+        muscle_power = float(0.0)
+        for i in range(model.nmuscle):
+            excitation = wp.clamp(control[tid, segment, i], 0.0, 1.0)
+            a = excitation
+            if activation_dynamics != 0:
+                a = act_out[tid, i]
+                time_constant = model.tau_deactivation
+                if excitation > a:
+                    time_constant = model.tau_activation
+                act_out[tid, i] = wp.clamp(a + dt * (excitation - a) / time_constant,
+                                           model.activation_min, 1.0)
+            else:
+                act_out[tid, i] = excitation
+            effort += a * a
+            mus = model.muscles[i]
+            r = mus.moment_arm
+            l_ce = mus.length_offset - wp.dot(r, q)
+            rate = -wp.dot(r, qd)
+            f_lce = force_length(l_ce, mus.l_opt, mus.inv_width)
+            v_max = max_velocity(a, f_lce, mus.v_vm, mus.v_er)
+            f_vce = force_velocity(rate, v_max, mus.v_sh, mus.v_shl, mus.v_ml)
+            f_pe = passive_force(l_ce, mus.l_opt, mus.pe_rate, mus.pe_norm)
+            f = mus.f_max * (a * f_lce * f_vce + f_pe)
+            torque += r * f
+            muscle_power += wp.abs(f * rate)
+        passive = wp.vec4(0.0)
+        for j in range(4):
+            passive[j] = limit_torque(q[j], qd[j], model.joint_min[j], model.joint_max[j],
+                                      model.limit_stiffness, model.limit_angle_scale,
+                                      model.limit_damping) - model.joint_damping[j] * qd[j]
+        # 4. kinematics: link orientations, rotated link vectors w_k and moments u_k = R v_k
+        phi = wp.vec4(q[0], q[0] - q[1], q[0] - q[1] + q[2], q[0] - q[1] + q[2] + q[3])
+        phid = wp.vec4(qd[0], qd[0] - qd[1], qd[0] - qd[1] + qd[2], qd[0] - qd[1] + qd[2] + qd[3])
+        cosp = wp.vec4(wp.cos(phi[0]), wp.cos(phi[1]), wp.cos(phi[2]), wp.cos(phi[3]))
+        sinp = wp.vec4(wp.sin(phi[0]), wp.sin(phi[1]), wp.sin(phi[2]), wp.sin(phi[3]))
+        w = rotate_columns(cosp, sinp, model.link_next)
+        u = rotate_columns(cosp, sinp, model.link_moment)
+        # 5. equations of motion in link angles (composite links, see chain_mass_matrix):
+        #    M_phi phidd = S^-T tau + Q_gravity + Q_centripetal
+        tau = torque + passive
+        rhs = wp.vec4(tau[0] + tau[1], -tau[1] - tau[2], tau[2] - tau[3], tau[3])
+        rhs += chain_gravity_force(u, model.gravity) + chain_centripetal_force(w, u, phid)
+        mass = chain_mass_matrix(w, u, model.link_diag)
+        free = model.joint_free
+        mass, rhs = fold_locked(mass, rhs, free)
+        phidd = solve_spd4(mass, rhs)
+        for k in range(1, 4):
+            if free[k] == 0.0:
+                phidd[k] = phidd[k - 1]
+        qdd = wp.vec4(phidd[0], phidd[0] - phidd[1], phidd[2] - phidd[1], phidd[3] - phidd[2])
+        # 6. ground reaction: R = sum_b m_b (pddot_b - g) + foot weight, with
+        #    sum_b m_b (p_b - ankle) = sum_k u_k; centre of pressure from the foot's moment
+        #    balance about the ankle: x_cop R_y = -h R_body_x - tau_ankle + foot weight moment.
+        grf = -model.total_mass * gravity
+        for k in range(4):
+            uk = wp.vec2(u[0, k], u[1, k])
+            grf += perp(uk) * phidd[k] - uk * (phid[k] * phid[k])
+        moment = -model.ankle_height * grf[0] - tau[0] + model.foot_com[0] * model.foot_mass * model.gravity
+        grf = grf + wp.vec2(0.0, model.foot_mass * model.gravity)
+        # segment forces N_b = m_b (pddot_b - g) and powers |N_b . pdot_b|, joint by joint
+        joint_vel = mat24(0.0)
+        joint_acc = mat24(0.0)
+        for k in range(3):
+            wk = wp.vec2(w[0, k], w[1, k])
+            vel = wp.vec2(joint_vel[0, k], joint_vel[1, k]) + perp(wk) * phid[k]
+            acc = wp.vec2(joint_acc[0, k], joint_acc[1, k]) + perp(wk) * phidd[k] - wk * (phid[k] * phid[k])
+            joint_vel[0, k + 1] = vel[0]
+            joint_vel[1, k + 1] = vel[1]
+            joint_acc[0, k + 1] = acc[0]
+            joint_acc[1, k + 1] = acc[1]
+        segment_power = float(0.0)
+        for b in range(model.nbody):
+            body = model.bodies[b]
+            k = body.link
+            c = rotate(cosp[k], sinp[k], body.com)
+            vel = wp.vec2(joint_vel[0, k], joint_vel[1, k]) + perp(c) * phid[k]
+            acc = wp.vec2(joint_acc[0, k], joint_acc[1, k]) + perp(c) * phidd[k] - c * (phid[k] * phid[k])
+            segment_power += wp.abs(body.mass * wp.dot(acc - gravity, vel))
+        cop = moment / grf[1]
+        inside = wp.min(cop - model.heel_x, model.toe_x - cop)
+        if not (inside >= 0.0 and grf[1] >= 0.0):
+            flags = flags | _BALANCE
+        if wp.isnan(inside):
+            inside = -1.0e30
+        margin = wp.min(margin, inside)
+        # 7. cost terms (method.md section 6), each as sum |.| dt
+        work += dt * wp.vec4(wp.abs(torque[0] * qd[0]) + wp.abs(torque[1] * qd[1])
+                             + wp.abs(torque[2] * qd[2]) + wp.abs(torque[3] * qd[3]),
+                             segment_power, muscle_power, effort)
+        # 8. semi-implicit Euler
+        qd_new = wp.cw_mul(qd + qdd * dt, free)
+        q_new = q + qd_new * dt
+        finite = wp.isfinite(q_new) and wp.isfinite(qd_new)
+        if not finite:
+            flags = flags | _NONFINITE
+            break
+        for j in range(4):
+            if q_new[j] < model.joint_min[j] or q_new[j] > model.joint_max[j]:
+                flags = flags | _JOINT_LIMIT
+        q = q_new
+        qd = qd_new
+        if record_every > 0:
+            if (step + 1) % record_every == 0:
+                row = (step + 1) // record_every - 1
+                traj_q[tid, row] = q
+                traj_qd[tid, row] = qd
+                for i in range(model.nmuscle):
+                    traj_act[tid, row, i] = act_out[tid, i]
+    q_out[tid] = q
+    qd_out[tid] = qd
+    work_out[tid] = work
+    margin_out[tid] = margin
+    flags_out[tid] = flags

@@ -1,0 +1,271 @@
+"""Float64 NumPy reference of the simulator's equations (method.md sections 4-5).
+
+This is the oracle the Warp kernels are tested against and the baseline of the benchmark.
+Every function is vectorised over a leading batch axis. It is written independently of the
+kernels: matrices are built explicitly here, element by element there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from sim.types import (FLAG_BALANCE, FLAG_JOINT_LIMIT, FLAG_NONFINITE, JOINT_SIGN, NJOINT, Model,
+                       RolloutResult, Trajectory)
+
+_SIGN = np.asarray(JOINT_SIGN)
+# S[k, j] = d phi_k / d q_j: a link turns with every joint at or below it.
+_S = np.tril(np.ones((NJOINT, NJOINT))) * _SIGN[None, :]
+
+
+# --- muscle curves (method.md section 4) ---------------------------------------------------
+
+def force_length(l_ce, l_opt, width):
+    """Active force-length Gaussian F_lce = exp(-((l_ce - l_ce0) / l_cesh)^2) [-]."""
+    return np.exp(-(((l_ce - l_opt) / width) ** 2))
+
+
+def max_velocity(a, f_lce, v_vm, v_er):
+    """v_max(a, l_ce) = V_vm (1 - V_er (1 - a F_lce)) [m/s]."""
+    return v_vm * (1.0 - v_er * (1.0 - a * f_lce))
+
+
+def force_velocity(v, v_max, v_sh, v_shl, v_ml):
+    """Piecewise Hill-Stroeve force-velocity F_vce(v) [-], v > 0 lengthening [m/s]."""
+    v = np.asarray(v, dtype=np.float64)
+    shortening = v_sh * (v_max + v) / (v_sh * v_max - v)
+    lengthening = (v_sh * v_shl * v_max + v_ml * v) / (v_sh * v_shl * v_max + v)
+    out = np.where(v > 0.0, lengthening, shortening)
+    return np.where(v <= -v_max, 0.0, out)
+
+
+def passive_force(l_ce, l_opt, pe_shape, pe_strain):
+    """Parallel-elastic force / F_max: (exp(k eps / eps0) - 1) / (exp(k) - 1) for eps > 0."""
+    strain = np.maximum(l_ce / l_opt - 1.0, 0.0)
+    return (np.exp(pe_shape * strain / pe_strain) - 1.0) / (np.exp(pe_shape) - 1.0)
+
+
+def muscle_state(model: Model, q, qd):
+    """Muscle-tendon length l [m] and lengthening rate dl [m/s], shapes (nbatch, nmuscle)."""
+    length = model.l_rest - np.einsum("mj,bmj->bm", model.moment_arm,
+                                      q[:, None, :] - model.rest_angle[None])
+    rate = -qd @ model.moment_arm.T
+    return length, rate
+
+
+def muscle_force(model: Model, q, qd, a):
+    """Muscle force f_i = a F_lce F_vce F_max + F_pe [N], shape (nbatch, nmuscle)."""
+    length, rate = muscle_state(model, q, qd)
+    l_ce = length - model.l_tendon
+    f_lce = force_length(l_ce, model.l_opt, model.fl_width)
+    v_max = max_velocity(a, f_lce, model.v_vm, model.v_er)
+    f_vce = force_velocity(rate, v_max, model.v_sh, model.v_shl, model.v_ml)
+    active = a * f_lce * f_vce
+    passive = passive_force(l_ce, model.l_opt, model.pe_shape, model.pe_strain)
+    return model.f_max * (active + passive)
+
+
+def limit_torque(model: Model, q, qd):
+    """Passive joint-limit plus joint damping torque [N·m], shape (nbatch, 4)."""
+    over = q - model.joint_max
+    under = model.joint_min - q
+    k, s, c = model.limit_stiffness, model.limit_angle_scale, model.limit_damping
+    tau = np.where(over > 0, -k * np.expm1(np.maximum(over, 0) / s) - c * qd, 0.0)
+    tau += np.where(under > 0, k * np.expm1(np.maximum(under, 0) / s) - c * qd, 0.0)
+    return tau - model.joint_damping * qd
+
+
+# --- rigid chain (method.md section 5) ------------------------------------------------------
+
+def _rotate(phi, vec):
+    """Vectors given as (forward, along) in frames tilted by phi, in world (x, y)."""
+    c, s = np.cos(phi), np.sin(phi)
+    return np.stack([vec[..., 0] * c + vec[..., 1] * s, -vec[..., 0] * s + vec[..., 1] * c], -1)
+
+
+@dataclasses.dataclass(frozen=True)
+class Kinematics:
+    """Positions and Jacobians of the chain at q (batch axis first)."""
+
+    phi: np.ndarray
+    """Link orientations [rad], (nbatch, 4)."""
+    joint_pos: np.ndarray
+    """Joint positions [m], (nbatch, 4, 2): ankle, knee, hip, lumbar."""
+    body_pos: np.ndarray
+    """Body COM positions [m], (nbatch, nbody, 2)."""
+    jacobian: np.ndarray
+    """d body_pos / d q [m/rad], (nbatch, nbody, 2, 4)."""
+    bias_accel: np.ndarray
+    """Body COM acceleration at qdd = 0 [m/s^2], (nbatch, nbody, 2) (needs qd; zero if None)."""
+
+
+def kinematics(model: Model, q, qd=None) -> Kinematics:
+    """Forward kinematics with Jacobians built column by column from the link geometry."""
+    q = np.asarray(q, dtype=np.float64)
+    nbatch = q.shape[0]
+    phi = q @ _S.T
+    seg = _rotate(phi, model.link_next[None])  # world vector of each link, (b, 4, 2)
+    joint_pos = np.zeros((nbatch, NJOINT, 2))
+    joint_pos[:, 0] = (0.0, model.ankle_height)
+    for k in range(1, NJOINT):
+        joint_pos[:, k] = joint_pos[:, k - 1] + seg[:, k - 1]
+    link = model.body_link
+    com = _rotate(phi[:, link], model.body_com[None])  # (b, nbody, 2)
+    body_pos = joint_pos[:, link] + com
+    # d p / d phi_l: perpendicular of the link vector for links below the body's own link,
+    # perpendicular of the COM offset for its own link; chain rule through S to q.
+    perp = lambda v: np.stack([v[..., 1], -v[..., 0]], -1)  # noqa: E731  d R(phi) v / d phi
+    dphi = np.zeros((nbatch, model.nbody, 2, NJOINT))
+    for b, k in enumerate(link):
+        for lk in range(k):
+            dphi[:, b, :, lk] = perp(seg[:, lk])
+        dphi[:, b, :, k] = perp(com[:, b])
+    jacobian = dphi @ _S
+    bias = np.zeros((nbatch, model.nbody, 2))
+    if qd is not None:
+        phid = np.asarray(qd, dtype=np.float64) @ _S.T
+        for b, k in enumerate(link):
+            for lk in range(k):
+                bias[:, b] -= seg[:, lk] * phid[:, lk, None] ** 2
+            bias[:, b] -= com[:, b] * phid[:, k, None] ** 2
+    return Kinematics(phi, joint_pos, body_pos, jacobian, bias)
+
+
+def mass_matrix(model: Model, q) -> np.ndarray:
+    """Joint-space mass matrix M(q) [kg·m^2], shape (nbatch, 4, 4)."""
+    kin = kinematics(model, q)
+    jac = kin.jacobian
+    mass = np.einsum("b,nbci,nbcj->nij", model.body_mass, jac, jac)
+    rot = _S[model.body_link]  # d phi_body / d q, (nbody, 4)
+    mass += np.einsum("b,bi,bj->ij", model.body_inertia, rot, rot)[None]
+    return mass
+
+
+def energy(model: Model, q, qd) -> np.ndarray:
+    """Kinetic + gravitational potential energy of the chain [J], shape (nbatch,)."""
+    kin = kinematics(model, q)
+    kinetic = 0.5 * np.einsum("ni,nij,nj->n", qd, mass_matrix(model, q), qd)
+    potential = model.gravity * kin.body_pos[:, :, 1] @ model.body_mass
+    return kinetic + potential
+
+
+@dataclasses.dataclass(frozen=True)
+class Dynamics:
+    """Everything one step needs at (q, qd, a), batch axis first."""
+
+    qdd: np.ndarray
+    """Joint accelerations [rad/s^2], (nbatch, 4)."""
+    joint_torque: np.ndarray
+    """Muscle joint torques tau_j = sum_i r_ij f_i [N·m], (nbatch, 4)."""
+    passive_torque: np.ndarray
+    """Joint-limit and damping torques [N·m], (nbatch, 4)."""
+    muscle_force: np.ndarray
+    """[N], (nbatch, nmuscle)."""
+    muscle_rate: np.ndarray
+    """Muscle-tendon lengthening rate [m/s], (nbatch, nmuscle)."""
+    body_pos: np.ndarray
+    """Body COMs [m], (nbatch, nbody, 2)."""
+    body_vel: np.ndarray
+    """Body COM velocities [m/s], (nbatch, nbody, 2)."""
+    body_force: np.ndarray
+    """N_b = m_b (pddot_b - g) [N], (nbatch, nbody, 2)."""
+    grf: np.ndarray
+    """Ground reaction force on the foot [N], (nbatch, 2)."""
+    cop: np.ndarray
+    """Centre of pressure x [m] (relative to the ankle), (nbatch,)."""
+
+
+def forward_dynamics(model: Model, q, qd, tau):
+    """qdd = M^-1 (tau + Q_gravity - Q_velocity) for given joint torques [rad/s^2]."""
+    kin = kinematics(model, q, qd)
+    gravity = np.array([0.0, -model.gravity])
+    force = model.body_mass[None, :, None] * (gravity - kin.bias_accel)
+    rhs = tau + np.einsum("nbc,nbcj->nj", force, kin.jacobian)
+    mass = mass_matrix(model, q)
+    free = ~model.joint_locked
+    qdd = np.zeros_like(rhs)
+    qdd[:, free] = np.linalg.solve(mass[:, free][:, :, free], rhs[:, free, None])[..., 0]
+    return qdd, kin
+
+
+def dynamics(model: Model, q, qd, a) -> Dynamics:
+    """Muscle forces, torques, accelerations, segment forces, GRF and COP at one state."""
+    q, qd, a = (np.asarray(x, dtype=np.float64) for x in (q, qd, a))
+    force = muscle_force(model, q, qd, a)
+    _, rate = muscle_state(model, q, qd)
+    torque = force @ model.moment_arm
+    passive = limit_torque(model, q, qd)
+    qdd, kin = forward_dynamics(model, q, qd, torque + passive)
+    vel = np.einsum("nbcj,nj->nbc", kin.jacobian, qd)
+    acc = np.einsum("nbcj,nj->nbc", kin.jacobian, qdd) + kin.bias_accel
+    gravity = np.array([0.0, -model.gravity])
+    body_force = model.body_mass[None, :, None] * (acc - gravity)
+    foot_force = -model.foot_mass * gravity
+    grf = body_force.sum(1) + foot_force
+    # Moment balance about the origin (floor under the ankle): x_cop R_y equals the rate of
+    # angular momentum minus the gravity moment, sum_b p_b x N_b - I_b phidd_b.
+    phidd = qdd @ _S.T
+    cross = kin.body_pos[..., 0] * body_force[..., 1] - kin.body_pos[..., 1] * body_force[..., 0]
+    moment = cross.sum(1) - phidd[:, model.body_link] @ model.body_inertia
+    moment += model.foot_com[0] * foot_force[1] - model.foot_com[1] * foot_force[0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cop = moment / grf[:, 1]
+    return Dynamics(qdd, torque, passive, force, rate, kin.body_pos, vel, body_force, grf, cop)
+
+
+def rollout(model: Model, q, qd, a, control, steps: int, *, dt: float = 1e-3,
+            activation_dynamics: bool = False, record_every: int = 0) -> RolloutResult:
+    """Semi-implicit Euler rollout of a batch; same contract as ``sim.Simulator.rollout``."""
+    q, qd, a = (np.array(x, dtype=np.float64) for x in (q, qd, a))
+    control = np.asarray(control, dtype=np.float64)
+    if control.ndim == 2:
+        control = control[:, None, :]
+    nbatch, nseg = control.shape[0], control.shape[1]
+    per_seg = steps // nseg
+    locked = model.joint_locked
+    works = np.zeros((4, nbatch))
+    margin = np.full(nbatch, 1e30)
+    flags = np.zeros(nbatch, np.int32)
+    alive = np.ones(nbatch, bool)
+    record = []
+    for step in range(steps):
+        u = np.clip(control[:, step // per_seg], 0.0, 1.0)
+        if activation_dynamics:
+            used = a
+            tau = np.where(u > a, model.tau_activation, model.tau_deactivation)
+            a_next = np.clip(a + dt * (u - a) / tau, model.activation_min, 1.0)
+        else:
+            used = a_next = u
+        dyn = dynamics(model, q, qd, used)
+        power = np.abs(dyn.joint_torque * qd).sum(1)
+        seg_power = np.abs((dyn.body_force * dyn.body_vel).sum(2)).sum(1)
+        mus_power = np.abs(dyn.muscle_force * dyn.muscle_rate).sum(1)
+        effort = (used**2).sum(1)
+        step_works = np.stack([power, seg_power, mus_power, effort]) * dt
+        inside = np.minimum(dyn.cop - model.heel_x, model.toe_x - dyn.cop)
+        lost = ~(inside >= 0.0) | ~(dyn.grf[:, 1] >= 0.0)
+        qd_new = np.where(locked, 0.0, qd + dyn.qdd * dt)
+        q_new = q + qd_new * dt
+        bad = ~(np.isfinite(q_new).all(1) & np.isfinite(qd_new).all(1))
+        out = ((q_new < model.joint_min) | (q_new > model.joint_max)).any(1)
+        # Candidates that went non-finite stop (as the kernel breaks out of its loop).
+        works[:, alive] += step_works[:, alive]
+        margin[alive] = np.minimum(margin[alive], np.where(np.isnan(inside), -1e30, inside)[alive])
+        flags[alive] |= np.where(lost, FLAG_BALANCE, 0)[alive]
+        flags[alive] |= np.where(out, FLAG_JOINT_LIMIT, 0)[alive]
+        flags[alive] |= np.where(bad, FLAG_NONFINITE, 0)[alive]
+        a[alive] = a_next[alive]
+        keep = alive & ~bad
+        q[keep], qd[keep] = q_new[keep], qd_new[keep]
+        alive = keep
+        if record_every and (step + 1) % record_every == 0:
+            record.append((step + 1, q.copy(), qd.copy(), a.copy()))
+    trajectory = None
+    if record_every:
+        trajectory = Trajectory(
+            step=np.array([r[0] for r in record]), q=np.stack([r[1] for r in record], 1),
+            qd=np.stack([r[2] for r in record], 1), activation=np.stack([r[3] for r in record], 1))
+    return RolloutResult(q=q, qd=qd, activation=a, torque_work=works[0], segment_work=works[1],
+                         muscle_work=works[2], effort=works[3], cop_margin=margin, flags=flags,
+                         trajectory=trajectory)

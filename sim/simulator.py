@@ -1,0 +1,223 @@
+"""The batched rollout: host -> device boundary and the launcher of ``rollout_kernel``."""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from sim.types import NJOINT, Model, RolloutResult, Trajectory
+
+_F32 = np.float32
+
+
+def _warp():
+    import warp as wp
+
+    # Keep Warp's start-up banner and module-load lines off the user's terminal.
+    wp.config.quiet = True
+    wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
+    wp.init()
+    return wp
+
+
+def composite_links(model: Model):
+    """Per-link constants of the composite-link equations (link frames, float64).
+
+    Returns n (4, 2): next-joint vectors (zero for the last link) [m]; v (4, 2): first
+    moment of link k's own bodies about its joint plus the mass above times n_k [kg·m];
+    diag (4,): own bodies' m |com|^2 + I plus the mass above times |n_k|^2 [kg·m^2].
+    """
+    nxt = model.link_next.copy()
+    nxt[NJOINT - 1] = 0.0
+    moment, diag = np.zeros((NJOINT, 2)), np.zeros(NJOINT)
+    for k in range(NJOINT):
+        own = model.body_link == k
+        above = model.body_mass[model.body_link > k].sum()
+        moment[k] = model.body_mass[own] @ model.body_com[own] + above * nxt[k]
+        diag[k] = (model.body_mass[own] @ (model.body_com[own] ** 2).sum(1)
+                   + model.body_inertia[own].sum() + above * nxt[k] @ nxt[k])
+    return nxt, moment, diag
+
+
+class Simulator:
+    """Runs B candidate futures of one model in one kernel launch (``cpu`` or ``cuda``).
+
+    Semi-implicit Euler at ``dt`` [s]. Device arrays are allocated once per batch size and
+    reused. On the CPU, where Warp runs one launch on one thread, a batch is split into
+    ``threads`` chunks launched from a thread pool (the launch releases the GIL).
+    """
+
+    def __init__(self, model: Model, *, device: str = "cpu", dt: float = 1e-3,
+                 activation_dynamics: bool = False, threads: int | None = None):
+        if not (np.isfinite(dt) and 0.0 < dt <= 0.01):
+            raise ValueError(f"dt = {dt}: expected 0 < dt <= 0.01 s")
+        wp = _warp()
+        from sim import kernels
+
+        try:
+            self._device = wp.get_device(device)
+        except (RuntimeError, ValueError) as exc:
+            names = ", ".join(str(d) for d in wp.get_devices())
+            raise ValueError(f"device {device!r} is not available ({exc}); available: {names}") from None
+        self._wp, self._kernels = wp, kernels
+        self.model, self.dt, self.activation_dynamics = model, float(dt), bool(activation_dynamics)
+        self.device = str(self._device)
+        cores = os.cpu_count() or 1
+        self.threads = 1 if self._device.is_cuda else max(1, int(threads or cores))
+        self._arrays = self._put_model(model)
+        # Compile/load once here: concurrent first launches from the pool would race.
+        wp.load_module(kernels, device=self._device)
+        self._buffers: dict[tuple, dict] = {}
+        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+
+    def _put_model(self, model: Model):
+        wp, dev = self._wp, self._device
+        arr = self._kernels.ModelArrays()
+
+        arr.nbody, arr.nmuscle = model.nbody, model.nmuscle
+        arr.gravity, arr.ankle_height = model.gravity, model.ankle_height
+        arr.heel_x, arr.toe_x, arr.foot_mass = model.heel_x, model.toe_x, model.foot_mass
+        arr.foot_com = wp.vec2(*model.foot_com)
+        arr.joint_min, arr.joint_max = wp.vec4(*model.joint_min), wp.vec4(*model.joint_max)
+        arr.joint_free = wp.vec4(*(~model.joint_locked).astype(float))
+        arr.joint_damping = wp.vec4(*model.joint_damping)
+        arr.limit_stiffness = model.limit_stiffness
+        arr.limit_angle_scale = model.limit_angle_scale
+        arr.limit_damping = model.limit_damping
+        nxt, moment, diag = composite_links(model)
+        arr.link_next = self._kernels.mat24(*nxt.T.ravel())
+        arr.link_moment = self._kernels.mat24(*moment.T.ravel())
+        arr.link_diag = wp.vec4(*diag)
+        arr.total_mass = float(model.body_mass.sum())
+        bodies = []
+        for b in range(model.nbody):
+            body = self._kernels.Body()
+            body.link, body.mass = int(model.body_link[b]), float(model.body_mass[b])
+            body.com, body.inertia = wp.vec2(*model.body_com[b]), float(model.body_inertia[b])
+            bodies.append(body)
+        arr.bodies = wp.array(bodies, dtype=self._kernels.Body, device=dev)
+        length_offset = (model.l_rest + np.einsum("ij,ij->i", model.moment_arm, model.rest_angle)
+                         - model.l_tendon)
+        muscles = []
+        for i in range(model.nmuscle):
+            mus = self._kernels.Muscle()
+            mus.moment_arm = wp.vec4(*model.moment_arm[i])
+            mus.length_offset = float(length_offset[i])
+            mus.l_opt, mus.inv_width = float(model.l_opt[i]), float(1.0 / model.fl_width[i])
+            mus.f_max = float(model.f_max[i])
+            mus.v_sh, mus.v_shl, mus.v_ml = float(model.v_sh[i]), float(model.v_shl[i]), float(model.v_ml[i])
+            mus.v_vm, mus.v_er = float(model.v_vm[i]), float(model.v_er[i])
+            mus.pe_rate = float(model.pe_shape[i] / (model.pe_strain[i] * model.l_opt[i]))
+            mus.pe_norm = float(1.0 / np.expm1(model.pe_shape[i]))
+            muscles.append(mus)
+        arr.muscles = wp.array(muscles, dtype=self._kernels.Muscle, device=dev)
+        arr.tau_activation, arr.tau_deactivation = model.tau_activation, model.tau_deactivation
+        arr.activation_min = model.activation_min
+        return arr
+
+    def buffers(self, nbatch: int, nsegment: int = 1, nrecord: int = 0) -> dict:
+        """Device arrays for a batch size, allocated on first use and then reused."""
+        key = (nbatch, nsegment, nrecord)
+        if key not in self._buffers:
+            wp, dev, nm = self._wp, self._device, self.model.nmuscle
+            nr = max(nrecord, 1)
+            self._buffers[key] = {
+                "q_start": wp.empty(nbatch, dtype=wp.vec4, device=dev),
+                "qd_start": wp.empty(nbatch, dtype=wp.vec4, device=dev),
+                "act_start": wp.empty((nbatch, nm), dtype=wp.float32, device=dev),
+                "control": wp.empty((nbatch, nsegment, nm), dtype=wp.float32, device=dev),
+                "q_out": wp.empty(nbatch, dtype=wp.vec4, device=dev),
+                "qd_out": wp.empty(nbatch, dtype=wp.vec4, device=dev),
+                "act_out": wp.empty((nbatch, nm), dtype=wp.float32, device=dev),
+                "work_out": wp.empty(nbatch, dtype=wp.vec4, device=dev),
+                "margin_out": wp.empty(nbatch, dtype=wp.float32, device=dev),
+                "flags_out": wp.empty(nbatch, dtype=wp.int32, device=dev),
+                "traj_q": wp.empty((nbatch if nrecord else 1, nr), dtype=wp.vec4, device=dev),
+                "traj_qd": wp.empty((nbatch if nrecord else 1, nr), dtype=wp.vec4, device=dev),
+                "traj_act": wp.empty((nbatch if nrecord else 1, nr, nm), dtype=wp.float32, device=dev),
+            }
+        return self._buffers[key]
+
+    def launch(self, buffers: dict, steps: int, record_every: int = 0) -> None:
+        """Run the kernel over arrays already on the device (no host copies)."""
+        wp, kernel = self._wp, self._kernels.rollout_kernel
+        nbatch = buffers["q_start"].shape[0]
+        ins = [buffers[k] for k in ("q_start", "qd_start", "act_start", "control")]
+        outs = [buffers[k] for k in ("q_out", "qd_out", "act_out", "work_out", "margin_out",
+                                     "flags_out", "traj_q", "traj_qd", "traj_act")]
+
+        def run(start, count):
+            wp.launch(kernel, dim=count, device=self._device,
+                      inputs=[self._arrays, *ins, steps, self.dt, int(self.activation_dynamics),
+                              record_every, start], outputs=outs)
+
+        if self._pool is None or nbatch < 2 * self.threads:
+            run(0, nbatch)
+        else:
+            bounds = np.linspace(0, nbatch, self.threads + 1).astype(int)
+            jobs = [self._pool.submit(run, lo, hi - lo) for lo, hi in zip(bounds[:-1], bounds[1:])]
+            for job in jobs:
+                job.result()
+
+    def rollout(self, q, qd, activation, control, steps: int, *,
+                record_every: int = 0) -> RolloutResult:
+        """Simulate B candidates for ``steps`` steps from their start states.
+
+        q, qd: start joint angles [rad] and velocities [rad/s], shape (B, 4).
+        activation: start activations [-], shape (B, nmuscle).
+        control: activations (or excitations with activation dynamics) [-], either (B, nmuscle)
+            held for all steps, or a schedule (B, S, nmuscle) of S equal segments (S divides
+            ``steps``). Values are clipped to [0, 1].
+        record_every: if > 0, also return the state after every ``record_every`` steps.
+        """
+        q, qd, act, ctrl = self._check(q, qd, activation, control, steps, record_every)
+        nbatch, nseg = ctrl.shape[0], ctrl.shape[1]
+        nrecord = steps // record_every if record_every else 0
+        buf = self.buffers(nbatch, nseg, nrecord)
+        for name, value in (("q_start", q), ("qd_start", qd), ("act_start", act), ("control", ctrl)):
+            buf[name].assign(value)
+        self.launch(buf, steps, record_every)
+        work = buf["work_out"].numpy().astype(np.float64)
+        trajectory = None
+        if nrecord:
+            trajectory = Trajectory(
+                step=np.arange(1, nrecord + 1) * record_every,
+                q=buf["traj_q"].numpy().astype(np.float64),
+                qd=buf["traj_qd"].numpy().astype(np.float64),
+                activation=buf["traj_act"].numpy().astype(np.float64))
+        return RolloutResult(
+            q=buf["q_out"].numpy().astype(np.float64), qd=buf["qd_out"].numpy().astype(np.float64),
+            activation=buf["act_out"].numpy().astype(np.float64),
+            torque_work=work[:, 0], segment_work=work[:, 1], muscle_work=work[:, 2],
+            effort=work[:, 3], cop_margin=buf["margin_out"].numpy().astype(np.float64),
+            flags=buf["flags_out"].numpy(), trajectory=trajectory)
+
+    def _check(self, q, qd, activation, control, steps, record_every):
+        nm = self.model.nmuscle
+        q = np.asarray(q, dtype=_F32)
+        nbatch = q.shape[0] if q.ndim == 2 else -1
+        expected = {"q": (q, (nbatch, NJOINT)), "qd": (np.asarray(qd, dtype=_F32), (nbatch, NJOINT)),
+                    "activation": (np.asarray(activation, dtype=_F32), (nbatch, nm))}
+        for name, (value, shape) in expected.items():
+            if nbatch < 1 or value.shape != shape:
+                raise ValueError(f"rollout: {name} has shape {value.shape}, expected {shape} "
+                                 f"(B, {shape[1]}) with B >= 1")
+            if not np.all(np.isfinite(value)):
+                raise ValueError(f"rollout: {name} contains NaN or inf")
+        ctrl = np.asarray(control, dtype=_F32)
+        if ctrl.ndim == 2:
+            ctrl = ctrl[:, None, :]
+        if ctrl.ndim != 3 or ctrl.shape[0] != nbatch or ctrl.shape[2] != nm:
+            raise ValueError(f"rollout: control has shape {np.shape(control)}, expected "
+                             f"({nbatch}, {nm}) or ({nbatch}, S, {nm})")
+        if not isinstance(steps, (int, np.integer)) or steps < 1 or steps % ctrl.shape[1]:
+            raise ValueError(f"rollout: steps = {steps}: expected a positive multiple of the "
+                             f"{ctrl.shape[1]} control segments")
+        if record_every < 0 or (record_every and steps % record_every):
+            raise ValueError(f"rollout: record_every = {record_every}: expected 0 or a divisor of "
+                             f"steps = {steps}")
+        if not np.all(np.isfinite(ctrl)):
+            raise ValueError("rollout: control contains NaN or inf")
+        return q, expected["qd"][0], expected["activation"][0], np.ascontiguousarray(ctrl)

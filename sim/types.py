@@ -1,0 +1,205 @@
+"""Host-side data of the planar musculoskeletal model and of a batched rollout.
+
+Conventions (one place, used everywhere; see README "Conventions"):
+- SI units: m, kg, s, rad, N, N·m. Degrees appear only in model files and reports.
+- Sagittal plane, x forward (the way the subject faces), y up, origin on the floor under the
+  ankle joint.
+- Generalised coordinates q = (ankle, knee, hip, lumbar) joint angles, all zero standing
+  upright; positive = ankle dorsiflexion, knee flexion, hip flexion, trunk (lumbar) flexion.
+- Segment orientation phi: the angle of a segment's long axis from vertical, positive when its
+  proximal end tilts forward. phi_shank = q_ankle, phi_thigh = phi_shank - q_knee,
+  phi_pelvis = phi_thigh + q_hip, phi_chest = phi_pelvis + q_lumbar (JOINT_SIGN below).
+- A muscle's moment arm r_ij is positive when its tension turns joint j in the positive
+  direction (flexors and dorsiflexors have r > 0).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+JOINT_NAMES: tuple[str, ...] = ("ankle", "knee", "hip", "lumbar")
+"""The chain's joints, distal to proximal. Joint k rotates link k."""
+
+LINK_NAMES: tuple[str, ...] = ("shank", "thigh", "pelvis", "chest")
+"""The moving links; link k turns about joint k. The foot is fixed to the floor."""
+
+JOINT_SIGN: tuple[float, ...] = (1.0, -1.0, 1.0, 1.0)
+"""phi_k = sum_{j<=k} JOINT_SIGN[j] * q_j: knee flexion tilts the thigh backwards."""
+
+NJOINT = 4
+
+FLAG_BALANCE = 1
+"""Centre of pressure left the foot (heel..toe) or the vertical ground reaction went negative."""
+FLAG_JOINT_LIMIT = 2
+"""A joint angle left its range."""
+FLAG_NONFINITE = 4
+"""The state became NaN or infinite; the candidate stopped being integrated."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Model:
+    """A validated planar musculoskeletal model (float64, SI units).
+
+    Built by ``sim.load_model`` / ``sim.preset`` / ``sim.build_model``; never edited in place
+    (use ``dataclasses.replace`` and ``Model.validate``).
+    """
+
+    name: str
+    gravity: float
+    """Gravitational acceleration magnitude [m/s^2] (acts along -y)."""
+
+    joint_min: np.ndarray
+    """Lower joint limits [rad], shape (4,)."""
+    joint_max: np.ndarray
+    """Upper joint limits [rad], shape (4,)."""
+    joint_locked: np.ndarray
+    """True where the joint is locked (held at its start angle), shape (4,), bool."""
+    joint_damping: np.ndarray
+    """Viscous joint damping [N·m·s/rad], shape (4,)."""
+    limit_stiffness: float
+    """Joint-limit torque scale k [N·m]: tau = -k (exp(d / s) - 1) for a penetration d > 0."""
+    limit_angle_scale: float
+    """Joint-limit angle scale s [rad]."""
+    limit_damping: float
+    """Damping inside the limit zone [N·m·s/rad]."""
+
+    link_next: np.ndarray
+    """Position of the next joint in each link's frame [m] as (forward, along), shape (4, 2).
+    Row 3 (chest) is unused."""
+
+    body_names: tuple[str, ...]
+    body_link: np.ndarray
+    """Link each moving body rides on (0..3), shape (nbody,), int."""
+    body_mass: np.ndarray
+    """Body mass [kg], shape (nbody,)."""
+    body_com: np.ndarray
+    """Body centre of mass in its link's frame [m] as (forward, along), shape (nbody, 2)."""
+    body_inertia: np.ndarray
+    """Sagittal moment of inertia about the body's COM [kg·m^2], shape (nbody,)."""
+
+    ankle_height: float
+    """Ankle joint height above the floor [m]."""
+    heel_x: float
+    """Heel contact point, x relative to the ankle [m] (negative: behind)."""
+    toe_x: float
+    """Toe contact point, x relative to the ankle [m]."""
+    foot_mass: float
+    """Foot mass [kg] (static; enters the ground reaction)."""
+    foot_com: np.ndarray
+    """Foot COM (x, y) in the world frame [m], shape (2,)."""
+
+    muscle_names: tuple[str, ...]
+    f_max: np.ndarray
+    """Maximal isometric force F_max [N], shape (nmuscle,)."""
+    l_opt: np.ndarray
+    """Optimal contractile-element length l_ce0 [m], shape (nmuscle,)."""
+    fl_width: np.ndarray
+    """Force-length Gaussian width l_cesh [m], shape (nmuscle,)."""
+    l_tendon: np.ndarray
+    """Rigid tendon (slack) length l_ts [m], shape (nmuscle,)."""
+    l_rest: np.ndarray
+    """Muscle-tendon length l_r at the rest angles [m], shape (nmuscle,)."""
+    rest_angle: np.ndarray
+    """Joint angles theta_r at which the length is l_r [rad], shape (nmuscle, 4)."""
+    moment_arm: np.ndarray
+    """Constant (pulley) moment arms r_ij [m], shape (nmuscle, 4); zero on joints not spanned."""
+    v_sh: np.ndarray
+    """Force-velocity shortening curvature V_sh [-], shape (nmuscle,)."""
+    v_shl: np.ndarray
+    """Force-velocity lengthening curvature V_shl [-], shape (nmuscle,)."""
+    v_ml: np.ndarray
+    """Eccentric force asymptote V_ml [-], shape (nmuscle,)."""
+    v_vm: np.ndarray
+    """Maximal shortening velocity V_vm [m/s], shape (nmuscle,)."""
+    v_er: np.ndarray
+    """Activation/length dependence of v_max, V_er [-], shape (nmuscle,)."""
+    pe_shape: np.ndarray
+    """Passive fibre exponential shape k_pe [-], shape (nmuscle,)."""
+    pe_strain: np.ndarray
+    """Passive fibre strain at F_max, eps_0 [-], shape (nmuscle,)."""
+
+    tau_activation: float
+    """Activation time constant [s] (first-order activation dynamics)."""
+    tau_deactivation: float
+    """Deactivation time constant [s]."""
+    activation_min: float
+    """Lowest activation under activation dynamics [-]."""
+
+    sources: dict = dataclasses.field(default_factory=dict, compare=False)
+    """Citation of every number, keyed like the model file ("muscle.vasti", "segment.head")."""
+
+    @property
+    def nbody(self) -> int:
+        return len(self.body_names)
+
+    @property
+    def nmuscle(self) -> int:
+        return len(self.muscle_names)
+
+    @property
+    def total_mass(self) -> float:
+        """Mass of the whole body [kg], foot included."""
+        return float(self.body_mass.sum() + self.foot_mass)
+
+    def muscle_index(self, name: str) -> int:
+        try:
+            return self.muscle_names.index(name)
+        except ValueError:
+            raise ValueError(
+                f"model {self.name!r}: unknown muscle {name!r}; it has {', '.join(self.muscle_names)}"
+            ) from None
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutResult:
+    """What a batched rollout returns, per candidate (batch axis first).
+
+    Cost terms follow method.md section 6, each accumulated as sum |.| * dt over the steps.
+    """
+
+    q: np.ndarray
+    """Final joint angles [rad], shape (nbatch, 4)."""
+    qd: np.ndarray
+    """Final joint velocities [rad/s], shape (nbatch, 4)."""
+    activation: np.ndarray
+    """Final activations [-], shape (nbatch, nmuscle)."""
+    torque_work: np.ndarray
+    """sum_t sum_j |tau_j * qd_j| dt, muscle joint torques [J], shape (nbatch,)."""
+    segment_work: np.ndarray
+    """sum_t sum_b |N_b . pdot_b| dt with N_b = m_b (pddot_b - g) [J], shape (nbatch,)."""
+    muscle_work: np.ndarray
+    """sum_t sum_i |f_i * dl_i| dt [J], shape (nbatch,)."""
+    effort: np.ndarray
+    """sum_t sum_i a_i^2 dt [s], shape (nbatch,)."""
+    cop_margin: np.ndarray
+    """Smallest distance of the COP inside the foot over the steps [m] (negative: outside),
+    shape (nbatch,)."""
+    flags: np.ndarray
+    """Bitwise OR of FLAG_* over the steps, shape (nbatch,), int32."""
+    trajectory: Trajectory | None = None
+
+    @property
+    def cost(self) -> np.ndarray:
+        """The paper's transition cost g = torque + segment + muscle work [J], shape (nbatch,)."""
+        return self.torque_work + self.segment_work + self.muscle_work
+
+    @property
+    def feasible(self) -> np.ndarray:
+        """True where no flag was raised, shape (nbatch,)."""
+        return self.flags == 0
+
+
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """States recorded every ``record_every`` steps (after the step), batch axis first."""
+
+    step: np.ndarray
+    """Step count after which each sample was taken, shape (nrecord,)."""
+    q: np.ndarray
+    """Joint angles [rad], shape (nbatch, nrecord, 4)."""
+    qd: np.ndarray
+    """Joint velocities [rad/s], shape (nbatch, nrecord, 4)."""
+    activation: np.ndarray
+    """Activations [-], shape (nbatch, nrecord, nmuscle)."""

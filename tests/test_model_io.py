@@ -1,0 +1,105 @@
+"""Model files: presets load with sources; every bad case names the field; the builder."""
+
+import copy
+import math
+import tomllib
+
+import numpy as np
+import pytest
+
+import sim
+from sim.model_io import PRESET_DIR
+
+PAPER = tomllib.loads((PRESET_DIR / "paper.toml").read_text())
+
+
+def test_presets_load_with_sources():
+    paper, moco = sim.preset("paper"), sim.preset("moco-squat")
+    assert paper.nmuscle == 11 and "gluteus_maximus" in paper.muscle_names
+    assert moco.nmuscle == 9 and moco.joint_locked.tolist() == [False, False, False, True]
+    assert paper.total_mass == pytest.approx(3 + 35 + 13 + 10 + 5)  # the paper's table
+    assert moco.total_mass == pytest.approx(53.2653, abs=1e-3)  # model-reference.md B
+    for model in (paper, moco):
+        for name in model.muscle_names:
+            assert model.sources[f"muscle.{name}"]
+        for name in model.body_names:
+            assert model.sources[f"segment.{name}"]
+    # shapes give inertia: head sphere 2/5 m r^2
+    assert paper.body_inertia[paper.body_names.index("head")] == pytest.approx(0.4 * 3 * 0.1**2)
+
+
+def _load(mutate):
+    data = copy.deepcopy(PAPER)
+    mutate(data)
+    return sim.model_from_dict(data, origin="bad.toml")
+
+
+def _muscle(data, name):
+    return next(m for m in data["muscle"] if m["name"] == name)
+
+
+def _segment(data, name):
+    return next(s for s in data["segment"] if s["name"] == name)
+
+
+BAD = {
+    "negative mass": (lambda d: _segment(d, "thigh").update(mass=-13.0), r"segment\.thigh\.mass = -13\.0"),
+    "moment arm on unspanned joint": (lambda d: _muscle(d, "vasti")["moment_arm"].update(hip=0.02),
+                                      r"muscle\.vasti\.moment_arm\.hip = 0\.02.*does not span"),
+    "unknown joint name": (lambda d: _muscle(d, "soleus")["moment_arm"].update(wrist=0.02),
+                           r"moment_arm\.wrist.*unknown joint"),
+    "missing parameter": (lambda d: _muscle(d, "soleus").pop("f_max"), r"muscle\.soleus: missing required key 'f_max'"),
+    "NaN": (lambda d: _muscle(d, "soleus").update(l_opt=math.nan), r"muscle\.soleus\.l_opt = nan"),
+    "missing moment arm": (lambda d: _muscle(d, "hamstrings")["moment_arm"].pop("knee"),
+                           r"muscle\.hamstrings: missing moment_arm\.knee"),
+    "unknown key": (lambda d: _segment(d, "shank").update(colour="red"), r"segment\.shank: unknown key\(s\) colour"),
+    "bad range": (lambda d: d["joint"][1].update(range_deg=[90.0, 10.0]), r"joint\.knee\.range_deg"),
+    "unknown origin": (lambda d: _muscle(d, "vasti").update(origin="arm"), r"muscle\.vasti\.origin = 'arm'"),
+    "joint order": (lambda d: d["joint"].reverse(), r"joint: expected \[\[joint\]\] tables named"),
+    "string for number": (lambda d: d["foot"].update(toe_x="far"), r"foot\.toe_x = 'far': expected a number"),
+    "tendon too long": (lambda d: _muscle(d, "soleus").update(l_tendon=0.5), r"muscle\.soleus\.l_rest"),
+    "duplicate muscle": (lambda d: d["muscle"].append(copy.deepcopy(_muscle(d, "soleus"))), r"duplicate muscle"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_model_names_field(case):
+    mutate, pattern = BAD[case]
+    with pytest.raises(ValueError, match=pattern) as info:
+        _load(mutate)
+    assert str(info.value).startswith("bad.toml")
+
+
+def test_load_model_file_errors(tmp_path):
+    with pytest.raises(ValueError, match="cannot read model file"):
+        sim.load_model(tmp_path / "missing.toml")
+    broken = tmp_path / "broken.toml"
+    broken.write_text("[model\nname = 1")
+    with pytest.raises(ValueError, match=r"broken\.toml: not valid TOML"):
+        sim.load_model(broken)
+    with pytest.raises(ValueError, match="unknown model preset 'nope'"):
+        sim.preset("nope")
+
+
+def test_build_model_identity_and_scaling():
+    base = sim.preset("paper")
+    same = sim.build_model(sim.BodySpec(segment_scale={}, segment_mass={}), base)
+    for field in ("link_next", "body_mass", "body_com", "body_inertia", "moment_arm", "f_max", "l_rest"):
+        np.testing.assert_allclose(getattr(same, field), getattr(base, field), err_msg=field)
+    names = ["shank", "thigh", "pelvis", "chest", "head"]
+    tall = sim.build_model(sim.BodySpec(segment_scale={n: 1.2 for n in names}, segment_mass={},
+                                        foot_scale=1.2, muscle_strength={"vasti": 0.5}, force_scale=1.1), base)
+    np.testing.assert_allclose(tall.link_next, 1.2 * base.link_next)
+    np.testing.assert_allclose(tall.moment_arm, 1.2 * base.moment_arm)
+    np.testing.assert_allclose(tall.body_inertia, 1.44 * base.body_inertia)
+    vasti = base.muscle_index("vasti")
+    assert tall.f_max[vasti] == pytest.approx(0.55 * base.f_max[vasti])
+    # same angles, 20% higher joints
+    kin_b, kin_t = sim.kinematics(base, np.zeros((1, 4))), sim.kinematics(tall, np.zeros((1, 4)))
+    np.testing.assert_allclose(kin_t.body_pos, 1.2 * kin_b.body_pos)
+    with pytest.raises(ValueError, match="unknown segment 'tail'"):
+        sim.build_model(sim.BodySpec(segment_scale={"tail": 1.0}, segment_mass={}), base)
+    with pytest.raises(ValueError, match="unknown muscle 'deltoid'"):
+        sim.build_model(sim.BodySpec(segment_scale={}, segment_mass={}, muscle_strength={"deltoid": 1.0}), base)
+    with pytest.raises(ValueError, match="segment 'thigh' = -2"):
+        sim.build_model(sim.BodySpec(segment_scale={}, segment_mass={"thigh": -2.0}), base)
