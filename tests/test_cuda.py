@@ -1,0 +1,46 @@
+"""CUDA path: same API, results equal to the CPU device within float32 tolerance.
+Skipped where Warp sees no CUDA device (CI); run on the GPU machine."""
+
+import numpy as np
+import pytest
+
+import sim
+from sim import reference
+from tests.conftest import random_states
+
+wp = pytest.importorskip("warp")
+wp.config.quiet = True
+if not wp.is_cuda_available():
+    pytest.skip("no CUDA device", allow_module_level=True)
+
+
+@pytest.mark.parametrize("name", ["paper", "moco-squat"])
+@pytest.mark.parametrize("activation_dynamics", [False, True])
+def test_cuda_equals_cpu(name, activation_dynamics, rng):
+    model = sim.preset(name)
+    q, qd, a = random_states(model, rng, 4096)
+    control = np.clip(a + rng.choice([-0.02, 0.0, 0.02], a.shape), 0, 1)
+    cpu = sim.Simulator(model, device="cpu", activation_dynamics=activation_dynamics)
+    gpu = sim.Simulator(model, device="cuda", activation_dynamics=activation_dynamics)
+    c = cpu.rollout(q, qd, a, control, 20, record_every=10)
+    g = gpu.rollout(q, qd, a, control, 20, record_every=10)
+    np.testing.assert_allclose(g.q, c.q, atol=2e-6)
+    np.testing.assert_allclose(g.qd, c.qd, atol=2e-4)
+    np.testing.assert_allclose(g.cost, c.cost, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(g.trajectory.q, c.trajectory.q, atol=2e-6)
+    assert (g.flags == c.flags).mean() > 0.999  # a COP exactly on the heel may round either way
+    ref = reference.rollout(model, q[:256], qd[:256], a[:256], control[:256], 20,
+                            activation_dynamics=activation_dynamics)
+    np.testing.assert_allclose(g.q[:256], ref.q, atol=1e-5)
+
+
+def test_cuda_outputs_written_and_buffers_reused(paper, rng):
+    gpu = sim.Simulator(paper, device="cuda")
+    q, qd, a = random_states(paper, rng, 1000)
+    buf = gpu.buffers(1000)
+    for name in ("q_out", "qd_out", "act_out", "work_out", "margin_out"):
+        buf[name].fill_(float("inf"))
+    first = gpu.rollout(q, qd, a, a, 20)
+    assert gpu.buffers(1000) is buf  # allocated once per batch size
+    for value in (first.q, first.qd, first.activation, first.cost, first.cop_margin):
+        assert np.isfinite(value).all()
