@@ -1,0 +1,139 @@
+"""Generic A* / weighted A* with batched expansion. Knows nothing about muscles.
+
+f = g + w h. The open list is a binary heap ordered by (f, h, insertion order), so ties are
+broken towards the node nearer the goal, then first-in: the same inputs give the same search.
+Several open nodes may be expanded per call to ``successors`` (``batch``), which lets the
+caller simulate all their children at once. With ``batch = 1`` and an admissible, consistent
+h this is textbook A*: the first goal popped is optimal.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import heapq
+import math
+import time
+from collections.abc import Callable, Hashable, Sequence
+from typing import Any, Generic, TypeVar
+
+State = TypeVar("State")
+
+
+@dataclasses.dataclass
+class SearchNode(Generic[State]):
+    state: State
+    g: float
+    h: float
+    parent: SearchNode | None
+    depth: int
+    info: Any = None
+    """Whatever the caller attached to the transition into this node (e.g. cost terms)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SearchResult(Generic[State]):
+    status: str
+    """'found', 'exhausted' (open list empty) or 'budget' (expansions, time or nodes ran out)."""
+    path: list[SearchNode]
+    """Start .. goal when found, else start .. the node with the smallest h seen."""
+    cost: float
+    """g of the last node of ``path``."""
+    expansions: int
+    generated: int
+    seconds: float
+    budget: str | None = None
+    """Which budget stopped the search ('expansions', 'seconds', 'nodes'), if any."""
+
+
+def _path(node: SearchNode) -> list[SearchNode]:
+    out = []
+    while node is not None:
+        out.append(node)
+        node = node.parent
+    return out[::-1]
+
+
+def astar(
+    start: State,
+    *,
+    successors: Callable[[Sequence[SearchNode]], Sequence[Sequence[tuple[State, float, Any]]]],
+    heuristic: Callable[[Sequence[State]], Sequence[float]],
+    is_goal: Callable[[State], bool],
+    key: Callable[[State], Hashable],
+    weight: float = 1.0,
+    batch: int = 1,
+    max_expansions: int | None = None,
+    max_seconds: float | None = None,
+    max_nodes: int | None = None,
+    progress: Callable[[int, SearchNode], None] | None = None,
+) -> SearchResult:
+    """Search from ``start`` until ``is_goal``; never raises for budgets or dead ends.
+
+    successors(nodes) returns, for each node, its children as (state, step_cost >= 0, info) or
+    (state, step_cost, info, h) when it computes h itself (then ``heuristic`` is used for the
+    start only).
+    heuristic(states) returns h for each state. key(state) is the duplicate-detection key:
+    a child whose key was reached before with a lower or equal g is dropped.
+    """
+    if weight < 1.0 or not math.isfinite(weight):
+        raise ValueError(f"weight = {weight}: expected a finite value >= 1")
+    if batch < 1:
+        raise ValueError(f"batch = {batch}: expected >= 1")
+    t0 = time.perf_counter()
+    root = SearchNode(start, 0.0, float(heuristic([start])[0]), None, 0)
+    counter = 0
+    open_heap = [(weight * root.h, root.h, counter, root)]
+    best_g = {key(start): 0.0}
+    closed: set[Hashable] = set()
+    best = root
+    expansions = generated = 0
+
+    def finish(status, node, budget=None):
+        return SearchResult(status, _path(node), node.g, expansions, generated,
+                            time.perf_counter() - t0, budget)
+
+    while open_heap:
+        if max_expansions is not None and expansions >= max_expansions:
+            return finish("budget", best, "expansions")
+        if max_seconds is not None and time.perf_counter() - t0 >= max_seconds:
+            return finish("budget", best, "seconds")
+        if max_nodes is not None and generated >= max_nodes:
+            return finish("budget", best, "nodes")
+        picked: list[SearchNode] = []
+        while open_heap and len(picked) < batch:
+            _, _, _, node = heapq.heappop(open_heap)
+            k = key(node.state)
+            if k in closed or node.g > best_g.get(k, math.inf):
+                continue  # stale entry: a cheaper path to this key was found later
+            if is_goal(node.state):
+                return finish("found", node)
+            closed.add(k)
+            picked.append(node)
+        if not picked:
+            break
+        expansions += len(picked)
+        children = successors(picked)
+        for parent, kids in zip(picked, children):
+            if not kids:
+                continue
+            if len(kids[0]) == 4:  # the caller computed h with the children (batched)
+                hs = [kid[3] for kid in kids]
+            else:
+                hs = heuristic([kid[0] for kid in kids])
+            for (state, step_cost, info, *_), h in zip(kids, hs):
+                if step_cost < 0 or not math.isfinite(step_cost):
+                    raise ValueError(f"successors returned step cost {step_cost}: expected finite >= 0")
+                k = key(state)
+                g = parent.g + step_cost
+                if k in closed or g >= best_g.get(k, math.inf):
+                    continue
+                best_g[k] = g
+                child = SearchNode(state, g, float(h), parent, parent.depth + 1, info)
+                generated += 1
+                counter += 1
+                heapq.heappush(open_heap, (g + weight * child.h, child.h, counter, child))
+                if child.h < best.h or (child.h == best.h and child.g < best.g):
+                    best = child
+        if progress is not None:
+            progress(expansions, best)
+    return finish("exhausted", best)

@@ -1,0 +1,278 @@
+"""The muscle-level A* planner (method.md section 6) on top of ``sim``'s batched rollout.
+
+For each keyframe in turn: A* from the current state, each expansion simulating every
+candidate change of activations of the expanded nodes in one batched call, pruning
+candidates that lose balance, leave a joint range or go non-finite. The reached state is the
+start of the next keyframe's search. The plan is then re-simulated step by step to report
+every quantity at 1 ms resolution.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+
+import numpy as np
+
+import sim
+from plan import heuristics
+from plan.astar import SearchNode, astar
+from plan.types import Budgets, KeyframeResult, Plan, PlanState, Problem
+
+_MAX_ENUMERATED = 200_000
+
+
+def standing_start(model: sim.Model, q=None) -> PlanState:
+    """At rest in pose q (default upright) with the activations that hold it."""
+    q = np.zeros(4) if q is None else np.asarray(q, dtype=np.float64)
+    act, residual = sim.hold_activations(model, q)
+    if np.abs(residual).max() > 1.0:
+        raise ValueError(f"pose {np.degrees(q).round(1).tolist()} deg cannot be held at rest by "
+                         f"{model.name!r}'s muscles (torque short by {np.abs(residual).max():.1f} N m)")
+    return PlanState(q.copy(), np.zeros(4), act)
+
+
+def action_matrix(nmuscle: int, steps, sample: int | None, rng) -> np.ndarray:
+    """Candidate activation changes, (ncandidates, nmuscle); row 0 is 'no change'."""
+    levels = np.concatenate([[0.0], *[[-s, s] for s in steps]])
+    total = len(levels) ** nmuscle
+    if sample is None or sample >= total:
+        if total > _MAX_ENUMERATED:
+            raise ValueError(f"{total} action combinations for {nmuscle} muscles: too many to enumerate; "
+                             f"set ActionSet(sample=...)")
+        return np.array(list(itertools.product(levels, repeat=nmuscle)))
+    singles = [np.zeros(nmuscle)]
+    for i, s in itertools.product(range(nmuscle), levels[1:]):
+        row = np.zeros(nmuscle)
+        row[i] = s
+        singles.append(row)
+    rows = np.array(singles)
+    extra = max(sample - len(rows), 0)
+    drawn = levels[rng.integers(0, len(levels), size=(extra, nmuscle))]
+    return np.unique(np.vstack([rows, drawn]), axis=0)[:max(sample, len(rows))]
+
+
+def _resolve(problem: Problem) -> list[heuristics.Goal]:
+    model = problem.model
+    goals = []
+    for kf in problem.keyframes:
+        q = kf.q.copy()
+        q[model.joint_locked] = problem.start.q[model.joint_locked]
+        com = sim.kinematics(model, q[None]).body_pos[0] if kf.com is None else np.asarray(kf.com, float)
+        qd = kf.qd
+        energy, trans = heuristics.mechanical_energy(model, q[None], (np.zeros(4) if qd is None else qd)[None])
+        goals.append(heuristics.Goal(q, qd, com, kf.angle_tol, kf.com_tol, kf.velocity_tol,
+                                     np.abs(sim.gravity_torque(model, q))[0], float(energy[0]), float(trans[0])))
+    return goals
+
+
+def _errors(model, goal: heuristics.Goal, q, qd):
+    """Per-joint angle error [rad], per-segment COM error [m], per-joint velocity error."""
+    angle = np.abs(q - goal.q)
+    angle[:, model.joint_locked] = 0.0
+    com = np.linalg.norm(sim.kinematics(model, q).body_pos - goal.com[None], axis=-1)
+    vel = None if goal.qd is None else np.abs(qd - goal.qd)
+    return angle, com, vel
+
+
+class _Search:
+    """State for one plan: simulator, counters and the pruning statistics for the diagnosis."""
+
+    def __init__(self, problem: Problem):
+        self.problem = problem
+        self.model = problem.model
+        self.simulator = sim.Simulator(problem.model, device=problem.device, dt=problem.dt)
+        self.successors_simulated = 0
+        self.pruned = {"balance": 0, "joint_limit": 0, "non_finite": 0}
+        self.rng = np.random.default_rng(problem.actions.seed)
+        actions = problem.actions
+        self.fixed_actions = None
+        if actions.sample is None:
+            self.fixed_actions = action_matrix(self.model.nmuscle, actions.steps, None, self.rng)
+        res = problem.key_resolution
+        self.key_scale = np.concatenate([np.full(4, 1 / res[0]), np.full(4, 1 / res[1]),
+                                         np.full(self.model.nmuscle, 1 / res[2])])
+
+    def key(self, state: PlanState):
+        values = np.concatenate([state.q, state.qd, state.a]) * self.key_scale
+        return tuple(np.round(values).astype(np.int64).tolist())
+
+    def heuristic(self, goal, q, qd):
+        p = self.problem
+        if p.heuristic == "energy":
+            slack = heuristics.energy_slack(self.model, goal.com_tol, goal.velocity_tol, goal.q)
+            return heuristics.energy_bound(self.model, p.weights, goal, q, qd, slack=slack)
+        return heuristics.paper_estimate(self.model, p.weights, goal, q, qd)
+
+    def is_goal(self, goal, state: PlanState) -> bool:
+        angle, com, vel = _errors(self.model, goal, state.q[None], state.qd[None])
+        ok = angle.max() <= goal.angle_tol and com.max() <= goal.com_tol
+        return bool(ok and (vel is None or vel.max() <= goal.velocity_tol))
+
+    def successors(self, goal, nodes):
+        p, model = self.problem, self.model
+        actions = self.fixed_actions
+        if actions is None:
+            actions = action_matrix(model.nmuscle, p.actions.steps, p.actions.sample, self.rng)
+        na = len(actions)
+        q = np.repeat(np.stack([n.state.q for n in nodes]), na, 0)
+        qd = np.repeat(np.stack([n.state.qd for n in nodes]), na, 0)
+        a = np.repeat(np.stack([n.state.a for n in nodes]), na, 0)
+        control = np.clip(a + np.tile(actions, (len(nodes), 1)), 0.0, 1.0)
+        out = self.simulator.rollout(q, qd, a, control, p.control_steps)
+        self.successors_simulated += len(control)
+        flags = out.flags if p.balance else out.flags & ~sim.FLAG_BALANCE
+        self.pruned["balance"] += int(np.count_nonzero(out.flags & sim.FLAG_BALANCE)) if p.balance else 0
+        self.pruned["joint_limit"] += int(np.count_nonzero(out.flags & sim.FLAG_JOINT_LIMIT))
+        self.pruned["non_finite"] += int(np.count_nonzero(out.flags & sim.FLAG_NONFINITE))
+        w = p.weights
+        step_time = p.control_steps * p.dt
+        cost = (w.torque * out.torque_work + w.segment * out.segment_work + w.muscle * out.muscle_work
+                + w.effort * out.effort + w.time * step_time)
+        ok = np.flatnonzero(flags == 0)
+        h = np.full(len(control), np.inf)
+        if ok.size:
+            h[ok] = self.heuristic(goal, out.q[ok], out.qd[ok])
+        f = cost + p.heuristic_weight * h
+        keep = p.children_per_expansion
+        children = []
+        for i, node in enumerate(nodes):
+            rows = np.arange(i * na, (i + 1) * na)
+            rows = rows[flags[rows] == 0]
+            if keep is not None and rows.size > keep:
+                # lowest f first; stable tie-break on the candidate index (deterministic)
+                rows = rows[np.lexsort((rows, f[rows]))[:keep]]
+            kids = []
+            for r in rows:
+                terms = (out.torque_work[r], out.segment_work[r], out.muscle_work[r], out.effort[r])
+                state = PlanState(out.q[r], out.qd[r], out.activation[r])
+                kids.append((state, float(cost[r]), (control[r], terms), float(h[r])))
+            children.append(kids)
+        return children
+
+
+def plan(problem: Problem, *, progress=None) -> Plan:
+    """Plan through ``problem.keyframes`` in order. Never raises for budgets or unreachable
+    keyframes: returns the best partial plan with a diagnosis instead. Deterministic."""
+    t0 = time.perf_counter()
+    search = _Search(problem)
+    model, goals = problem.model, _resolve(problem)
+    state, path_nodes = problem.start, []
+    reached_at: list[int | None] = []
+    status, diagnosis, expansions = "found", "", 0
+    budgets = problem.budgets
+    for index, goal in enumerate(goals):
+        if search.is_goal(goal, state):
+            reached_at.append(len(path_nodes))
+            continue
+        remaining = Budgets(budgets.max_expansions - expansions,
+                            budgets.max_seconds - (time.perf_counter() - t0), budgets.max_nodes)
+        if remaining.max_expansions <= 0 or remaining.max_seconds <= 0:
+            result = None
+        else:
+            result = astar(
+                state,
+                successors=lambda nodes, g=goal: search.successors(g, nodes),
+                heuristic=lambda states, g=goal: search.heuristic(
+                    g, np.stack([s.q for s in states]), np.stack([s.qd for s in states])),
+                is_goal=lambda s, g=goal: search.is_goal(g, s),
+                key=search.key, weight=problem.heuristic_weight, batch=problem.batch,
+                max_expansions=remaining.max_expansions, max_seconds=remaining.max_seconds,
+                max_nodes=remaining.max_nodes,
+                progress=None if progress is None else (lambda n, best, k=index: progress(k, n, best)))
+        if result is None or result.status != "found":
+            if result is not None:
+                expansions += result.expansions
+                path_nodes.extend(result.path[1:])
+            status = "budget" if result is None or result.status == "budget" else "exhausted"
+            reached_at.append(None)
+            break
+        expansions += result.expansions
+        path_nodes.extend(result.path[1:])
+        reached_at.append(len(path_nodes))
+        state = result.path[-1].state
+    return _assemble(problem, search, goals, path_nodes, reached_at, status, expansions, t0)
+
+
+def _assemble(problem, search, goals, path_nodes: list[SearchNode], reached_at, status, expansions, t0):
+    model, steps = problem.model, problem.control_steps
+    start = problem.start
+    if path_nodes:
+        schedule = np.stack([n.info[0] for n in path_nodes])[None]
+        total_steps = steps * len(path_nodes)
+        cpu = sim.Simulator(model, device="cpu", dt=problem.dt, threads=1)
+        out = cpu.rollout(start.q[None], start.qd[None], start.a[None], schedule, total_steps, record_every=1)
+        q = np.vstack([start.q[None], out.trajectory.q[0]])
+        qd = np.vstack([start.qd[None], out.trajectory.qd[0]])
+        act = np.vstack([schedule[0, 0][None], out.trajectory.activation[0]])
+        flags, margin = int(out.flags[0]), float(out.cop_margin[0])
+        terms = dict(torque_work=float(out.torque_work[0]), segment_work=float(out.segment_work[0]),
+                     muscle_work=float(out.muscle_work[0]), effort=float(out.effort[0]))
+    else:
+        q, qd, act = start.q[None], start.qd[None], start.a[None]
+        flags, margin = 0, math.inf
+        terms = dict(torque_work=0.0, segment_work=0.0, muscle_work=0.0, effort=0.0)
+    dyn = sim.evaluate(model, q, qd, act)
+    t = np.arange(len(q)) * problem.dt
+    terms["time"] = float(t[-1])
+    w = problem.weights
+    cost = (w.torque * terms["torque_work"] + w.segment * terms["segment_work"] + w.muscle * terms["muscle_work"]
+            + w.effort * terms["effort"] + w.time * terms["time"])
+    results = []
+    padded = reached_at + [None] * (len(goals) - len(reached_at))
+    for index, (kf, goal, at) in enumerate(zip(problem.keyframes, goals, padded)):
+        if at is not None:
+            row = at * steps
+        else:
+            # closest state to this keyframe after the previous one was reached, by the
+            # worst error relative to the tolerances
+            begin = (padded[index - 1] or 0) * steps if index > 0 else 0
+            angle, com, _ = _errors(model, goal, q[begin:], qd[begin:])
+            score = np.maximum(angle.max(1) / goal.angle_tol, com.max(1) / goal.com_tol)
+            row = begin + int(np.argmin(score))
+        angle, com, vel = _errors(model, goal, q[row:row + 1], qd[row:row + 1])
+        results.append(KeyframeResult(kf.name, at is not None, float(t[row]), angle[0], com[0],
+                                      None if vel is None else vel[0]))
+    complete = all(r.reached for r in results)
+    feasible_flags = flags if problem.balance else flags & ~sim.FLAG_BALANCE
+    feasible = complete and feasible_flags == 0 and np.all((act >= 0) & (act <= 1))
+    diagnosis = "" if complete else _diagnose(problem, search, results, act, status)
+    stats = dict(expansions=expansions, successors=search.successors_simulated,
+                 seconds=time.perf_counter() - t0, device=search.simulator.device, status=status,
+                 heuristic=problem.heuristic, heuristic_weight=problem.heuristic_weight,
+                 pruned=dict(search.pruned), min_cop_margin=margin)
+    return Plan(time=t, q=q, qd=qd, activation=act, muscle_force=dyn.muscle_force,
+                joint_torque=dyn.joint_torque, grf=dyn.grf, cop=dyn.cop, segment_com=dyn.body_pos,
+                keyframes=tuple(results), cost=float(cost), cost_terms=terms, feasible=bool(feasible),
+                complete=complete, diagnosis=diagnosis, stats=stats,
+                muscle_names=model.muscle_names, body_names=model.body_names)
+
+
+def _diagnose(problem, search, results, act, status) -> str:
+    model = problem.model
+    missed = next(r for r in results if not r.reached)
+    worst_joint = int(np.argmax(missed.angle_error))
+    worst_body = int(np.argmax(missed.com_error))
+    lines = [
+        f"keyframe {missed.name or results.index(missed)!r} not reached "
+        f"({'search budget ran out' if status == 'budget' else 'no feasible successor left'}); closest at "
+        f"t = {missed.time:.2f} s: worst joint {sim.JOINT_NAMES[worst_joint]} off by "
+        f"{math.degrees(missed.angle_error[worst_joint]):.1f} deg, worst segment COM {model.body_names[worst_body]} "
+        f"off by {100 * missed.com_error[worst_body]:.1f} cm"
+        + ("" if missed.velocity_error is None else
+           f", fastest joint {math.degrees(missed.velocity_error.max()):.0f} deg/s from the target velocity")]
+    full = act >= 0.99
+    if full.any():
+        dt = problem.dt
+        parts = [f"{model.muscle_names[i]} {full[:, i].sum() * dt:.2f} s" for i in np.argsort(-full.sum(0))
+                 if full[:, i].any()]
+        lines.append("muscles at full activation: " + ", ".join(parts) + " (too weak for this motion?)")
+    pruned = search.pruned
+    total = max(search.successors_simulated, 1)
+    if pruned["balance"] > 0.3 * total:
+        lines.append(f"balance was the limit: {100 * pruned['balance'] / total:.0f}% of candidates moved "
+                     "the centre of pressure out of the foot")
+    if pruned["joint_limit"] > 0.3 * total:
+        lines.append(f"joint ranges were the limit: {100 * pruned['joint_limit'] / total:.0f}% of candidates")
+    return "; ".join(lines)

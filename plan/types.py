@@ -1,0 +1,223 @@
+"""Typed, validated planning problems and their results (SI units, batch axis first)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from sim import NJOINT, Model
+
+
+def _vector(name, value, size, *, allow_none=False):
+    if value is None and allow_none:
+        return None
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (size,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} = {value!r}: expected {size} finite numbers")
+    return arr
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanState:
+    """A search state: joint angles q [rad] (4,), velocities qd [rad/s] (4,), activations a (nmuscle,)."""
+
+    q: np.ndarray
+    qd: np.ndarray
+    a: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class Keyframe:
+    """A target pose the plan must pass through, with tolerances.
+
+    Reached when every free joint is within ``angle_tol`` of ``q``, every segment COM within
+    ``com_tol`` of ``com`` and, when ``qd`` is given, every joint velocity within
+    ``velocity_tol`` of it. ``com`` defaults to the COMs of ``q`` on the planning body.
+    """
+
+    q: np.ndarray
+    """Joint angles [rad], shape (4,)."""
+    qd: np.ndarray | None = None
+    """Target joint velocities [rad/s], shape (4,); None leaves velocity free."""
+    com: np.ndarray | None = None
+    """Target segment COMs [m], shape (nbody, 2); None: computed from q on the model."""
+    time: float | None = None
+    """Time of the keyframe in the expert motion [s] (informational)."""
+    angle_tol: float = math.radians(3.0)
+    """[rad]"""
+    com_tol: float = 0.02
+    """[m]"""
+    velocity_tol: float = 0.1
+    """[rad/s]"""
+    name: str = ""
+
+    def __post_init__(self):
+        object.__setattr__(self, "q", _vector(f"keyframe {self.name!r} q", self.q, NJOINT))
+        object.__setattr__(self, "qd", _vector(f"keyframe {self.name!r} qd", self.qd, NJOINT, allow_none=True))
+        for field in ("angle_tol", "com_tol", "velocity_tol"):
+            value = getattr(self, field)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"keyframe {self.name!r}: {field} = {value}: expected a finite value > 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class ActionSet:
+    """Changes of activation per control interval (the paper: -0.02, 0, +0.02 per muscle).
+
+    ``steps`` are the magnitudes; every muscle takes one of {0, ±s for s in steps}. ``sample``
+    = None enumerates all (1 + 2 len(steps))^M combinations; an integer draws that many
+    distinct combinations per expansion (seeded, deterministic), always including "no change"
+    and every single-muscle change.
+    """
+
+    steps: tuple[float, ...] = (0.02,)
+    sample: int | None = None
+    seed: int = 0
+
+    def __post_init__(self):
+        if not self.steps or any(not (0 < s <= 1) for s in self.steps):
+            raise ValueError(f"action steps = {self.steps}: expected magnitudes in (0, 1]")
+        if self.sample is not None and self.sample < 1:
+            raise ValueError(f"action sample = {self.sample}: expected None or >= 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class CostWeights:
+    """Weights of the transition cost (method.md section 6): work terms in J, effort in
+    J per (activation^2 s), time in J/s."""
+
+    torque: float = 1.0
+    segment: float = 1.0
+    muscle: float = 1.0
+    effort: float = 0.0
+    time: float = 0.0
+
+    def __post_init__(self):
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"cost weight {field.name} = {value}: expected a finite value >= 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class Budgets:
+    max_expansions: int = 20000
+    """Nodes expanded over the whole plan."""
+    max_seconds: float = 120.0
+    """Wall-clock seconds over the whole plan."""
+    max_nodes: int = 2_000_000
+    """Nodes kept in memory over the whole plan."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Problem:
+    """Everything a plan needs. ``start`` must be given (``plan.standing_start`` helps)."""
+
+    model: Model
+    start: PlanState
+    keyframes: tuple[Keyframe, ...]
+    actions: ActionSet = ActionSet()
+    control_steps: int = 20
+    """Simulation steps per action (one control interval)."""
+    dt: float = 1e-3
+    """[s]"""
+    weights: CostWeights = CostWeights()
+    heuristic: str = "paper"
+    """'paper' (gravity/inertia estimate with a braking term) or 'energy' (admissible bound)."""
+    heuristic_weight: float = 1.0
+    """w in f = g + w h (weighted A* when > 1)."""
+    batch: int = 1
+    """Open nodes expanded per simulator call."""
+    children_per_expansion: int | None = 64
+    """Keep only this many successors of each expanded node, those of lowest f (None: all).
+    Simulating all candidates but queueing the best few keeps the open list small; it trades
+    A*'s completeness for speed."""
+    budgets: Budgets = Budgets()
+    device: str = "cpu"
+    balance: bool = True
+    """Prune candidates whose COP leaves the foot (off only to compare with welded-foot models)."""
+    key_resolution: tuple[float, float, float] = (math.radians(0.25), 0.02, 0.01)
+    """Duplicate-detection grid for (q [rad], qd [rad/s], a [-])."""
+
+    def __post_init__(self):
+        nm = self.model.nmuscle
+        for name, value, size in (("start.q", self.start.q, NJOINT), ("start.qd", self.start.qd, NJOINT),
+                                  ("start.a", self.start.a, nm)):
+            _vector(name, value, size)
+        if np.any(self.start.a < 0) or np.any(self.start.a > 1):
+            raise ValueError(f"start.a = {self.start.a.tolist()}: activations must lie in [0, 1]")
+        if np.any(self.start.q < self.model.joint_min) or np.any(self.start.q > self.model.joint_max):
+            raise ValueError(f"start.q = {np.degrees(self.start.q).round(2).tolist()} deg: outside the "
+                             f"model's joint ranges")
+        if not self.keyframes:
+            raise ValueError("problem: at least one keyframe is needed")
+        for kf in self.keyframes:
+            if np.any(kf.q < self.model.joint_min) or np.any(kf.q > self.model.joint_max):
+                raise ValueError(f"keyframe {kf.name!r} q = {np.degrees(kf.q).round(2).tolist()} deg: "
+                                 "outside the model's joint ranges")
+            if kf.com is not None and np.shape(kf.com) != (self.model.nbody, 2):
+                raise ValueError(f"keyframe {kf.name!r} com has shape {np.shape(kf.com)}, expected "
+                                 f"({self.model.nbody}, 2)")
+        if self.heuristic not in ("paper", "energy"):
+            raise ValueError(f"heuristic = {self.heuristic!r}: expected 'paper' or 'energy'")
+        if not (self.heuristic_weight >= 1 and math.isfinite(self.heuristic_weight)):
+            raise ValueError(f"heuristic_weight = {self.heuristic_weight}: expected a finite value >= 1")
+        if self.children_per_expansion is not None and self.children_per_expansion < 1:
+            raise ValueError(f"children_per_expansion = {self.children_per_expansion}: expected None or >= 1")
+        if self.control_steps < 1 or self.batch < 1:
+            raise ValueError(f"control_steps = {self.control_steps}, batch = {self.batch}: expected >= 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class KeyframeResult:
+    name: str
+    reached: bool
+    time: float
+    """Plan time at which the keyframe was reached, or at the closest state [s]."""
+    angle_error: np.ndarray
+    """|q - q_target| per joint [rad], shape (4,)."""
+    com_error: np.ndarray
+    """|com - com_target| per segment [m], shape (nbody,)."""
+    velocity_error: np.ndarray | None
+    """|qd - qd_target| per joint [rad/s], shape (4,), or None if velocity was free."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """A planned motion at simulation-step resolution (row 0 is the start)."""
+
+    time: np.ndarray
+    """[s], shape (T,)."""
+    q: np.ndarray
+    """[rad], shape (T, 4)."""
+    qd: np.ndarray
+    """[rad/s], shape (T, 4)."""
+    activation: np.ndarray
+    """[-], shape (T, nmuscle)."""
+    muscle_force: np.ndarray
+    """[N], shape (T, nmuscle)."""
+    joint_torque: np.ndarray
+    """Muscle joint torques [N·m], shape (T, 4)."""
+    grf: np.ndarray
+    """Ground reaction force [N], shape (T, 2)."""
+    cop: np.ndarray
+    """Centre of pressure x relative to the ankle [m], shape (T,)."""
+    segment_com: np.ndarray
+    """[m], shape (T, nbody, 2)."""
+    keyframes: tuple[KeyframeResult, ...]
+    cost: float
+    """Total transition cost g of the plan [J] (weighted as in the problem)."""
+    cost_terms: dict
+    """Unweighted totals: torque_work, segment_work, muscle_work [J], effort [s], time [s]."""
+    feasible: bool
+    """Every keyframe reached, activations in [0, 1], COP inside the foot, joints in range."""
+    complete: bool
+    """Every keyframe reached (False: budget ran out or a keyframe is unreachable)."""
+    diagnosis: str
+    """What limited the plan, in words a person can act on ('' when complete)."""
+    stats: dict
+    """Search statistics: expansions, successors simulated, wall seconds, device, heuristic."""
+    muscle_names: tuple[str, ...]
+    body_names: tuple[str, ...]
