@@ -25,6 +25,10 @@ import sim
 from sim import reference
 
 
+MIN_TORQUE = 10.0
+"""Floor of the per-joint torque scale [N·m] so joints with no gravity load still count."""
+
+
 @dataclasses.dataclass(frozen=True)
 class Goal:
     """A keyframe resolved on the planning body: targets and tolerances (SI)."""
@@ -69,13 +73,14 @@ def energy_bound(model, weights, goal: Goal, q, qd, *, slack: float = 0.0):
     return bound
 
 
-def paper_estimate(model, weights, goal: Goal, q, qd, *, brake_accel: float = 4.0, min_torque: float = 10.0,
+def paper_estimate(model, weights, goal: Goal, q, qd, *, brake_accel: float = 4.0, min_torque: float = MIN_TORQUE,
                    balance_margin: float = 0.04, balance_gain: float = 2.0):
     """The paper's gravity/inertia estimate plus the braking and balance terms [J], (n,).
 
     Balance term [beyond]: the capture point x_com + xdot_com sqrt(y_com / g) (where the COM
     would have to be stopped) closer than ``balance_margin`` [m] to the heel or the toe costs
     ``balance_gain`` M g per metre: rising from a squat then leans forward first, as people do.
+
     """
     kin = sim.kinematics(model, q)
     # torque that holds q against gravity: -sum_b m_b J_b^T g (no solve needed)
@@ -89,11 +94,13 @@ def paper_estimate(model, weights, goal: Goal, q, qd, *, brake_accel: float = 4.
         "bcj,j->bc", sim.kinematics(model, goal.q[None]).jacobian[0], goal.qd)
     h_segment = model.gravity * np.abs(kin.body_pos[..., 1] - goal.com[None, :, 1]) @ model.body_mass
     h_segment += 0.5 * np.einsum("b,nbc->n", model.body_mass, (vel - target_vel) ** 2)
-    rel_vel = qd - (0.0 if goal.qd is None else goal.qd)
-    stop = rel_vel**2 / (2.0 * brake_accel)
-    toward = rel_vel * error > 0
-    extra = np.where(toward, np.maximum(stop - np.abs(error), 0.0), stop) * 2.0
-    h_brake = (torque * extra)[:, free].sum(1)
+    h_brake = 0.0
+    if goal.qd is not None:  # a goal that fixes velocity must be arrived at, not run through
+        rel_vel = qd - goal.qd
+        stop = rel_vel**2 / (2.0 * brake_accel)
+        toward = rel_vel * error > 0
+        extra = np.where(toward, np.maximum(stop - np.abs(error), 0.0), stop) * 2.0
+        h_brake = (torque * extra)[:, free].sum(1)
     mass = model.body_mass.sum() + model.foot_mass
     com = (np.einsum("b,nbc->nc", model.body_mass, kin.body_pos) + model.foot_mass * model.foot_com) / mass
     com_vel = np.einsum("b,nbc->nc", model.body_mass, vel) / mass

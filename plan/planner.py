@@ -9,6 +9,7 @@ every quantity at 1 ms resolution.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import time
@@ -67,6 +68,24 @@ def _resolve(problem: Problem) -> list[heuristics.Goal]:
     return goals
 
 
+def _via_goals(problem: Problem, origin: np.ndarray, goal: heuristics.Goal) -> list[heuristics.Goal]:
+    """Intermediate goals on the joint-space line from ``origin`` to ``goal`` (not including it)."""
+    if problem.via_spacing is None:
+        return []
+    model = problem.model
+    count = int(np.ceil(np.abs(goal.q - origin).max() / problem.via_spacing))
+    vias = []
+    for k in range(1, count):
+        q = origin + (goal.q - origin) * k / count
+        energy, trans = heuristics.mechanical_energy(model, q[None], np.zeros((1, 4)))
+        # zero target velocity keeps the braking term (no runaway speed into a via-goal) while an
+        # infinite velocity tolerance lets the plan pass through it at any speed
+        vias.append(heuristics.Goal(q, np.zeros(4), sim.kinematics(model, q[None]).body_pos[0], problem.via_tolerance[0],
+                                    problem.via_tolerance[1], math.inf, np.abs(sim.gravity_torque(model, q))[0],
+                                    float(energy[0]), float(trans[0])))
+    return vias
+
+
 def _errors(model, goal: heuristics.Goal, q, qd):
     """Per-joint angle error [rad], per-segment COM error [m], per-joint velocity error."""
     angle = np.abs(q - goal.q)
@@ -80,10 +99,14 @@ class _Search:
     """State for one plan: simulator, counters and the pruning statistics for the diagnosis."""
 
     def __init__(self, problem: Problem):
-        self.problem = problem
         self.model = problem.model
         self.simulator = sim.Simulator(problem.model, device=problem.device, dt=problem.dt)
         self.successors_simulated = 0
+        self.reset(problem)
+
+    def reset(self, problem: Problem):
+        """Start an attempt: its settings, a fresh action stream and pruning counts."""
+        self.problem = problem
         self.pruned = {"balance": 0, "joint_limit": 0, "non_finite": 0}
         self.rng = np.random.default_rng(problem.actions.seed)
         actions = problem.actions
@@ -152,46 +175,94 @@ class _Search:
         return children
 
 
+_ATTEMPT_WEIGHTS = (1.0, 1.4, 0.7, 2.0)
+
+
 def plan(problem: Problem, *, progress=None) -> Plan:
     """Plan through ``problem.keyframes`` in order. Never raises for budgets or unreachable
-    keyframes: returns the best partial plan with a diagnosis instead. Deterministic."""
+    keyframes: returns the best partial plan with a diagnosis instead. Deterministic.
+
+    Greedy (weighted) search can get trapped; when an attempt spends its share of the budget
+    without completing, the next attempt replans from the start with another action seed and
+    heuristic weight (x1, x1.4, x0.7, x2), up to ``problem.attempts``.
+    """
     t0 = time.perf_counter()
     search = _Search(problem)
-    model, goals = problem.model, _resolve(problem)
+    best, total = None, 0
+    for attempt in range(problem.attempts):
+        left = problem.attempts - attempt
+        spent = time.perf_counter() - t0
+        share = Budgets(max(1, (problem.budgets.max_expansions - total) // left),
+                        (problem.budgets.max_seconds - spent) / left, problem.budgets.max_nodes)
+        if share.max_seconds <= 0:
+            break
+        variant = dataclasses.replace(
+            problem, budgets=share,
+            heuristic_weight=max(1.0, problem.heuristic_weight * _ATTEMPT_WEIGHTS[attempt % len(_ATTEMPT_WEIGHTS)]),
+            actions=dataclasses.replace(problem.actions, seed=problem.actions.seed + attempt))
+        search.reset(variant)
+        result = _plan_once(variant, search, progress, t0)
+        total += result.stats["expansions"]
+        result.stats.update(attempts=attempt + 1, expansions_all_attempts=total)
+        if best is None or _progress(result) > _progress(best):
+            best = result
+        if result.complete:
+            break
+    best.stats["seconds"] = time.perf_counter() - t0
+    best.stats["successors"] = search.successors_simulated
+    best.stats["expansions_all_attempts"] = total
+    return best
+
+
+def _progress(result: Plan):
+    """Order partial plans: more keyframes reached, then a smaller worst relative error."""
+    reached = sum(k.reached for k in result.keyframes)
+    nxt = next((k for k in result.keyframes if not k.reached), None)
+    error = 0.0 if nxt is None else float(np.degrees(nxt.angle_error).max() + 100 * nxt.com_error.max())
+    return (reached, -error)
+
+
+def _plan_once(problem: Problem, search, progress, t0) -> Plan:
+    t_start = time.perf_counter()
+    goals = _resolve(problem)
     state, path_nodes = problem.start, []
     reached_at: list[int | None] = []
-    status, diagnosis, expansions = "found", "", 0
+    status, expansions = "found", 0
     budgets = problem.budgets
+    origin = problem.start.q
     for index, goal in enumerate(goals):
         if search.is_goal(goal, state):
             reached_at.append(len(path_nodes))
+            origin = goal.q
             continue
-        remaining = Budgets(budgets.max_expansions - expansions,
-                            budgets.max_seconds - (time.perf_counter() - t0), budgets.max_nodes)
-        if remaining.max_expansions <= 0 or remaining.max_seconds <= 0:
-            result = None
-        else:
-            result = astar(
-                state,
-                successors=lambda nodes, g=goal: search.successors(g, nodes),
-                heuristic=lambda states, g=goal: search.heuristic(
-                    g, np.stack([s.q for s in states]), np.stack([s.qd for s in states])),
-                is_goal=lambda s, g=goal: search.is_goal(g, s),
-                key=search.key, weight=problem.heuristic_weight, batch=problem.batch,
-                max_expansions=remaining.max_expansions, max_seconds=remaining.max_seconds,
-                max_nodes=remaining.max_nodes,
-                progress=None if progress is None else (lambda n, best, k=index: progress(k, n, best)))
-        if result is None or result.status != "found":
+        for target in [*_via_goals(problem, origin, goal), goal]:
+            remaining = Budgets(budgets.max_expansions - expansions,
+                                budgets.max_seconds - (time.perf_counter() - t_start), budgets.max_nodes)
+            if remaining.max_expansions <= 0 or remaining.max_seconds <= 0:
+                result = None
+            else:
+                result = astar(
+                    state,
+                    successors=lambda nodes, g=target: search.successors(g, nodes),
+                    heuristic=lambda states, g=target: search.heuristic(
+                        g, np.stack([s.q for s in states]), np.stack([s.qd for s in states])),
+                    is_goal=lambda s, g=target: search.is_goal(g, s),
+                    key=search.key, weight=problem.heuristic_weight, batch=problem.batch,
+                    max_expansions=remaining.max_expansions, max_seconds=remaining.max_seconds,
+                    max_nodes=remaining.max_nodes,
+                    progress=None if progress is None else (lambda n, best, k=index: progress(k, n, best)))
             if result is not None:
                 expansions += result.expansions
                 path_nodes.extend(result.path[1:])
-            status = "budget" if result is None or result.status == "budget" else "exhausted"
+            if result is None or result.status != "found":
+                status = "budget" if result is None or result.status == "budget" else "exhausted"
+                break
+            state = result.path[-1].state
+        if status != "found":
             reached_at.append(None)
             break
-        expansions += result.expansions
-        path_nodes.extend(result.path[1:])
         reached_at.append(len(path_nodes))
-        state = result.path[-1].state
+        origin = goal.q
     return _assemble(problem, search, goals, path_nodes, reached_at, status, expansions, t0)
 
 

@@ -136,6 +136,16 @@ class Problem:
     A*'s completeness for speed."""
     budgets: Budgets = Budgets()
     device: str = "cpu"
+    via_spacing: float | None = 0.44
+    """[beyond] Split each keyframe transition into internal via-goals on the joint-space line
+    every ``via_spacing`` rad of the largest joint change (None: one search per keyframe).
+    Short greedy searches rarely get trapped; via-goals use ``via_tolerance`` and leave velocity
+    free, only the keyframe itself must be met to its own tolerances."""
+    via_tolerance: tuple[float, float] = (0.105, 0.06)
+    """Via-goal tolerances: joint angle [rad] (6 deg) and segment COM [m]."""
+    attempts: int = 3
+    """Replans from the start with another action seed and heuristic weight when an attempt
+    spends its share of the budget (1: a single search)."""
     balance: bool = True
     """Prune candidates whose COP leaves the foot (off only to compare with welded-foot models)."""
     key_resolution: tuple[float, float, float] = (math.radians(0.25), 0.02, 0.01)
@@ -166,6 +176,8 @@ class Problem:
             raise ValueError(f"heuristic_weight = {self.heuristic_weight}: expected a finite value >= 1")
         if self.children_per_expansion is not None and self.children_per_expansion < 1:
             raise ValueError(f"children_per_expansion = {self.children_per_expansion}: expected None or >= 1")
+        if self.attempts < 1:
+            raise ValueError(f"attempts = {self.attempts}: expected >= 1")
         if self.control_steps < 1 or self.batch < 1:
             raise ValueError(f"control_steps = {self.control_steps}, batch = {self.batch}: expected >= 1")
 

@@ -19,6 +19,10 @@ _NONFINITE = wp.constant(FLAG_NONFINITE)
 
 
 mat24 = wp.types.matrix(shape=(2, 4), dtype=wp.float32)
+MAX_MUSCLES = 16
+"""Muscles per model the kernel holds: activations and controls live in per-thread locals,
+so the step loop reads no strided global memory (``Simulator`` checks the limit)."""
+vec_muscles = wp.types.vector(length=MAX_MUSCLES, dtype=wp.float32)
 
 
 @wp.struct
@@ -271,8 +275,10 @@ def rollout_kernel(
     tid = wp.tid() + offset
     q = q_start[tid]
     qd = qd_start[tid]
+    act = vec_muscles(0.0)
+    excitation = vec_muscles(0.0)
     for i in range(model.nmuscle):
-        act_out[tid, i] = act_start[tid, i]
+        act[i] = act_start[tid, i]
     per_segment = steps // control.shape[1]
     gravity = wp.vec2(0.0, -model.gravity)
     work = wp.vec4(0.0)
@@ -285,18 +291,19 @@ def rollout_kernel(
         # 2-3. muscle lengths, forces and joint torques
         torque = wp.vec4(0.0)
         muscle_power = float(0.0)
+        if step % per_segment == 0:
+            for i in range(model.nmuscle):
+                excitation[i] = wp.clamp(control[tid, segment, i], 0.0, 1.0)
         for i in range(model.nmuscle):
-            excitation = wp.clamp(control[tid, segment, i], 0.0, 1.0)
-            a = excitation
+            a = excitation[i]
             if activation_dynamics != 0:
-                a = act_out[tid, i]
+                a = act[i]
                 time_constant = model.tau_deactivation
-                if excitation > a:
+                if excitation[i] > a:
                     time_constant = model.tau_activation
-                act_out[tid, i] = wp.clamp(a + dt * (excitation - a) / time_constant,
-                                           model.activation_min, 1.0)
+                act[i] = wp.clamp(a + dt * (excitation[i] - a) / time_constant, model.activation_min, 1.0)
             else:
-                act_out[tid, i] = excitation
+                act[i] = a
             effort += a * a
             mus = model.muscles[i]
             r = mus.moment_arm
@@ -391,9 +398,11 @@ def rollout_kernel(
                 traj_q[tid, row] = q
                 traj_qd[tid, row] = qd
                 for i in range(model.nmuscle):
-                    traj_act[tid, row, i] = act_out[tid, i]
+                    traj_act[tid, row, i] = act[i]
     q_out[tid] = q
     qd_out[tid] = qd
+    for i in range(model.nmuscle):
+        act_out[tid, i] = act[i]
     work_out[tid] = work
     margin_out[tid] = margin
     flags_out[tid] = flags

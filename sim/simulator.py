@@ -50,7 +50,7 @@ class Simulator:
     """
 
     def __init__(self, model: Model, *, device: str = "cpu", dt: float = 1e-3,
-                 activation_dynamics: bool = False, threads: int | None = None):
+                 activation_dynamics: bool = False, threads: int | None = None, block_dim: int = 128):
         if not (np.isfinite(dt) and 0.0 < dt <= 0.01):
             raise ValueError(f"dt = {dt}: expected 0 < dt <= 0.01 s")
         wp = _warp()
@@ -61,14 +61,18 @@ class Simulator:
         except (RuntimeError, ValueError) as exc:
             names = ", ".join(str(d) for d in wp.get_devices())
             raise ValueError(f"device {device!r} is not available ({exc}); available: {names}") from None
+        if model.nmuscle > kernels.MAX_MUSCLES:
+            raise ValueError(f"model {model.name!r} has {model.nmuscle} muscles; the kernel holds at most "
+                             f"{kernels.MAX_MUSCLES}")
         self._wp, self._kernels = wp, kernels
+        self.block_dim = int(block_dim)
         self.model, self.dt, self.activation_dynamics = model, float(dt), bool(activation_dynamics)
         self.device = str(self._device)
         cores = os.cpu_count() or 1
         self.threads = 1 if self._device.is_cuda else max(1, int(threads or cores))
         self._arrays = self._put_model(model)
         # Compile/load once here: concurrent first launches from the pool would race.
-        wp.load_module(kernels, device=self._device)
+        wp.load_module(kernels, device=self._device, block_dim=self.block_dim)
         self._buffers: dict[tuple, dict] = {}
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
 
@@ -149,7 +153,7 @@ class Simulator:
                                      "flags_out", "traj_q", "traj_qd", "traj_act")]
 
         def run(start, count):
-            wp.launch(kernel, dim=count, device=self._device,
+            wp.launch(kernel, dim=count, device=self._device, block_dim=self.block_dim,
                       inputs=[self._arrays, *ins, steps, self.dt, int(self.activation_dynamics),
                               record_every, start], outputs=outs)
 

@@ -1,0 +1,166 @@
+"""The muscle planner on the paper preset: squat down and up, heuristics, budgets, determinism."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+import plan
+import sim
+from plan import heuristics
+
+SQUAT_DEG = np.array([25.0, 100.0, 90.0, 10.0])
+
+
+def expert_squat(duration=3.0, rate=100.0):
+    """A smooth expert squat (standing -> squat -> standing): cosine profile, the trunk
+    leaning a little more on the way up. Returns time [s], q [rad] (T, 4), qd [rad/s]."""
+    t = np.arange(0.0, duration + 1e-9, 1.0 / rate)
+    s = 0.5 * (1 - np.cos(2 * np.pi * t / duration))  # 0 -> 1 -> 0
+    lean = np.where(t > duration / 2, 0.1 * np.sin(np.pi * s), 0.0)
+    q = np.radians(SQUAT_DEG)[None] * s[:, None]
+    q[:, 2] += lean
+    qd = np.gradient(q, t, axis=0)
+    return t, q, qd
+
+
+def squat_keyframes():
+    t, q, qd = expert_squat()
+    deepest = int(np.argmax(q[:, 1]))
+    return (plan.Keyframe(q=q[deepest], qd=qd[deepest], velocity_tol=0.3, time=t[deepest], name="squat"),
+            plan.Keyframe(q=q[-1], qd=np.zeros(4), velocity_tol=0.1, time=t[-1], name="stand"))
+
+
+def squat_problem(model, **changes):
+    base = dict(model=model, start=plan.standing_start(model), keyframes=squat_keyframes(),
+                actions=plan.ActionSet(steps=(0.02, 0.05), sample=256), heuristic_weight=10.0, batch=4,
+                children_per_expansion=32, budgets=plan.Budgets(max_expansions=6000, max_seconds=90))
+    base.update(changes)
+    return plan.Problem(**base)
+
+
+@pytest.fixture(scope="module")
+def squat_plans(paper):
+    problem = squat_problem(paper)
+    return problem, plan.plan(problem), plan.plan(problem)
+
+
+def test_squat_reaches_keyframes(squat_plans, paper):
+    problem, result, _ = squat_plans
+    assert result.complete and result.feasible, result.diagnosis
+    for kf in result.keyframes:
+        assert kf.reached
+        assert np.degrees(kf.angle_error).max() <= 3.0, kf
+        assert kf.com_error.max() <= 0.02, kf
+    assert np.abs(result.qd[-1]).max() <= 0.1  # ends standing still
+    squat_knee = problem.keyframes[0].q[1]
+    assert result.q[:, 1].max() <= squat_knee + math.radians(5.0)  # no overshoot past the squat
+    assert result.activation.min() >= 0.0 and result.activation.max() <= 1.0
+    assert (result.cop >= paper.heel_x).all() and (result.cop <= paper.toe_x).all()
+    # bookkeeping: the plan's series line up, and the keyframe times are in order
+    assert result.q.shape == (len(result.time), 4) and result.muscle_force.shape[1] == paper.nmuscle
+    assert result.keyframes[0].time < result.keyframes[1].time
+    assert result.cost == pytest.approx(sum(result.cost_terms[k] for k in ("torque_work", "segment_work",
+                                                                           "muscle_work")), rel=1e-9)
+
+
+def test_same_problem_same_plan(squat_plans):
+    _, first, second = squat_plans
+    np.testing.assert_array_equal(first.q, second.q)
+    np.testing.assert_array_equal(first.activation, second.activation)
+    assert first.cost == second.cost
+
+
+def test_weak_vasti_changes_the_plan(squat_plans, paper):
+    """Vasti at half strength: the plan is still feasible and the body moves differently,
+    or the diagnosis names the vasti."""
+    _, strong, _ = squat_plans
+    weak_model = sim.build_model(sim.BodySpec(segment_scale={}, segment_mass={},
+                                              muscle_strength={"vasti": 0.5}), paper)
+    weak = plan.plan(squat_problem(weak_model))
+    if not weak.complete:
+        assert "vasti" in weak.diagnosis
+        return
+    assert weak.feasible
+    vasti = paper.muscle_index("vasti")
+    n = min(len(weak.time), len(strong.time))
+    angle_change = np.degrees(np.abs(weak.q[:n] - strong.q[:n])).max()
+    force_share = weak.muscle_force[:, vasti].max() / strong.muscle_force[:, vasti].max()
+    assert angle_change > 2.0 or abs(force_share - 1) > 0.1 or abs(len(weak.time) - len(strong.time)) > 100
+
+
+def test_start_equals_goal_returns_empty_plan(paper):
+    start = plan.standing_start(paper)
+    problem = plan.Problem(model=paper, start=start, keyframes=(plan.Keyframe(q=np.zeros(4), qd=np.zeros(4)),))
+    result = plan.plan(problem)
+    assert result.complete and result.stats["expansions"] == 0 and len(result.time) == 1
+    assert result.cost == 0.0 and result.diagnosis == ""
+
+
+def test_small_budget_gives_partial_plan_with_diagnosis(paper):
+    result = plan.plan(squat_problem(paper, budgets=plan.Budgets(max_expansions=5)))
+    assert not result.complete and not result.feasible
+    assert result.stats["expansions"] <= 5 + 4  # one batch may finish past the budget
+    assert "keyframe 'squat' not reached" in result.diagnosis and "budget" in result.diagnosis
+    assert not result.keyframes[0].reached and len(result.time) > 1
+
+
+def _sampled_short_plans(model, rng, count=40, intervals=4, steps=20):
+    """Random activation sequences from quiet standing, kept where the passive joint torques
+    do no work (joints inside their ranges), as (start state, end state, true cost)."""
+    start = plan.standing_start(model, np.radians([3.0, 10.0, 10.0, 3.0]))
+    schedule = np.clip(start.a + np.cumsum(rng.choice([-0.05, 0.0, 0.05], (count, intervals, model.nmuscle)), 1),
+                       0, 1)
+    simulator = sim.Simulator(model)
+    out = simulator.rollout(np.repeat(start.q[None], count, 0), np.zeros((count, 4)),
+                            np.repeat(start.a[None], count, 0), schedule, intervals * steps, record_every=1)
+    inside = ((out.trajectory.q > model.joint_min) & (out.trajectory.q < model.joint_max)).all((1, 2))
+    keep = inside & ((out.flags & ~sim.FLAG_BALANCE) == 0)
+    return start, out, keep
+
+
+def test_energy_heuristic_is_admissible_on_sampled_plans(paper, rng):
+    start, out, keep = _sampled_short_plans(paper, rng)
+    assert keep.sum() >= 20
+    weights = plan.CostWeights()
+    bounds, costs = [], []
+    for i in np.flatnonzero(keep):
+        q_end, qd_end = out.q[i], out.qd[i]
+        energy, trans = heuristics.mechanical_energy(paper, q_end[None], qd_end[None])
+        goal = heuristics.Goal(q_end, qd_end, sim.kinematics(paper, q_end[None]).body_pos[0], 0.01, 0.01, 0.01,
+                               np.zeros(4), float(energy[0]), float(trans[0]))
+        bounds.append(heuristics.energy_bound(paper, weights, goal, start.q[None], start.qd[None])[0])
+        costs.append(out.torque_work[i] + out.segment_work[i] + out.muscle_work[i])
+    bounds, costs = np.array(bounds), np.array(costs)
+    assert (bounds <= costs * (1 + 1e-4) + 1e-6).all(), (bounds / costs).max()  # float32 rollout
+    assert (bounds / costs).max() > 0.3  # and it is not a trivial bound
+
+
+def test_paper_heuristic_can_overestimate(paper, rng):
+    """The docstring's claim that the paper's estimate is not admissible."""
+    start, out, keep = _sampled_short_plans(paper, rng)
+    ratios = []
+    for i in np.flatnonzero(keep):
+        goal = plan.planner._resolve(dataclasses.replace(
+            squat_problem(paper), start=start, keyframes=(plan.Keyframe(q=out.q[i], qd=out.qd[i]),)))[0]
+        estimate = heuristics.paper_estimate(paper, plan.CostWeights(), goal, start.q[None], start.qd[None])[0]
+        ratios.append(estimate / (out.torque_work[i] + out.segment_work[i] + out.muscle_work[i]))
+    assert max(ratios) > 1.0
+
+
+def test_problem_validation(paper):
+    start = plan.standing_start(paper)
+    kf = plan.Keyframe(q=np.zeros(4))
+    with pytest.raises(ValueError, match="heuristic"):
+        plan.Problem(model=paper, start=start, keyframes=(kf,), heuristic="magic")
+    with pytest.raises(ValueError, match="outside the model's joint ranges"):
+        plan.Problem(model=paper, start=start, keyframes=(plan.Keyframe(q=np.radians([0, 170, 0, 0])),))
+    with pytest.raises(ValueError, match="at least one keyframe"):
+        plan.Problem(model=paper, start=start, keyframes=())
+    with pytest.raises(ValueError, match="angle_tol"):
+        plan.Keyframe(q=np.zeros(4), angle_tol=-1.0)
+    with pytest.raises(ValueError, match="cannot be held"):
+        plan.standing_start(paper, np.radians([30, 140, 20, 0]))
+    with pytest.raises(ValueError, match="too many to enumerate"):
+        plan.action_matrix(11, (0.02, 0.05), None, np.random.default_rng(0))
