@@ -26,7 +26,9 @@ import sim  # noqa: E402
 
 SETTINGS = {  # per device: candidates per expansion, nodes per call, children kept per node
     "cpu": dict(sample=256, batch=4, keep=32),
-    "cuda": dict(sample=4096, batch=8, keep=32),
+    # wider settings (4096 candidates x 8 nodes) searched worse and slower on an H100: the
+    # search, not the simulator, is the bottleneck there (see the sim/plan closing notes)
+    "cuda": dict(sample=256, batch=4, keep=32),
 }
 
 

@@ -33,7 +33,9 @@ from sim import reference  # noqa: E402
 # ground reaction and COP 40, joint and body kinematics 3 x 12 + 5 x 24, costs 12,
 # integration 16, flags 10.
 FLOPS_PER_CAND_STEP = 11 * 48 + 24 + 56 + 18 + 4 + 60 + 46 + 40 + 36 + 120 + 12 + 16 + 10
-FP32_PEAK = {"H100 SXM": 66.9e12, "H100 PCIe": 51.2e12, "H100 NVL": 60.0e12, "H200": 66.9e12}
+# Non-tensor FP32 peaks (NVIDIA datasheets); "H100 80GB HBM3" is the SXM5 part.
+FP32_PEAK = [("H100 PCIe", 51.2e12), ("H100 NVL", 60.0e12), ("H100 80GB HBM3", 66.9e12), ("H100 SXM", 66.9e12),
+             ("H200", 66.9e12)]
 
 
 def _median_time(fn, *, min_seconds=0.4, max_repeats=50, sync=lambda: None):
@@ -60,10 +62,11 @@ def _inputs(model, nbatch, seed):
     return q, qd, act, control
 
 
-def bench_warp(model, device, threads, nbatch, steps, seed):
+def bench_warp(model, device, threads, nbatch, steps, seed, block_dim=128, fast_math=None, max_registers=None):
     import warp as wp
 
-    simulator = sim.Simulator(model, device=device, threads=threads)
+    simulator = sim.Simulator(model, device=device, threads=threads, block_dim=block_dim, fast_math=fast_math,
+                              max_registers=max_registers)
     q, qd, act, control = _inputs(model, nbatch, seed)
     buf = simulator.buffers(nbatch)
     for name, value in (("q_start", q), ("qd_start", qd), ("act_start", act), ("control", control[:, None])):
@@ -96,11 +99,11 @@ def bench_mujoco(model, nbatch, steps, seed, threads):
     return _median_time(lambda: rollout.rollout(mj, data, state, control))
 
 
-def cuda_matches_cpu(model, seed=7, nbatch=2048, steps=20):
+def cuda_matches_cpu(model, seed=7, nbatch=2048, steps=20, fast_math=None):
     """Max |q_cuda - q_cpu| and max relative cost difference on the same random inputs."""
     q, qd, act, control = _inputs(model, nbatch, seed)
     cpu = sim.Simulator(model, device="cpu").rollout(q, qd, act, control, steps)
-    gpu = sim.Simulator(model, device="cuda").rollout(q, qd, act, control, steps)
+    gpu = sim.Simulator(model, device="cuda", fast_math=fast_math).rollout(q, qd, act, control, steps)
     ok = cpu.flags == 0
     return {
         "max_abs_q_diff_rad": float(np.abs(cpu.q - gpu.q).max()),
@@ -118,6 +121,8 @@ def main(argv=None):
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--preset", default="paper")
     parser.add_argument("--skip", default="", help="comma list of impls to skip (numpy,mujoco,cuda)")
+    parser.add_argument("--block-dims", default="128", help="CUDA threads per block to measure, comma list")
+    parser.add_argument("--cuda-variants", default="fast", help="comma list of precise, fast, fast-r64, fast-r96 ...")
     args = parser.parse_args(argv)
     import warp as wp
 
@@ -130,23 +135,30 @@ def main(argv=None):
     has_cuda = wp.is_cuda_available() and "cuda" not in skip
     rows = []
 
-    def add(impl, device, threads, nbatch, seconds):
+    def add(impl, device, threads, nbatch, seconds, block_dim=None, variant=""):
         rows.append({"impl": impl, "device": device, "threads": threads, "batch": nbatch,
-                     "steps": args.steps, "seconds": seconds,
+                     "steps": args.steps, "seconds": seconds, "block_dim": block_dim, "variant": variant,
                      "cand_steps_per_s": nbatch * args.steps / seconds})
         r = rows[-1]
-        print(f"{impl:10s} {device:8s} {threads:3d} {nbatch:7d} {r['cand_steps_per_s']:12.4g}", flush=True)
+        print(f"{impl:10s} {device:8s} {threads:3d} {str(block_dim or ''):>5s} {variant:9s} {nbatch:7d} "
+              f"{r['cand_steps_per_s']:12.4g}", flush=True)
 
-    print(f"{'impl':10s} {'device':8s} {'thr':>3s} {'batch':>7s} {'cand-steps/s':>12s}")
+    print(f"{'impl':10s} {'device':8s} {'thr':>3s} {'block':>5s} {'variant':9s} {'batch':>7s} {'cand-steps/s':>12s}")
+    block_dims = [int(b) for b in args.block_dims.split(",")]
     for nbatch in batches:
         for threads in sorted({1, cores}):
             _, kernel, full = bench_warp(model, "cpu", threads, nbatch, args.steps, seed=nbatch)
             add("warp", "cpu", threads, nbatch, kernel)
             add("warp+copy", "cpu", threads, nbatch, full)
         if has_cuda:
-            _, kernel, full = bench_warp(model, "cuda", 1, nbatch, args.steps, seed=nbatch)
-            add("warp", "cuda", 1, nbatch, kernel)
-            add("warp+copy", "cuda", 1, nbatch, full)
+            for variant in args.cuda_variants.split(","):
+                fast = variant.startswith("fast")
+                regs = int(variant.split("-r")[1]) if "-r" in variant else None
+                for block_dim in block_dims:
+                    _, kernel, full = bench_warp(model, "cuda", 1, nbatch, args.steps, seed=nbatch, block_dim=block_dim,
+                                                 fast_math=fast, max_registers=regs)
+                    add("warp", "cuda", 1, nbatch, kernel, block_dim, variant)
+                    add("warp+copy", "cuda", 1, nbatch, full, block_dim, variant)
         if "numpy" not in skip:
             add("numpy-f64", "cpu", 1, nbatch, bench_reference(model, nbatch, args.steps, nbatch))
         if "mujoco" not in skip:
@@ -156,7 +168,7 @@ def main(argv=None):
     def rate(impl, device, threads, nbatch):
         hits = [r["cand_steps_per_s"] for r in rows if (r["impl"], r["device"], r["threads"], r["batch"])
                 == (impl, device, threads, nbatch)]
-        return hits[0] if hits else None
+        return max(hits) if hits else None
 
     summary = {"machine": platform.node(), "cpu_cores": cores, "preset": args.preset,
                "flops_per_cand_step": FLOPS_PER_CAND_STEP}
@@ -175,13 +187,15 @@ def main(argv=None):
         name = wp.get_device("cuda").name
         summary["cuda_device"] = name
         top = max(batches)
-        cuda_rate = rate("warp", "cuda", 1, top)
-        summary[f"cuda_cand_steps_per_s_batch{top}"] = cuda_rate
-        peak = next((v for k, v in FP32_PEAK.items() if all(p in name for p in k.split())), None)
+        cuda_rate = max(r["cand_steps_per_s"] for r in rows if r["impl"] == "warp" and r["device"].startswith("cuda")
+                        and r["batch"] == top)
+        summary[f"cuda_cand_steps_per_s_batch{top}_best_block"] = cuda_rate
+        peak = next((v for k, v in FP32_PEAK if k in name), None)
         if peak:
             summary["cuda_fp32_peak_fraction"] = cuda_rate * FLOPS_PER_CAND_STEP / peak
             summary["cuda_fp32_peak_assumed"] = peak
-        summary["cuda_vs_cpu"] = cuda_matches_cpu(model)
+        summary["cuda_vs_cpu_precise"] = cuda_matches_cpu(model, fast_math=False)
+        summary["cuda_vs_cpu_fast_math"] = cuda_matches_cpu(model, fast_math=True)
     print(json.dumps(summary, indent=2))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-EXIT_OK, EXIT_BAD_INPUT = 0, 2
+EXIT_OK, EXIT_BAD_INPUT, EXIT_INCOMPLETE = 0, 2, 3
 
 
 class InputError(ValueError):
@@ -92,7 +92,7 @@ def cmd_simulate(args) -> int:
         schedule = read_schedule(Path(args.activations), model.muscle_names, args.seconds, args.dt)
     else:
         schedule = np.repeat(hold[None], round(args.seconds / args.dt), axis=0)
-    simulator = sim.Simulator(model, device=args.device, dt=args.dt,
+    simulator = sim.Simulator(model, device=_check_device(args.device), dt=args.dt,
                               activation_dynamics=args.activation_dynamics)
     nsteps = schedule.shape[0]
     result = simulator.rollout(q0[None], np.zeros((1, 4)), hold[None], schedule[None], nsteps, record_every=1)
@@ -135,6 +135,47 @@ def cmd_simulate(args) -> int:
     return EXIT_OK
 
 
+def _check_device(device: str) -> str:
+    if device not in ("cpu", "cuda") and not device.startswith("cuda:"):
+        raise InputError(f"--device {device!r}: expected cpu or cuda")
+    return device
+
+
+def cmd_demo(args) -> int:
+    import sim
+    from cli import demo, report
+    from cli.output import atomic_directory
+    from plan import plan as run_plan
+
+    device = _check_device(args.device)
+    model = sim.preset("paper")
+    problem, expert = demo.demo_problem(model, device=device, max_seconds=args.max_seconds)
+    if not args.quiet:
+        print(f"planning the built-in expert squat (standing -> squat -> standing) on {model.name!r}, "
+              f"{device}...", file=sys.stderr, flush=True)
+    progress = None
+    if args.verbose:
+        def progress(keyframe, expansions, best):
+            if expansions % 200 < problem.batch:
+                print(f"  keyframe {keyframe}: {expansions} expansions, best h {best.h:.1f} J, "
+                      f"t = {best.depth * problem.control_steps * problem.dt:.2f} s", file=sys.stderr, flush=True)
+    result = run_plan(problem, progress=progress)
+    with atomic_directory(Path(args.out)) as tmp:
+        summary = report.write_plan(tmp, result, problem, expert=expert,
+                                    inputs={"source": "built-in expert squat (cli.demo.expert_squat)"})
+    if not args.quiet:
+        for k in summary["keyframes"]:
+            worst = max(k["angle_error_deg"].values())
+            print(f"  {k['name']:6s} {'reached' if k['reached'] else 'MISSED '} at {k['time_s']:.2f} s, "
+                  f"worst joint error {worst:.2f} deg, worst COM error {100 * max(k['com_error_m'].values()):.1f} cm")
+        print(f"plan: {summary['duration_s']:.2f} s of motion, cost {summary['cost_J']:.0f} J, feasible "
+              f"{summary['feasible']}, planned in {result.stats['seconds']:.1f} s -> {args.out}")
+    if not result.complete:
+        print(f"muscleplan demo: plan incomplete: {result.diagnosis}", file=sys.stderr)
+        return EXIT_INCOMPLETE
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="muscleplan", description=(
         "Turn an expert's movement into a muscle-driven plan for this user's body. "
@@ -155,6 +196,15 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--out", default="out/simulate", help="output folder (replaced atomically) [out/simulate]")
     simulate.add_argument("--quiet", action="store_true", help="print nothing on success")
     simulate.set_defaults(func=cmd_simulate)
+    demo = sub.add_parser("demo", help="plan the built-in expert squat end to end (no download, CPU)",
+                          description="Plan standing -> squat -> standing for the built-in 'paper' body "
+                          "from an expert squat the package generates, and write the plan and its report.")
+    demo.add_argument("--out", default="out/demo", help="output folder (replaced atomically) [out/demo]")
+    demo.add_argument("--device", default="cpu", help="cpu or cuda [cpu]")
+    demo.add_argument("--max-seconds", type=float, default=120.0, help="planning time budget [s] [120]")
+    demo.add_argument("--quiet", action="store_true", help="print nothing on success")
+    demo.add_argument("--verbose", action="store_true", help="print search progress")
+    demo.set_defaults(func=cmd_demo)
     return parser
 
 

@@ -272,8 +272,9 @@ def _assemble(problem, search, goals, path_nodes: list[SearchNode], reached_at, 
     if path_nodes:
         schedule = np.stack([n.info[0] for n in path_nodes])[None]
         total_steps = steps * len(path_nodes)
-        cpu = sim.Simulator(model, device="cpu", dt=problem.dt, threads=1)
-        out = cpu.rollout(start.q[None], start.qd[None], start.a[None], schedule, total_steps, record_every=1)
+        # replay on the search's own device: the plan is then bit-for-bit what the search saw
+        out = search.simulator.rollout(start.q[None], start.qd[None], start.a[None], schedule, total_steps,
+                                       record_every=1)
         q = np.vstack([start.q[None], out.trajectory.q[0]])
         qd = np.vstack([start.qd[None], out.trajectory.qd[0]])
         act = np.vstack([schedule[0, 0][None], out.trajectory.activation[0]])

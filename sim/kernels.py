@@ -249,8 +249,7 @@ def fold_locked(mass: wp.mat44, rhs: wp.vec4, free: wp.vec4):
     return mass, rhs
 
 
-@wp.kernel
-def rollout_kernel(
+def _rollout(
     model: ModelArrays,
     q_start: wp.array(dtype=wp.vec4),
     qd_start: wp.array(dtype=wp.vec4),
@@ -406,3 +405,19 @@ def rollout_kernel(
     work_out[tid] = work
     margin_out[tid] = margin
     flags_out[tid] = flags
+
+
+rollout_kernel = wp.kernel(_rollout)
+"""The rollout with IEEE float32 arithmetic (CPU, and CUDA when asked for)."""
+
+_VARIANTS: dict = {}
+
+
+def rollout_kernel_fast(max_registers: int | None = None):
+    """The same rollout compiled with fast math, for CUDA only: approximate exp/sin/cos and
+    division. (On the CPU, clang's fast math assumes finite values and would drop the checks
+    that raise FLAG_NONFINITE.) ``max_registers`` caps registers per thread."""
+    if max_registers not in _VARIANTS:
+        _VARIANTS[max_registers] = wp.kernel(_rollout, module="unique", cuda_max_registers=max_registers,
+                                             module_options={"fast_math": True, "enable_backward": False})
+    return _VARIANTS[max_registers]

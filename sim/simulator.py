@@ -50,7 +50,8 @@ class Simulator:
     """
 
     def __init__(self, model: Model, *, device: str = "cpu", dt: float = 1e-3,
-                 activation_dynamics: bool = False, threads: int | None = None, block_dim: int = 128):
+                 activation_dynamics: bool = False, threads: int | None = None, block_dim: int = 128,
+                 fast_math: bool | None = None, max_registers: int | None = None):
         if not (np.isfinite(dt) and 0.0 < dt <= 0.01):
             raise ValueError(f"dt = {dt}: expected 0 < dt <= 0.01 s")
         wp = _warp()
@@ -66,13 +67,19 @@ class Simulator:
                              f"{kernels.MAX_MUSCLES}")
         self._wp, self._kernels = wp, kernels
         self.block_dim = int(block_dim)
+        # fast math by default on CUDA (measured faster, results within float32 tolerance of the
+        # CPU); never on the CPU (see kernels.rollout_kernel_fast)
+        self.fast_math = self._device.is_cuda if fast_math is None else bool(fast_math)
+        if self.fast_math and not self._device.is_cuda:
+            raise ValueError("fast_math is for CUDA devices only (on the CPU it would drop NaN checks)")
+        self._kernel = (kernels.rollout_kernel_fast(max_registers) if self.fast_math else kernels.rollout_kernel)
         self.model, self.dt, self.activation_dynamics = model, float(dt), bool(activation_dynamics)
         self.device = str(self._device)
         cores = os.cpu_count() or 1
         self.threads = 1 if self._device.is_cuda else max(1, int(threads or cores))
         self._arrays = self._put_model(model)
         # Compile/load once here: concurrent first launches from the pool would race.
-        wp.load_module(kernels, device=self._device, block_dim=self.block_dim)
+        wp.load_module(self._kernel.module, device=self._device, block_dim=self.block_dim)
         self._buffers: dict[tuple, dict] = {}
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
 
@@ -146,7 +153,7 @@ class Simulator:
 
     def launch(self, buffers: dict, steps: int, record_every: int = 0) -> None:
         """Run the kernel over arrays already on the device (no host copies)."""
-        wp, kernel = self._wp, self._kernels.rollout_kernel
+        wp, kernel = self._wp, self._kernel
         nbatch = buffers["q_start"].shape[0]
         ins = [buffers[k] for k in ("q_start", "qd_start", "act_start", "control")]
         outs = [buffers[k] for k in ("q_out", "qd_out", "act_out", "work_out", "margin_out",

@@ -16,12 +16,13 @@ if not wp.is_cuda_available():
 
 @pytest.mark.parametrize("name", ["paper", "moco-squat"])
 @pytest.mark.parametrize("activation_dynamics", [False, True])
-def test_cuda_equals_cpu(name, activation_dynamics, rng):
+@pytest.mark.parametrize("fast_math", [False, True])
+def test_cuda_equals_cpu(name, activation_dynamics, fast_math, rng):
     model = sim.preset(name)
     q, qd, a = random_states(model, rng, 4096)
     control = np.clip(a + rng.choice([-0.02, 0.0, 0.02], a.shape), 0, 1)
     cpu = sim.Simulator(model, device="cpu", activation_dynamics=activation_dynamics)
-    gpu = sim.Simulator(model, device="cuda", activation_dynamics=activation_dynamics)
+    gpu = sim.Simulator(model, device="cuda", activation_dynamics=activation_dynamics, fast_math=fast_math)
     c = cpu.rollout(q, qd, a, control, 20, record_every=10)
     g = gpu.rollout(q, qd, a, control, 20, record_every=10)
     np.testing.assert_allclose(g.q, c.q, atol=2e-6)
@@ -44,3 +45,16 @@ def test_cuda_outputs_written_and_buffers_reused(paper, rng):
     assert gpu.buffers(1000) is buf  # allocated once per batch size
     for value in (first.q, first.qd, first.activation, first.cost, first.cop_margin):
         assert np.isfinite(value).all()
+
+
+def test_cuda_fast_math_keeps_flags(paper):
+    """Fast math must not drop the non-finite, joint-limit and balance checks."""
+    gpu = sim.Simulator(paper, device="cuda")
+    assert gpu.fast_math
+    q = np.array([[0.0, paper.joint_max[1] - 1e-3, 0.1, 0.0], [0.1, 0.2, 0.2, 0.1],
+                  [0.3, 0.05, 0.5, 0.1]])
+    qd = np.array([[0.0, 5.0, 0.0, 0.0], [0.0, 1e30, -1e30, 0.0], [0.0, 0.0, 0.0, 0.0]])
+    a = np.zeros((3, paper.nmuscle))
+    out = gpu.rollout(q, qd, a, a, 20)
+    assert out.flags[0] & sim.FLAG_JOINT_LIMIT
+    assert out.flags[1] & sim.FLAG_NONFINITE

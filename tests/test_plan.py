@@ -8,28 +8,11 @@ import pytest
 
 import plan
 import sim
+from cli import demo
 from plan import heuristics
 
-SQUAT_DEG = np.array([25.0, 100.0, 90.0, 10.0])
-
-
-def expert_squat(duration=3.0, rate=100.0):
-    """A smooth expert squat (standing -> squat -> standing): cosine profile, the trunk
-    leaning a little more on the way up. Returns time [s], q [rad] (T, 4), qd [rad/s]."""
-    t = np.arange(0.0, duration + 1e-9, 1.0 / rate)
-    s = 0.5 * (1 - np.cos(2 * np.pi * t / duration))  # 0 -> 1 -> 0
-    lean = np.where(t > duration / 2, 0.1 * np.sin(np.pi * s), 0.0)
-    q = np.radians(SQUAT_DEG)[None] * s[:, None]
-    q[:, 2] += lean
-    qd = np.gradient(q, t, axis=0)
-    return t, q, qd
-
-
 def squat_keyframes():
-    t, q, qd = expert_squat()
-    deepest = int(np.argmax(q[:, 1]))
-    return (plan.Keyframe(q=q[deepest], qd=qd[deepest], velocity_tol=0.3, time=t[deepest], name="squat"),
-            plan.Keyframe(q=q[-1], qd=np.zeros(4), velocity_tol=0.1, time=t[-1], name="stand"))
+    return demo.squat_keyframes(*demo.expert_squat())
 
 
 def squat_problem(model, **changes):

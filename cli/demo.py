@@ -1,0 +1,41 @@
+"""The built-in demo: an expert squat the package generates itself (no download)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+import plan
+import sim
+
+SQUAT_DEG = np.array([25.0, 100.0, 90.0, 10.0])
+"""Deepest pose of the demo squat: dorsiflexion, knee, hip and trunk flexion [deg]."""
+
+
+def expert_squat(duration: float = 3.0, rate: float = 100.0, depth_deg=SQUAT_DEG):
+    """A smooth expert squat, standing -> squat -> standing, sampled at ``rate`` [Hz].
+
+    Cosine profile in every joint; on the way up the hip flexes a little more (the trunk leans
+    forward to keep the COM over the feet). Returns time [s] (T,), q [rad] (T, 4), qd [rad/s].
+    """
+    t = np.arange(0.0, duration + 1e-9, 1.0 / rate)
+    s = 0.5 * (1.0 - np.cos(2.0 * np.pi * t / duration))
+    q = np.radians(np.asarray(depth_deg, float))[None] * s[:, None]
+    q[:, 2] += np.where(t > duration / 2, 0.1 * np.sin(np.pi * s), 0.0)
+    return t, q, np.gradient(q, t, axis=0)
+
+
+def squat_keyframes(t, q, qd):
+    """The deepest frame (by knee flexion) and the last frame, as planner keyframes."""
+    deepest = int(np.argmax(q[:, 1]))
+    return (plan.Keyframe(q=q[deepest], qd=qd[deepest], velocity_tol=0.3, time=float(t[deepest]), name="squat"),
+            plan.Keyframe(q=q[-1], qd=np.zeros(4), velocity_tol=0.1, time=float(t[-1]), name="stand"))
+
+
+def demo_problem(model: sim.Model, *, device: str = "cpu", max_seconds: float = 120.0):
+    """Standing -> the expert's squat -> standing on ``model``, with the demo's search settings."""
+    t, q, qd = expert_squat()
+    return plan.Problem(
+        model=model, start=plan.standing_start(model), keyframes=squat_keyframes(t, q, qd),
+        actions=plan.ActionSet(steps=(0.02, 0.05), sample=256), heuristic_weight=10.0, batch=4,
+        children_per_expansion=32, device=device,
+        budgets=plan.Budgets(max_expansions=6000, max_seconds=max_seconds)), (t, q)

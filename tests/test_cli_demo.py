@@ -1,0 +1,84 @@
+"""`muscleplan demo` end to end: the output folder, its columns and units, plan.json vs CSVs."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from cli.main import main
+
+FILES = ["plan.json", "motion.csv", "activations.csv", "muscle_forces.csv", "torques.csv", "grf.csv",
+         "plan.mot", "activations.sto", "activations.png", "angles.png", "filmstrip.png", "balance.png"]
+
+
+@pytest.fixture(scope="module")
+def demo_out(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo") / "out"
+    code = main(["demo", "--out", str(out), "--quiet"])
+    return code, out
+
+
+def _rows(path):
+    with open(path) as handle:
+        return list(csv.DictReader(handle))
+
+
+def test_demo_writes_every_file(demo_out):
+    code, out = demo_out
+    assert code == 0
+    for name in FILES:
+        assert (out / name).stat().st_size > 100, name
+    assert not list(out.parent.glob(".out.*"))  # no temporary folder left behind
+
+
+def test_demo_plan_json_agrees_with_csvs(demo_out):
+    _, out = demo_out
+    summary = json.loads((out / "plan.json").read_text())
+    assert summary["complete"] and summary["feasible"]
+    motion, acts, grf = _rows(out / "motion.csv"), _rows(out / "activations.csv"), _rows(out / "grf.csv")
+    assert len(motion) == len(acts) == len(grf) == summary["rows"]
+    assert float(motion[-1]["time_s"]) == pytest.approx(summary["duration_s"], abs=1e-3)
+    assert {"knee_flexion_deg", "hip_flexion_deg", "ankle_dorsiflexion_deg", "head_com_y_m"} <= set(motion[0])
+    for name, peak in summary["peak_activation"].items():
+        assert max(float(r[name]) for r in acts) == pytest.approx(peak, abs=1e-4)
+    margin = min(min(float(r["cop_x_m"]) + 0.06, 0.21 - float(r["cop_x_m"])) for r in grf)
+    assert margin == pytest.approx(summary["min_cop_margin_m"], abs=2e-5) and margin >= 0
+    # the squat keyframe: the motion passes within the reported error of the target
+    squat = summary["keyframes"][0]
+    row = min(motion, key=lambda r: abs(float(r["time_s"]) - squat["time_s"]))
+    target = summary["inputs"]["keyframes"][0]["angles_deg"]
+    assert abs(float(row["knee_flexion_deg"]) - target["knee"]) == pytest.approx(
+        squat["angle_error_deg"]["knee"], abs=1e-3)
+    # units: degrees in the CSV (a 100 deg squat), newtons in the forces
+    assert 95 < max(float(r["knee_flexion_deg"]) for r in motion) < 106
+    assert 400 < float(grf[0]["grf_y_N"]) < 900  # ~ body weight 66 kg x g
+
+
+def test_demo_opensim_files(demo_out):
+    _, out = demo_out
+    lines = (out / "plan.mot").read_text().splitlines()
+    assert lines[lines.index("endheader") - 1] == "inDegrees=yes"
+    header = lines[lines.index("endheader") + 1].split("\t")
+    assert header[0] == "time" and "knee_flexion" in header
+    n_rows = int(next(line for line in lines if line.startswith("nRows=")).split("=")[1])
+    assert len(lines) - lines.index("endheader") - 2 == n_rows
+    sto = (out / "activations.sto").read_text().splitlines()
+    assert "inDegrees=no" in sto and "vasti/activation" in sto[sto.index("endheader") + 1]
+    values = np.array([line.split("\t") for line in sto[sto.index("endheader") + 2:]], float)
+    assert values[:, 1:].min() >= 0 and values[:, 1:].max() <= 1
+
+
+def test_demo_bad_device_exit_2(tmp_path, capsys):
+    out = tmp_path / "never"
+    assert main(["demo", "--out", str(out), "--device", "tpu", "--quiet"]) == 2
+    assert not out.exists() and "tpu" in capsys.readouterr().err
+
+
+def test_demo_budget_exhausted_exit_3(tmp_path, capsys):
+    out = tmp_path / "partial"
+    assert main(["demo", "--out", str(out), "--max-seconds", "0.5", "--quiet"]) == 3
+    assert (out / "plan.json").exists()  # partial results written
+    summary = json.loads((out / "plan.json").read_text())
+    assert not summary["complete"] and summary["diagnosis"]
+    assert "plan incomplete" in capsys.readouterr().err
