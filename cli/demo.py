@@ -31,11 +31,34 @@ def squat_keyframes(t, q, qd):
             plan.Keyframe(q=q[-1], qd=np.zeros(4), velocity_tol=0.1, time=float(t[-1]), name="stand"))
 
 
-def demo_problem(model: sim.Model, *, device: str = "cpu", max_seconds: float = 120.0):
-    """Standing -> the expert's squat -> standing on ``model``, with the demo's search settings."""
+def user_keyframes(user: sim.Model, expert_body: sim.Model, t, q):
+    """The expert's squat identified on the expert's body, adapted to ``user`` (retarget)."""
+    import retarget
+
+    targets = retarget.identify_keyframes(t, q, expert_body)[1:]  # the start is the user's own stance
+    adapted = retarget.adapt(targets, user)
+    names = {"deepest": "squat", "end": "stand"}
+    keyframes = []
+    for target in adapted.targets:
+        end = target.name == "end"
+        keyframes.append(plan.Keyframe(q=target.q, qd=np.zeros(4) if end else target.qd, com=target.com,
+                                       time=target.time, name=names.get(target.name, target.name),
+                                       velocity_tol=0.1 if end else 0.3))
+    return tuple(keyframes), adapted.changes
+
+
+def demo_problem(model: sim.Model, *, device: str = "cpu", max_seconds: float = 120.0, expert_body=None):
+    """Standing -> the expert's squat -> standing on ``model``, with the demo's search settings.
+
+    With ``expert_body`` (the body the expert motion was recorded on) the keyframes are
+    retargeted to ``model``; returns (problem, (t, q) of the expert, changes made)."""
     t, q, qd = expert_squat()
+    changes = ()
+    keyframes = squat_keyframes(t, q, qd)
+    if expert_body is not None:
+        keyframes, changes = user_keyframes(model, expert_body, t, q)
     return plan.Problem(
-        model=model, start=plan.standing_start(model), keyframes=squat_keyframes(t, q, qd),
+        model=model, start=plan.standing_start(model), keyframes=keyframes,
         actions=plan.ActionSet(steps=(0.02, 0.05), sample=256), heuristic_weight=10.0, batch=4,
         children_per_expansion=32, device=device,
-        budgets=plan.Budgets(max_expansions=6000, max_seconds=max_seconds)), (t, q)
+        budgets=plan.Budgets(max_expansions=6000, max_seconds=max_seconds)), (t, q), changes

@@ -148,8 +148,17 @@ def cmd_demo(args) -> int:
     from plan import plan as run_plan
 
     device = _check_device(args.device)
-    model = sim.preset("paper")
-    problem, expert = demo.demo_problem(model, device=device, max_seconds=args.max_seconds)
+    expert_body = sim.preset("paper")
+    if args.user:
+        import retarget
+
+        profile = retarget.load_profile(args.user, muscles=expert_body.muscle_names)
+        model = retarget.build_user_model(profile, expert_body)
+        problem, expert, changes = demo.demo_problem(model, device=device, max_seconds=args.max_seconds,
+                                                     expert_body=expert_body)
+    else:
+        model, changes = expert_body, ()
+        problem, expert, _ = demo.demo_problem(model, device=device, max_seconds=args.max_seconds)
     if not args.quiet:
         print(f"planning the built-in expert squat (standing -> squat -> standing) on {model.name!r}, "
               f"{device}...", file=sys.stderr, flush=True)
@@ -161,8 +170,10 @@ def cmd_demo(args) -> int:
                       f"t = {best.depth * problem.control_steps * problem.dt:.2f} s", file=sys.stderr, flush=True)
     result = run_plan(problem, progress=progress)
     with atomic_directory(Path(args.out)) as tmp:
-        summary = report.write_plan(tmp, result, problem, expert=expert,
-                                    inputs={"source": "built-in expert squat (cli.demo.expert_squat)"})
+        summary = report.write_plan(tmp, result, problem, expert=expert, inputs={
+            "source": "built-in expert squat (cli.demo.expert_squat)", "user_profile": args.user,
+            "adaptations": [{"keyframe": c.target, "joint": c.joint, "before_deg": float(np.degrees(c.before)),
+                             "after_deg": float(np.degrees(c.after)), "reason": c.reason} for c in changes]})
     if not args.quiet:
         for k in summary["keyframes"]:
             worst = max(k["angle_error_deg"].values())
@@ -201,6 +212,8 @@ def build_parser() -> argparse.ArgumentParser:
                           "from an expert squat the package generates, and write the plan and its report.")
     demo.add_argument("--out", default="out/demo", help="output folder (replaced atomically) [out/demo]")
     demo.add_argument("--device", default="cpu", help="cpu or cuda [cpu]")
+    demo.add_argument("--user", help="user profile .toml (height_m, mass_kg, sex, strength, joint ranges); "
+                      "default: plan on the expert's own body")
     demo.add_argument("--max-seconds", type=float, default=120.0, help="planning time budget [s] [120]")
     demo.add_argument("--quiet", action="store_true", help="print nothing on success")
     demo.add_argument("--verbose", action="store_true", help="print search progress")

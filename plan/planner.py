@@ -296,6 +296,8 @@ def _assemble(problem, search, goals, path_nodes: list[SearchNode], reached_at, 
     for index, (kf, goal, at) in enumerate(zip(problem.keyframes, goals, padded)):
         if at is not None:
             row = at * steps
+        elif index > 0 and padded[index - 1] is None:
+            row = len(q) - 1  # never attempted: an earlier keyframe was missed; report the end state
         else:
             # closest state to this keyframe after the previous one was reached, by the
             # worst error relative to the tolerances

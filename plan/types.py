@@ -53,6 +53,11 @@ class Keyframe:
     """[rad/s]"""
     name: str = ""
 
+    @classmethod
+    def from_target(cls, target, **tolerances) -> Keyframe:
+        """A keyframe from a ``retarget.Target`` (q, qd, com, time, name on the planning body)."""
+        return cls(q=target.q, qd=target.qd, com=target.com, time=target.time, name=target.name, **tolerances)
+
     def __post_init__(self):
         object.__setattr__(self, "q", _vector(f"keyframe {self.name!r} q", self.q, NJOINT))
         object.__setattr__(self, "qd", _vector(f"keyframe {self.name!r} qd", self.qd, NJOINT, allow_none=True))

@@ -389,6 +389,10 @@ class BodySpec:
     """Length scale of the foot (heel, toe, ankle height) [-]."""
     foot_mass: float | None = None
     """Foot mass [kg]; None keeps the base value."""
+    segment_com: dict[str, tuple[float, float]] = dataclasses.field(default_factory=dict)
+    """COM in the segment's link frame [m] as (forward, along); replaces the scaled base value."""
+    segment_inertia: dict[str, float] = dataclasses.field(default_factory=dict)
+    """Sagittal inertia about the COM [kg·m^2]; replaces the scaled base value."""
     name: str = "user"
 
 
@@ -401,7 +405,7 @@ def build_model(spec: BodySpec, base: Model) -> Model:
     ``force_scale`` times the per-muscle strength factor times the base value.
     """
     names = set(base.body_names)
-    for key in list(spec.segment_scale) + list(spec.segment_mass):
+    for key in list(spec.segment_scale) + list(spec.segment_mass) + list(spec.segment_com) + list(spec.segment_inertia):
         if key not in names:
             raise ValueError(f"body spec: unknown segment {key!r}; the model has {sorted(names)}")
     for key, value in {**spec.segment_scale, **spec.segment_mass}.items():
@@ -441,6 +445,13 @@ def build_model(spec: BodySpec, base: Model) -> Model:
         v_vm=base.v_vm * muscle_scale,
         sources={**base.sources, "build": f"built from {base.name!r} by sim.build_model"},
     )
+    com, inertia = model.body_com.copy(), model.body_inertia.copy()
+    for name, value in spec.segment_com.items():
+        com[base.body_names.index(name)] = value
+    for name, value in spec.segment_inertia.items():
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"body spec: segment_inertia.{name} = {value}: expected a finite value > 0")
+        inertia[base.body_names.index(name)] = value
     # Zero strength is allowed (a paralysed muscle); keep F_max positive for the curves.
-    model = dataclasses.replace(model, f_max=np.maximum(model.f_max, 1e-9))
+    model = dataclasses.replace(model, f_max=np.maximum(model.f_max, 1e-9), body_com=com, body_inertia=inertia)
     return validate(model, origin=f"build_model({spec.name!r})")

@@ -82,3 +82,11 @@ def test_demo_budget_exhausted_exit_3(tmp_path, capsys):
     summary = json.loads((out / "plan.json").read_text())
     assert not summary["complete"] and summary["diagnosis"]
     assert "plan incomplete" in capsys.readouterr().err
+
+
+def test_demo_bad_profile_exit_2(tmp_path, capsys):
+    bad = tmp_path / "me.toml"
+    bad.write_text('[user]\nheight_m = 5.0\nmass_kg = 70\nsex = "male"\n')
+    out = tmp_path / "never"
+    assert main(["demo", "--out", str(out), "--user", str(bad), "--quiet"]) == 2
+    assert not out.exists() and "user.height_m = 5.0" in capsys.readouterr().err

@@ -1,0 +1,18 @@
+"""retarget: the expert's motion made into targets for this user's own body.
+
+Public face: ``load_profile`` / ``profile_from_dict`` (validated TOML), ``build_user_model``
+(de Leva 1996 segments on a preset's muscles), ``identify_keyframes`` and ``adapt``.
+"""
+
+from retarget.adapt import adapt, retarget
+from retarget.anthropometry import body_segments
+from retarget.body import build_user_model, expert_profile, force_scale, segment_lengths_from_points
+from retarget.keyframes import identify_keyframes, whole_body_com
+from retarget.profile import MUSCLE_GROUPS, UserProfile, load_profile, profile_from_dict
+from retarget.types import Change, Retargeted, Target
+
+__all__ = [
+    "MUSCLE_GROUPS", "Change", "Retargeted", "Target", "UserProfile", "adapt", "body_segments",
+    "build_user_model", "expert_profile", "force_scale", "identify_keyframes", "load_profile",
+    "profile_from_dict", "retarget", "segment_lengths_from_points", "whole_body_com",
+]

@@ -1,0 +1,149 @@
+"""retarget: profiles, the user's body, keyframe identification and adaptation."""
+
+import math
+
+import numpy as np
+import pytest
+
+import retarget
+import sim
+from cli import demo
+
+BASE = {"user": {"height_m": 1.70, "mass_kg": 65.0, "sex": "female"}}
+
+
+def profile(**tables):
+    data = {k: dict(v) for k, v in BASE.items()}
+    for table, values in tables.items():
+        data.setdefault(table, {}).update(values)
+    return retarget.profile_from_dict(data, origin="user.toml")
+
+
+def test_own_body_changes_nothing(paper):
+    t, q, _ = demo.expert_squat()
+    targets = retarget.identify_keyframes(t, q, paper)
+    result = retarget.adapt(targets, paper)
+    assert result.changes == ()
+    for before, after in zip(targets, result.targets):
+        np.testing.assert_array_equal(after.q, before.q)
+        np.testing.assert_allclose(after.com, before.com, rtol=0, atol=1e-15)
+
+
+def test_taller_user_higher_coms_same_angles():
+    t, q, _ = demo.expert_squat(depth_deg=[15.0, 40.0, 45.0, 10.0])
+    short = retarget.build_user_model(profile())
+    tall = retarget.build_user_model(profile(user={"height_m": 1.70 * 1.2}))
+    expert = retarget.identify_keyframes(t, q, short)
+    on_short, on_tall = retarget.adapt(expert, short), retarget.adapt(expert, tall)
+    assert on_short.changes == () and on_tall.changes == ()
+    for a, b in zip(on_short.targets, on_tall.targets):
+        np.testing.assert_array_equal(a.q, b.q)
+        np.testing.assert_allclose(b.com[:, 1], 1.2 * a.com[:, 1], rtol=1e-9)
+
+
+def test_heavier_user_same_lengths_stronger():
+    light = retarget.build_user_model(profile())
+    heavy = retarget.build_user_model(profile(user={"mass_kg": 65.0 * 1.3}))
+    np.testing.assert_allclose(heavy.link_next, light.link_next)
+    np.testing.assert_allclose(heavy.f_max, light.f_max * 1.3 ** (2 / 3))  # F ~ m^(2/3)
+    assert heavy.total_mass == pytest.approx(1.3 * light.total_mass)
+    t, q, _ = demo.expert_squat(depth_deg=[15.0, 40.0, 45.0, 10.0])
+    targets = retarget.identify_keyframes(t, q, light)
+    for a, b in zip(retarget.adapt(targets, light).targets, retarget.adapt(targets, heavy).targets):
+        np.testing.assert_array_equal(a.q, b.q)
+
+
+def test_knee_capped_squat_adapted_within_range_and_balanced():
+    user = retarget.build_user_model(profile(joint_range_deg={"knee": [0.0, 90.0]}))
+    t, q, _ = demo.expert_squat(depth_deg=[25.0, 110.0, 95.0, 10.0])
+    targets = retarget.identify_keyframes(t, q, sim.preset("paper"))
+    deepest = next(x for x in targets if x.name == "deepest")
+    assert math.degrees(deepest.q[1]) == pytest.approx(110.0, abs=0.1)
+    result = retarget.adapt(targets, user)
+    adapted = next(x for x in result.targets if x.name == "deepest")
+    assert user.joint_min[1] <= adapted.q[1] <= user.joint_max[1] + 1e-12
+    assert math.degrees(adapted.q[1]) == pytest.approx(90.0)
+    com_x = retarget.whole_body_com(user, adapted.q[None])[0, 0]
+    assert user.heel_x < com_x < user.toe_x
+    knee = [c for c in result.changes if c.target == "deepest" and c.joint == "knee"]
+    assert knee and "outside the user's range" in knee[0].reason
+    assert math.degrees(knee[0].before) == pytest.approx(110.0, abs=0.1)
+    np.testing.assert_allclose(adapted.com, sim.kinematics(user, adapted.q[None]).body_pos[0])
+
+
+def test_balance_adaptation_moves_other_joints():
+    """A pose whose COM is behind the heel on the user's body is rebalanced, minimally."""
+    user = retarget.build_user_model(profile())
+    q = np.radians([0.0, 80.0, 30.0, 0.0])  # knees forward, trunk upright: COM far back
+    target = retarget.Target("sit", 0.0, 0, q, np.zeros(4), sim.kinematics(user, q[None]).body_pos[0])
+    assert retarget.whole_body_com(user, q[None])[0, 0] < user.heel_x + 0.02
+    result = retarget.adapt([target], user)
+    x = retarget.whole_body_com(user, result.targets[0].q[None])[0, 0]
+    assert user.heel_x + 0.02 - 1e-6 <= x <= user.toe_x - 0.02 + 1e-6
+    assert result.changes and all("balance" in c.reason for c in result.changes)
+
+
+def test_identification_finds_deepest_frame(paper):
+    t, q, _ = demo.expert_squat(duration=2.4, rate=120.0)
+    targets = retarget.identify_keyframes(t, q, paper)
+    assert [x.name for x in targets] == ["start", "deepest", "end"]
+    truth = int(np.argmin(retarget.whole_body_com(paper, q)[:, 1]))
+    assert abs(targets[1].frame - int(np.argmax(q[:, 1]))) <= 1 and targets[1].frame == truth
+    at = retarget.identify_keyframes(t, q, paper, times=[0.6, 1.2])
+    assert [x.frame for x in at] == [72, 144]
+    with pytest.raises(ValueError, match="outside the motion"):
+        retarget.identify_keyframes(t, q, paper, times=[9.0])
+
+
+def test_segment_lengths_from_points_robust(paper, rng):
+    t, q, _ = demo.expert_squat()
+    kin = sim.kinematics(paper, q)
+    points = {"ankle": kin.joint_pos[:, 0], "knee": kin.joint_pos[:, 1], "hip": kin.joint_pos[:, 2]}
+    exact = retarget.segment_lengths_from_points(points)
+    assert exact["shank"] == pytest.approx(0.40, abs=1e-12) and exact["thigh"] == pytest.approx(0.40, abs=1e-12)
+    noisy = {k: v + rng.normal(0, 0.004, v.shape) for k, v in points.items()}
+    noisy["knee"][::25] += 0.3  # outliers (mis-detected keypoints)
+    noisy["hip"][5] = np.nan
+    robust = retarget.segment_lengths_from_points(noisy)
+    assert abs(robust["shank"] - 0.40) < 0.01 and abs(robust["thigh"] - 0.40) < 0.01
+    body = retarget.expert_profile(points, mass=66.0)
+    assert body.segment_lengths["thigh"] == pytest.approx(0.40) and 1.4 < body.height < 1.8
+
+
+BAD = {
+    "mass <= 0": ({"user": {"mass_kg": 0.0}}, r"user\.mass_kg = 0\.0"),
+    "5 m tall": ({"user": {"height_m": 5.0}}, r"user\.height_m = 5\.0"),
+    "thigh longer than the body": ({"segments_m": {"thigh": 1.5}}, r"segments_m\.thigh = 1\.5"),
+    "segments add up": ({"segments_m": {"thigh": 0.6, "shank": 0.6, "chest": 0.6}}, r"add up to more than"),
+    "unknown muscle": ({"strength": {"deltoid": 0.5}}, r"strength\.deltoid: unknown muscle or group"),
+    "negative strength": ({"strength": {"vasti": -1.0}}, r"strength\.vasti = -1\.0"),
+    "unknown key": ({"user": {"age": 40}}, r"user\.age"),
+    "unknown table": ({"diet": {"kcal": 2000}}, r"unknown table \[diet\]"),
+    "bad range": ({"joint_range_deg": {"knee": [90.0, 10.0]}}, r"joint_range_deg\.knee"),
+    "unknown joint": ({"joint_range_deg": {"wrist": [0.0, 10.0]}}, r"joint_range_deg\.wrist"),
+    "bad sex": ({"user": {"sex": "x"}}, r"user\.sex = 'x'"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_profile_names_the_key(case):
+    tables, pattern = BAD[case]
+    with pytest.raises(ValueError, match=pattern) as info:
+        profile(**tables)
+    assert str(info.value).startswith("user.toml")
+
+
+def test_profile_file_errors(tmp_path):
+    missing = tmp_path / "nobody.toml"
+    with pytest.raises(ValueError, match="cannot read user profile"):
+        retarget.load_profile(missing)
+    broken = tmp_path / "broken.toml"
+    broken.write_text("[user\nheight_m = 1.7")
+    with pytest.raises(ValueError, match="not valid TOML"):
+        retarget.load_profile(broken)
+    good = tmp_path / "me.toml"
+    good.write_text('[user]\nheight_m = 1.8\nmass_kg = 80\nsex = "male"\n[strength]\nquadriceps = 0.6\nvasti = 0.5\n')
+    me = retarget.load_profile(good)
+    assert me.strength["vasti"] == 0.5 and me.strength["rectus_femoris"] == 0.6
+    with pytest.raises(ValueError, match="missing user.sex"):
+        retarget.profile_from_dict({"user": {"height_m": 1.7, "mass_kg": 60}})
