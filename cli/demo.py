@@ -60,5 +60,5 @@ def demo_problem(model: sim.Model, *, device: str = "cpu", max_seconds: float = 
     return plan.Problem(
         model=model, start=plan.standing_start(model), keyframes=keyframes,
         actions=plan.ActionSet(steps=(0.02, 0.05), sample=256), heuristic_weight=10.0, batch=4,
-        children_per_expansion=32, device=device,
-        budgets=plan.Budgets(max_expansions=6000, max_seconds=max_seconds)), (t, q), changes
+        children_per_expansion=32, device=device, attempts=5,
+        budgets=plan.Budgets(max_expansions=10000, max_seconds=max_seconds)), (t, q), changes

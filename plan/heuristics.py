@@ -79,7 +79,8 @@ def paper_estimate(model, weights, goal: Goal, q, qd, *, brake_accel: float = 4.
 
     Balance term [beyond]: the capture point x_com + xdot_com sqrt(y_com / g) (where the COM
     would have to be stopped) closer than ``balance_margin`` [m] to the heel or the toe costs
-    ``balance_gain`` M g per metre: rising from a squat then leans forward first, as people do.
+    ``balance_gain`` M g per metre (the band widened to include the goal's own COM): rising
+    from a squat then leans forward first, as people do.
 
     """
     kin = sim.kinematics(model, q)
@@ -105,7 +106,10 @@ def paper_estimate(model, weights, goal: Goal, q, qd, *, brake_accel: float = 4.
     com = (np.einsum("b,nbc->nc", model.body_mass, kin.body_pos) + model.foot_mass * model.foot_com) / mass
     com_vel = np.einsum("b,nbc->nc", model.body_mass, vel) / mass
     capture = com[:, 0] + com_vel[:, 0] * np.sqrt(np.maximum(com[:, 1], 1e-3) / model.gravity)
-    outside = (np.maximum(model.heel_x + balance_margin - capture, 0.0)
-               + np.maximum(capture - (model.toe_x - balance_margin), 0.0))
+    # the band never excludes the goal's own COM (a keyframe may sit close to the heel)
+    goal_x = (model.body_mass @ goal.com[:, 0] + model.foot_mass * model.foot_com[0]) / mass
+    lo = min(model.heel_x + balance_margin, goal_x)
+    hi = max(model.toe_x - balance_margin, goal_x)
+    outside = np.maximum(lo - capture, 0.0) + np.maximum(capture - hi, 0.0)
     h_balance = balance_gain * mass * model.gravity * outside
     return (weights.torque + weights.muscle) * (h_torque + h_brake) + weights.segment * h_segment + h_balance

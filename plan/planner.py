@@ -75,8 +75,16 @@ def _via_goals(problem: Problem, origin: np.ndarray, goal: heuristics.Goal) -> l
     model = problem.model
     count = int(np.ceil(np.abs(goal.q - origin).max() / problem.via_spacing))
     vias = []
+    margin = problem.via_balance_margin
     for k in range(1, count):
         q = origin + (goal.q - origin) * k / count
+        if problem.balance:
+            # a via-goal on the straight line may put the COM behind the heel on this body:
+            # move it the least that brings the COM back over the foot
+            try:
+                q = sim.rebalance_pose(model, q, ~model.joint_locked, model.heel_x + margin, model.toe_x - margin)
+            except ValueError:
+                pass  # keep the straight-line via-goal; the search may still find a way
         energy, trans = heuristics.mechanical_energy(model, q[None], np.zeros((1, 4)))
         # zero target velocity keeps the braking term (no runaway speed into a via-goal) while an
         # infinite velocity tolerance lets the plan pass through it at any speed

@@ -148,6 +148,8 @@ class Problem:
     free, only the keyframe itself must be met to its own tolerances."""
     via_tolerance: tuple[float, float] = (0.105, 0.06)
     """Via-goal tolerances: joint angle [rad] (6 deg) and segment COM [m]."""
+    via_balance_margin: float = 0.02
+    """Via-goals are moved (least change) to have the whole-body COM this far inside the foot [m]."""
     attempts: int = 3
     """Replans from the start with another action seed and heuristic weight when an attempt
     spends its share of the budget (1: a single search)."""

@@ -7,7 +7,8 @@ Public face: ``load_profile`` / ``profile_from_dict`` (validated TOML), ``build_
 from retarget.adapt import adapt, retarget
 from retarget.anthropometry import body_segments
 from retarget.body import build_user_model, expert_profile, force_scale, segment_lengths_from_points
-from retarget.keyframes import identify_keyframes, whole_body_com
+from retarget.keyframes import identify_keyframes
+from sim import whole_body_com
 from retarget.profile import MUSCLE_GROUPS, UserProfile, load_profile, profile_from_dict
 from retarget.types import Change, Retargeted, Target
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 import sim
-from retarget.keyframes import whole_body_com
+from sim import whole_body_com
 from retarget.types import Change, Retargeted, Target
 
 
@@ -34,7 +34,7 @@ def adapt(targets, user: sim.Model, *, balance_margin: float = 0.02) -> Retarget
         com_x = whole_body_com(user, q[None])[0, 0]
         if not lo_x <= com_x <= hi_x:
             fixed = q.copy()
-            q = _rebalance(user, q, ~clamped & ~user.joint_locked, lo_x, hi_x)
+            q = sim.rebalance_pose(user, q, ~clamped & ~user.joint_locked, lo_x, hi_x)
             new_x = whole_body_com(user, q[None])[0, 0]
             for j, name in enumerate(sim.JOINT_NAMES):
                 if abs(q[j] - fixed[j]) > 1e-9:
@@ -46,35 +46,6 @@ def adapt(targets, user: sim.Model, *, balance_margin: float = 0.02) -> Retarget
         com = sim.kinematics(user, q[None]).body_pos[0]
         out.append(Target(target.name, target.time, target.frame, q, qd, com))
     return Retargeted(tuple(out), tuple(changes))
-
-
-def _rebalance(model, q0, free, lo_x, hi_x):
-    """Smallest change of the free joints (within range) that puts the COM over the foot."""
-    import scipy.optimize
-
-    idx = np.flatnonzero(free)
-    if idx.size == 0:
-        return q0
-
-    def full(x):
-        q = q0.copy()
-        q[idx] = x
-        return q
-
-    def com_x(x):
-        return whole_body_com(model, full(x)[None])[0, 0]
-
-    constraints = [{"type": "ineq", "fun": lambda x: com_x(x) - lo_x},
-                   {"type": "ineq", "fun": lambda x: hi_x - com_x(x)}]
-    bounds = list(zip(model.joint_min[idx], model.joint_max[idx]))
-    result = scipy.optimize.minimize(lambda x: np.sum((x - q0[idx]) ** 2), q0[idx], method="SLSQP",
-                                     bounds=bounds, constraints=constraints, options={"ftol": 1e-12, "maxiter": 200})
-    q = full(result.x)
-    if not lo_x - 1e-6 <= whole_body_com(model, q[None])[0, 0] <= hi_x + 1e-6:
-        raise ValueError(f"cannot bring the whole-body COM over the foot (x in {lo_x:+.3f}..{hi_x:+.3f} m) "
-                         f"from pose {np.degrees(q0).round(1).tolist()} deg within the user's ranges "
-                         f"(COM reached x = {com_x(result.x):+.3f} m; the closest the search found)")
-    return q
 
 
 def retarget(targets, user: sim.Model, **options) -> Retargeted:

@@ -6,13 +6,7 @@ import numpy as np
 
 import sim
 from retarget.types import Target
-
-
-def whole_body_com(model: sim.Model, q) -> np.ndarray:
-    """Whole-body COM (foot included) [m], shape (T, 2)."""
-    kin = sim.kinematics(model, np.asarray(q, dtype=np.float64))
-    moving = np.einsum("b,tbc->tc", model.body_mass, kin.body_pos)
-    return (moving + model.foot_mass * model.foot_com) / model.total_mass
+from sim import whole_body_com
 
 
 def identify_keyframes(time, q, model: sim.Model, *, times=None, extrema: bool = False) -> list[Target]:

@@ -44,3 +44,40 @@ def hold_activations(model: Model, q, *, preference: float = 0.05, weight: float
     residual = np.zeros(4)
     residual[free] = gain @ act - target
     return act, residual
+
+
+def whole_body_com(model: Model, q) -> np.ndarray:
+    """Whole-body COM (foot included) [m], shape (T, 2)."""
+    kin = reference.kinematics(model, np.atleast_2d(np.asarray(q, dtype=np.float64)))
+    moving = np.einsum("b,tbc->tc", model.body_mass, kin.body_pos)
+    return (moving + model.foot_mass * model.foot_com) / model.total_mass
+
+
+def rebalance_pose(model: Model, q, free, lo_x: float, hi_x: float) -> np.ndarray:
+    """The pose nearest q (least squares in the ``free`` joints, within the joint ranges) whose
+    whole-body COM lies over lo_x..hi_x [m]. Raises ``ValueError`` if none is found."""
+    import scipy.optimize
+
+    q0 = np.asarray(q, dtype=np.float64)
+    idx = np.flatnonzero(free)
+
+    def full(x):
+        out = q0.copy()
+        out[idx] = x
+        return out
+
+    def com_x(x):
+        return whole_body_com(model, full(x))[0, 0]
+
+    if lo_x <= com_x(q0[idx]) <= hi_x or idx.size == 0:
+        return q0.copy()
+    constraints = [{"type": "ineq", "fun": lambda x: com_x(x) - lo_x},
+                   {"type": "ineq", "fun": lambda x: hi_x - com_x(x)}]
+    bounds = list(zip(model.joint_min[idx], model.joint_max[idx]))
+    result = scipy.optimize.minimize(lambda x: np.sum((x - q0[idx]) ** 2), q0[idx], method="SLSQP",
+                                     bounds=bounds, constraints=constraints, options={"ftol": 1e-12, "maxiter": 200})
+    if not lo_x - 1e-6 <= com_x(result.x) <= hi_x + 1e-6:
+        raise ValueError(f"cannot bring the whole-body COM over the foot (x in {lo_x:+.3f}..{hi_x:+.3f} m) "
+                         f"from pose {np.degrees(q0).round(1).tolist()} deg within the joint ranges "
+                         f"(closest: x = {com_x(result.x):+.3f} m)")
+    return full(result.x)

@@ -90,3 +90,18 @@ def test_demo_bad_profile_exit_2(tmp_path, capsys):
     out = tmp_path / "never"
     assert main(["demo", "--out", str(out), "--user", str(bad), "--quiet"]) == 2
     assert not out.exists() and "user.height_m = 5.0" in capsys.readouterr().err
+
+
+def test_demo_with_user_profile(tmp_path):
+    """A 1.80 m user with weaker quadriceps: keyframes adapted to their body, plan feasible."""
+    me = tmp_path / "me.toml"
+    me.write_text('[user]\nheight_m = 1.80\nmass_kg = 78.0\nsex = "male"\n\n[strength]\nquadriceps = 0.8\n')
+    out = tmp_path / "user"
+    assert main(["demo", "--out", str(out), "--user", str(me), "--quiet"]) == 0
+    summary = json.loads((out / "plan.json").read_text())
+    assert summary["feasible"] and summary["inputs"]["user_profile"] == str(me)
+    assert summary["inputs"]["adaptations"], "the expert's squat needs balancing on this body"
+    assert all("balance" in a["reason"] for a in summary["inputs"]["adaptations"])
+    motion = _rows(out / "motion.csv")
+    # a taller body: the head stands higher than on the 1.93 m paper body scaled to 1.80 m... i.e. ~1.7 m
+    assert 1.55 < float(motion[0]["head_com_y_m"]) < 1.8
