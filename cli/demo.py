@@ -47,6 +47,15 @@ def user_keyframes(user: sim.Model, expert_body: sim.Model, t, q):
     return tuple(keyframes), adapted.changes
 
 
+def planning_problem(model: sim.Model, start, keyframes, *, device: str = "cpu", max_seconds: float = 120.0):
+    """A planning problem with the settings the demo and ``muscleplan run`` use."""
+    return plan.Problem(
+        model=model, start=start, keyframes=tuple(keyframes),
+        actions=plan.ActionSet(steps=(0.02, 0.05), sample=256), heuristic_weight=10.0, batch=4,
+        children_per_expansion=32, device=device, attempts=5,
+        budgets=plan.Budgets(max_expansions=10000, max_seconds=max_seconds))
+
+
 def demo_problem(model: sim.Model, *, device: str = "cpu", max_seconds: float = 120.0, expert_body=None):
     """Standing -> the expert's squat -> standing on ``model``, with the demo's search settings.
 
@@ -57,8 +66,5 @@ def demo_problem(model: sim.Model, *, device: str = "cpu", max_seconds: float = 
     keyframes = squat_keyframes(t, q, qd)
     if expert_body is not None:
         keyframes, changes = user_keyframes(model, expert_body, t, q)
-    return plan.Problem(
-        model=model, start=plan.standing_start(model), keyframes=keyframes,
-        actions=plan.ActionSet(steps=(0.02, 0.05), sample=256), heuristic_weight=10.0, batch=4,
-        children_per_expansion=32, device=device, attempts=5,
-        budgets=plan.Budgets(max_expansions=10000, max_seconds=max_seconds)), (t, q), changes
+    problem = planning_problem(model, plan.standing_start(model), keyframes, device=device, max_seconds=max_seconds)
+    return problem, (t, q), changes

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -143,9 +144,7 @@ def _check_device(device: str) -> str:
 
 def cmd_demo(args) -> int:
     import sim
-    from cli import demo, report
-    from cli.output import atomic_directory
-    from plan import plan as run_plan
+    from cli import demo
 
     device = _check_device(args.device)
     expert_body = sim.preset("paper")
@@ -162,6 +161,15 @@ def cmd_demo(args) -> int:
     if not args.quiet:
         print(f"planning the built-in expert squat (standing -> squat -> standing) on {model.name!r}, "
               f"{device}...", file=sys.stderr, flush=True)
+    return _plan_and_write(args, problem, expert, changes, {"source": "built-in expert squat (cli.demo.expert_squat)"})
+
+
+def _plan_and_write(args, problem, expert, changes, inputs) -> int:
+    """Plan, write the output folder atomically, print the summary; the exit code."""
+    from cli import report
+    from cli.output import atomic_directory
+    from plan import plan as run_plan
+
     progress = None
     if args.verbose:
         def progress(keyframe, expansions, best):
@@ -169,22 +177,73 @@ def cmd_demo(args) -> int:
                 print(f"  keyframe {keyframe}: {expansions} expansions, best h {best.h:.1f} J, "
                       f"t = {best.depth * problem.control_steps * problem.dt:.2f} s", file=sys.stderr, flush=True)
     result = run_plan(problem, progress=progress)
+    inputs = {**inputs, "user_profile": getattr(args, "user", None), "adaptations": [
+        {"keyframe": c.target, "joint": c.joint, "before_deg": float(np.degrees(c.before)),
+         "after_deg": float(np.degrees(c.after)), "reason": c.reason} for c in changes]}
     with atomic_directory(Path(args.out)) as tmp:
-        summary = report.write_plan(tmp, result, problem, expert=expert, inputs={
-            "source": "built-in expert squat (cli.demo.expert_squat)", "user_profile": args.user,
-            "adaptations": [{"keyframe": c.target, "joint": c.joint, "before_deg": float(np.degrees(c.before)),
-                             "after_deg": float(np.degrees(c.after)), "reason": c.reason} for c in changes]})
+        summary = report.write_plan(tmp, result, problem, expert=expert, inputs=inputs)
     if not args.quiet:
+        for c in changes:
+            print(f"  adapted {c.target}: {c.joint} {np.degrees(c.before):.1f} -> {np.degrees(c.after):.1f} deg "
+                  f"({c.reason})")
         for k in summary["keyframes"]:
             worst = max(k["angle_error_deg"].values())
-            print(f"  {k['name']:6s} {'reached' if k['reached'] else 'MISSED '} at {k['time_s']:.2f} s, "
+            print(f"  {k['name']:8s} {'reached' if k['reached'] else 'MISSED '} at {k['time_s']:.2f} s, "
                   f"worst joint error {worst:.2f} deg, worst COM error {100 * max(k['com_error_m'].values()):.1f} cm")
         print(f"plan: {summary['duration_s']:.2f} s of motion, cost {summary['cost_J']:.0f} J, feasible "
               f"{summary['feasible']}, planned in {result.stats['seconds']:.1f} s -> {args.out}")
     if not result.complete:
-        print(f"muscleplan demo: plan incomplete: {result.diagnosis}", file=sys.stderr)
+        print(f"muscleplan {args.command}: plan incomplete: {result.diagnosis}", file=sys.stderr)
         return EXIT_INCOMPLETE
     return EXIT_OK
+
+
+def cmd_run(args) -> int:
+    import capture
+    import plan
+    import retarget
+    import sim
+    from cli import demo
+
+    device = _check_device(args.device)
+    path = Path(args.input)
+    base = sim.preset("paper")
+    if path.suffix.lower() in (".mot", ".sto"):
+        expert_body = base  # angles only: the expert is placed on the reference body
+        kin = capture.read_kinematics(path, model=expert_body, cutoff_hz=args.cutoff_hz)
+    else:
+        kin = capture.read_kinematics(path, units=args.units, cutoff_hz=args.cutoff_hz)
+        expert_body = retarget.build_user_model(retarget.expert_profile(kin.points, mass=args.expert_mass), base)
+    for note in kin.notes:
+        if args.verbose:
+            print(f"  capture: {note}", file=sys.stderr)
+    times = None
+    if args.keyframes != "auto":
+        try:
+            times = [float(v) for v in args.keyframes.split(",")]
+        except ValueError:
+            raise InputError(f"--keyframes {args.keyframes!r}: expected 'auto' or times in seconds 'T1,T2,...'") from None
+    q = np.clip(kin.q, expert_body.joint_min, expert_body.joint_max)
+    targets = retarget.identify_keyframes(kin.time, q, expert_body, times=times)
+    if args.user:
+        profile = retarget.load_profile(args.user, muscles=base.muscle_names)
+        user = retarget.build_user_model(profile, base)
+    else:
+        user = expert_body
+    adapted = retarget.adapt(targets, user)
+    first, rest = adapted.targets[0], adapted.targets[1:]
+    if not rest:
+        raise InputError(f"{path}: only one keyframe identified; give --keyframes with two or more times")
+    start = plan.standing_start(user, first.q)
+    keyframes = [plan.Keyframe.from_target(x, velocity_tol=0.1 if i == len(rest) - 1 else 0.3)
+                 for i, x in enumerate(rest)]
+    keyframes[-1] = dataclasses.replace(keyframes[-1], qd=np.zeros(4))  # end at rest
+    problem = demo.planning_problem(user, start, keyframes, device=device, max_seconds=args.max_seconds)
+    if not args.quiet:
+        print(f"planning {len(keyframes)} keyframe(s) from {path} on {user.name!r}, {device}...", file=sys.stderr,
+              flush=True)
+    inputs = {"source": str(path), "capture_notes": list(kin.notes), "keyframe_frames": [t.frame for t in targets]}
+    return _plan_and_write(args, problem, (kin.time, kin.q), adapted.changes, inputs)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -218,6 +277,22 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--quiet", action="store_true", help="print nothing on success")
     demo.add_argument("--verbose", action="store_true", help="print search progress")
     demo.set_defaults(func=cmd_demo)
+    run = sub.add_parser("run", help="from an expert recording to a plan for this user (capture, retarget, plan, report)",
+                         description="INPUT: CSV or TRC markers (sagittal; see capture.readers for the CSV "
+                         "columns), or OpenSim .mot/.sto joint angles. Video input is not available yet.")
+    run.add_argument("input", help="expert recording: .csv, .trc, .mot or .sto")
+    run.add_argument("--user", help="user profile .toml; default: the expert's own body")
+    run.add_argument("--out", default="out/run", help="output folder (replaced atomically) [out/run]")
+    run.add_argument("--device", default="cpu", help="cpu or cuda [cpu]")
+    run.add_argument("--keyframes", default="auto",
+                     help="'auto' (start, lowest whole-body COM, end) or times 'T1,T2,...' [s] [auto]")
+    run.add_argument("--units", choices=["m", "mm", "cm"], help="marker units (default: from the file or detected)")
+    run.add_argument("--cutoff-hz", type=float, default=6.0, help="low-pass cutoff for markers [Hz] [6]")
+    run.add_argument("--expert-mass", type=float, default=70.0, help="expert body mass for marker input [kg] [70]")
+    run.add_argument("--max-seconds", type=float, default=120.0, help="planning time budget [s] [120]")
+    run.add_argument("--quiet", action="store_true", help="print nothing on success")
+    run.add_argument("--verbose", action="store_true", help="print capture notes and search progress")
+    run.set_defaults(func=cmd_run)
     return parser
 
 

@@ -1,0 +1,44 @@
+"""capture: the expert's kinematics from what a user has (markers or joint angles).
+
+Public face: ``read_kinematics(path)`` dispatches on the file type; ``read_markers_csv``,
+``read_trc``, ``read_mot`` are the readers; ``kinematics_from_points`` turns markers into
+angles and COMs. Video pose estimation is not available yet (an open issue).
+"""
+
+from pathlib import Path
+
+from capture.kinematics import facing_sign, fill_gaps, kinematics_from_angles, kinematics_from_points, lowpass
+from capture.readers import read_markers_csv, read_mot, read_trc
+from capture.types import JOINT_COLUMNS, Kinematics
+
+VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".webm")
+
+
+def read_kinematics(path, *, units=None, cutoff_hz=6.0, model=None) -> Kinematics:
+    """Kinematics from a .csv / .trc marker file or a .mot / .sto joint-angle file.
+
+    ``model`` (a ``sim.Model``, default the ``paper`` preset) places the points of angle files.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if not path.exists():
+        raise ValueError(f"{path}: no such file")
+    if suffix in VIDEO_SUFFIXES:
+        raise ValueError(f"{path}: video input is not available yet (the ONNX pose model is an open issue); "
+                         "give markers (.csv, .trc) or joint angles (.mot, .sto)")
+    if suffix == ".csv":
+        time, points, notes = read_markers_csv(path, units=units)
+    elif suffix == ".trc":
+        time, points, notes = read_trc(path)
+    elif suffix in (".mot", ".sto"):
+        import sim
+
+        time, q, notes = read_mot(path)
+        return kinematics_from_angles(time, q, model or sim.preset("paper"), source=str(path), notes=notes)
+    else:
+        raise ValueError(f"{path}: unknown input type {suffix!r}; expected .csv, .trc, .mot or .sto")
+    return kinematics_from_points(time, points, cutoff_hz=cutoff_hz, source=str(path), notes=notes)
+
+
+__all__ = ["JOINT_COLUMNS", "VIDEO_SUFFIXES", "Kinematics", "facing_sign", "fill_gaps", "kinematics_from_angles",
+           "kinematics_from_points", "lowpass", "read_kinematics", "read_markers_csv", "read_mot", "read_trc"]

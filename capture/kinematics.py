@@ -1,0 +1,137 @@
+"""From sagittal points (markers or keypoints) to joint angles and segment COMs.
+
+Steps: fill short gaps (linear), zero-lag Butterworth low-pass, detect the facing direction
+and flip so x points forward, put the origin on the floor under the mean ankle, then
+segment angles from the joint-to-joint vectors and joint angles as their differences (signs:
+README "Conventions"). Segment COMs use de Leva (1996) COM fractions (male table; the
+fractions differ little between the sexes).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from capture.types import Kinematics
+
+# de Leva (1996) COM location from the proximal end, as a fraction of the segment, and mass
+# fraction (male): for the segments a sagittal marker set can see.
+_COM = {"shank": ("knee", "ankle", 0.4459, 2 * 0.0433), "thigh": ("hip", "knee", 0.4095, 2 * 0.1416),
+        "trunk": ("shoulder", "hip", 0.5514, 0.4346 + 0.0694 + 2 * 0.0494)}
+"""trunk: C7..hip COM of trunk + head + arms ~ 0.55 of the way from the shoulder (de Leva
+trunk COM 0.4486 from C7 weighted with head and arms above it: our approximation)."""
+
+
+def fill_gaps(values: np.ndarray, max_gap: int):
+    """Linear interpolation across NaN runs of at most ``max_gap`` frames (per column).
+
+    Returns (filled, interpolated mask (T,)); longer gaps stay NaN.
+    """
+    out = np.array(values, dtype=np.float64, copy=True)
+    mask = np.zeros(len(out), bool)
+    bad = np.isnan(out).any(axis=1)
+    if not bad.any():
+        return out, mask
+    good = np.flatnonzero(~bad)
+    if good.size < 2:
+        return out, mask
+    runs = np.split(np.flatnonzero(bad), np.flatnonzero(np.diff(np.flatnonzero(bad)) > 1) + 1)
+    for run in runs:
+        if run.size > max_gap or run[0] == 0 or run[-1] == len(out) - 1:
+            continue
+        lo, hi = run[0] - 1, run[-1] + 1
+        w = (run - lo) / (hi - lo)
+        out[run] = (1 - w)[:, None] * out[lo] + w[:, None] * out[hi]
+        mask[run] = True
+    return out, mask
+
+
+def lowpass(values: np.ndarray, rate_hz: float, cutoff_hz: float | None):
+    """Zero-lag 4th-order Butterworth (2nd order, forward and backward) per column."""
+    if cutoff_hz is None or cutoff_hz >= 0.5 * rate_hz or len(values) < 16:
+        return values
+    import scipy.signal
+
+    b, a = scipy.signal.butter(2, cutoff_hz / (0.5 * rate_hz))
+    return scipy.signal.filtfilt(b, a, values, axis=0, padlen=min(3 * max(len(a), len(b)), len(values) - 1))
+
+
+def _tilt(lower, upper):
+    """Angle of the vector lower -> upper from vertical, positive leaning forward (+x) [rad]."""
+    d = upper - lower
+    return np.arctan2(d[:, 0], d[:, 1])
+
+
+def facing_sign(points) -> float:
+    """+1 if the subject faces +x, -1 if -x: from the toes ahead of the heel when given, else
+    the knee ahead of the ankle-hip line (knees flex forward)."""
+    if "toe" in points and "heel" in points:
+        d = np.nanmedian(points["toe"][:, 0] - points["heel"][:, 0])
+        if abs(d) > 1e-3:
+            return float(np.sign(d))
+    mid = 0.5 * (points["ankle"] + points["hip"])
+    d = points["knee"][:, 0] - mid[:, 0]
+    deep = np.argsort(-np.abs(np.nan_to_num(d)))[: max(1, len(d) // 5)]
+    return float(np.sign(np.nanmean(d[deep])) or 1.0)
+
+
+def kinematics_from_points(time, points: dict, *, cutoff_hz: float | None = 6.0, max_gap_s: float = 0.25,
+                           ankle_height: float | None = None, source: str = "", notes=()) -> Kinematics:
+    """Joint angles and COMs from sagittal points [m] (y up), any facing direction."""
+    time = np.asarray(time, dtype=np.float64)
+    rate = 1.0 / np.median(np.diff(time))
+    notes = list(notes)
+    filled, confidence = {}, np.ones(len(time))
+    for name, xy in points.items():
+        values, interpolated = fill_gaps(xy, int(round(max_gap_s * rate)))
+        if interpolated.any():
+            notes.append(f"{name}: filled {int(interpolated.sum())} missing frame(s)")
+        confidence[interpolated] = 0.0
+        if np.isnan(values).any():
+            frames = int(np.isnan(values).any(axis=1).sum())
+            raise ValueError(f"{source or 'markers'}: marker {name!r} has {frames} frame(s) missing in a gap longer "
+                             f"than {max_gap_s} s (or at the start/end); trim the recording or fill the gaps")
+        filled[name] = lowpass(values, rate, cutoff_hz)
+    sign = facing_sign(filled)
+    if sign < 0:
+        notes.append("subject faces -x: flipped so x points forward")
+    for name in filled:
+        filled[name] = filled[name] * np.array([sign, 1.0])
+    # origin: on the floor under the mean ankle
+    if "heel" in filled or "toe" in filled:
+        floor = min(np.min(filled[k][:, 1]) for k in ("heel", "toe") if k in filled)
+    else:
+        floor = np.min(filled["ankle"][:, 1]) - (ankle_height if ankle_height is not None else 0.08)
+        notes.append("no heel/toe markers: floor placed below the lowest ankle position")
+    origin = np.array([np.mean(filled["ankle"][:, 0]), floor])
+    pts = {k: v - origin for k, v in filled.items()}
+    shank = _tilt(pts["ankle"], pts["knee"])
+    thigh = _tilt(pts["knee"], pts["hip"])
+    if "lumbar" in pts:
+        pelvis, chest = _tilt(pts["hip"], pts["lumbar"]), _tilt(pts["lumbar"], pts["shoulder"])
+    else:
+        pelvis = chest = _tilt(pts["hip"], pts["shoulder"])
+        notes.append("no lumbar marker: trunk taken as one segment, lumbar flexion 0")
+    ankle = shank.copy()
+    if "toe" in pts and "heel" in pts:
+        pitch = np.arctan2(pts["toe"][:, 1] - pts["heel"][:, 1], pts["toe"][:, 0] - pts["heel"][:, 0])
+        ankle = shank + (pitch - pitch[0])  # toes up (foot pitch above the first frame's) dorsiflexes
+    q = np.column_stack([ankle, shank - thigh, pelvis - thigh, chest - pelvis])
+    coms, masses = {}, []
+    for name, (proximal, distal, frac, mass) in _COM.items():
+        coms[name] = pts[proximal] + frac * (pts[distal] - pts[proximal])
+        masses.append(mass)
+    body = sum(m * coms[n] for n, m in zip(_COM, masses)) / sum(masses)
+    return Kinematics(time, q, pts, coms, body, confidence, source, tuple(notes))
+
+
+def kinematics_from_angles(time, q, model, *, source: str = "", notes=()) -> Kinematics:
+    """Kinematics of joint-angle input (.mot): points and COMs by forward kinematics on ``model``."""
+    import sim
+
+    kin = sim.kinematics(model, np.asarray(q, dtype=np.float64))
+    joints = kin.joint_pos
+    points = {"ankle": joints[:, 0], "knee": joints[:, 1], "hip": joints[:, 2], "lumbar": joints[:, 3]}
+    coms = {name: kin.body_pos[:, b] for b, name in enumerate(model.body_names)}
+    body = sim.whole_body_com(model, q)
+    return Kinematics(np.asarray(time, float), np.asarray(q, float), points, coms, body,
+                      np.ones(len(time)), source, tuple(notes))

@@ -1,0 +1,294 @@
+"""Readers for what users have: CSV markers, OpenSim .trc markers, OpenSim .mot/.sto angles.
+
+Marker CSV scheme (one row per frame, comma separated, header row first):
+
+    time,ankle_x,ankle_y,knee_x,knee_y,hip_x,hip_y,shoulder_x,shoulder_y[,toe_x,toe_y,heel_x,heel_y,lumbar_x,lumbar_y]
+
+- ``time`` (or ``time_s``) in seconds, strictly increasing.
+- ``<marker>_x``, ``<marker>_y`` and optionally ``<marker>_z``: y is vertical (up); with 3D
+  data the horizontal axis of the motion (x or z) is the one the knee travels along most.
+- Markers: ankle, knee, hip and shoulder are needed; toe, heel, lumbar (L5/S1 or L3) and
+  ear/head are used when present. Synonyms (malleolus, trochanter, acromion, ...) and a side
+  prefix or suffix (``r_``, ``left_``, ``_r``, ``_l``) are understood; with both sides the
+  side with fewer missing samples is used.
+- Units: metres or millimetres, declared (``units=`` or a first line ``# units: mm``) or
+  detected from the shank length (over 2 units: millimetres).
+- Empty cells or NaN are missing samples.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+
+SYNONYMS = {
+    "ankle": ("ankle", "malleolus", "lat_malleolus", "lateral_malleolus", "lmal", "ank", "ajc"),
+    "knee": ("knee", "lat_knee", "lateral_knee", "kne", "kjc", "femoral_epicondyle"),
+    "hip": ("hip", "greater_trochanter", "trochanter", "gtr", "hjc"),
+    "shoulder": ("shoulder", "acromion", "sho", "acr"),
+    "lumbar": ("lumbar", "l5", "l3", "l5s1", "sacrum"),
+    "heel": ("heel", "calcaneus", "hee", "cal"),
+    "toe": ("toe", "big_toe", "bigtoe", "mtp", "toe_tip", "mt5", "mt1"),
+    "ear": ("ear", "head", "tragus"),
+}
+REQUIRED = ("ankle", "knee", "hip", "shoulder")
+_SIDES = re.compile(r"^(r|l|right|left)[_.\s-]+|[_.\s-]+(r|l|right|left)$")
+UNIT_SCALE = {"m": 1.0, "mm": 1e-3, "cm": 1e-2}
+
+
+def _canonical(name: str):
+    """(landmark, side) for a marker name, or (None, None)."""
+    low = name.strip().lower()
+    side = None
+    match = _SIDES.search(low)
+    if match:
+        side = (match.group(1) or match.group(2))[0]
+        low = _SIDES.sub("", low)
+    low = low.replace(" ", "_").replace("-", "_")
+    for landmark, names in SYNONYMS.items():
+        if low in names:
+            return landmark, side
+    return None, None
+
+
+def _pick_sides(origin, raw: dict) -> tuple[dict, list[str]]:
+    """raw: {(landmark, side): (T, 2|3)} -> one side per landmark, fewest missing samples."""
+    notes, chosen = [], {}
+    landmarks = {k[0] for k in raw}
+    for landmark in landmarks:
+        options = {side: arr for (lm, side), arr in raw.items() if lm == landmark}
+        side = min(options, key=lambda s: (np.isnan(options[s]).any(axis=1).sum(), s != "r", str(s)))
+        if len(options) > 1:
+            notes.append(f"{landmark}: used side {side!r} of {sorted(map(str, options))}")
+        chosen[landmark] = options[side]
+    for landmark, arr in chosen.items():
+        if np.isnan(arr).all():
+            raise ValueError(f"{origin}: marker {landmark!r}: every sample is missing (all NaN)")
+    missing = [m for m in REQUIRED if m not in chosen]
+    if missing:
+        raise ValueError(f"{origin}: missing marker(s) {missing}; found {sorted(chosen)} "
+                         f"(expected columns like ankle_x, ankle_y; see capture.readers)")
+    return chosen, notes
+
+
+def _check_time(origin, time, column="time"):
+    if time.size == 0:
+        raise ValueError(f"{origin}: no data rows")
+    if not np.all(np.isfinite(time)):
+        bad = int(np.flatnonzero(~np.isfinite(time))[0])
+        raise ValueError(f"{origin}: column {column!r} row {bad + 1}: time {time[bad]} is not a number")
+    steps = np.diff(time)
+    if np.any(steps <= 0):
+        bad = int(np.flatnonzero(steps <= 0)[0]) + 1
+        raise ValueError(f"{origin}: column {column!r} is not strictly increasing: row {bad + 1} has "
+                         f"{time[bad]} after {time[bad - 1]}")
+
+
+def _units(origin, declared, points2d) -> tuple[float, str]:
+    if declared is not None:
+        if declared not in UNIT_SCALE:
+            raise ValueError(f"{origin}: units {declared!r}: expected one of {sorted(UNIT_SCALE)}")
+        return UNIT_SCALE[declared], f"units {declared} (declared)"
+    shank = np.nanmedian(np.linalg.norm(points2d["knee"] - points2d["ankle"], axis=1))
+    if not math.isfinite(shank) or shank <= 0:
+        raise ValueError(f"{origin}: cannot detect units: ankle and knee never both present")
+    if shank > 2.0:
+        return 1e-3, f"units mm (detected: median shank length {shank:.0f})"
+    return 1.0, f"units m (detected: median shank length {shank:.3f})"
+
+
+def _to_sagittal(raw3: dict) -> tuple[dict, str]:
+    """(T, 3) x, y(up), z -> (T, 2) horizontal-of-motion, y."""
+    knee, ankle = raw3["knee"], raw3["ankle"]
+    spread_x = np.nanstd(knee[:, 0] - ankle[:, 0])
+    spread_z = np.nanstd(knee[:, 2] - ankle[:, 2])
+    axis = 2 if spread_z > spread_x else 0
+    return {k: v[:, [axis, 1]] for k, v in raw3.items()}, f"3D: sagittal plane = ({'xz'[axis // 2]}, y)"
+
+
+def read_markers_csv(path: str | Path, *, units: str | None = None):
+    """Markers from a CSV file (scheme in the module docstring).
+
+    Returns (time [s] (T,), points {landmark: (T, 2) [m], y up}, notes).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read marker file: {exc.strerror}") from None
+    lines = text.splitlines()
+    declared = units
+    while lines and lines[0].lstrip().startswith("#"):
+        match = re.search(r"units\s*[:=]\s*(\w+)", lines[0])
+        if match and declared is None:
+            declared = match.group(1).lower()
+        lines.pop(0)
+    rows = [r for r in csv.reader(lines) if r and any(c.strip() for c in r)]
+    if not rows:
+        raise ValueError(f"{path}: empty marker file (no header row)")
+    header = [h.strip() for h in rows[0]]
+    seen = set()
+    for h in header:
+        if h in seen:
+            raise ValueError(f"{path}: column {h!r} appears twice")
+        seen.add(h)
+    time_col = next((i for i, h in enumerate(header) if h.lower() in ("time", "time_s", "t")), None)
+    if time_col is None:
+        raise ValueError(f"{path}: no 'time' column; header is {header}")
+    if len(rows) < 2:
+        raise ValueError(f"{path}: no data rows after the header")
+    data = np.full((len(rows) - 1, len(header)), np.nan)
+    for r, row in enumerate(rows[1:]):
+        if len(row) != len(header):
+            raise ValueError(f"{path}: row {r + 2} has {len(row)} values, the header has {len(header)}")
+        for c, cell in enumerate(row):
+            cell = cell.strip()
+            if cell == "" or cell.lower() == "nan":
+                continue
+            try:
+                data[r, c] = float(cell)
+            except ValueError:
+                raise ValueError(f"{path}: row {r + 2}, column {header[c]!r}: {cell!r} is not a number") from None
+    time = data[:, time_col]
+    _check_time(path, time, header[time_col])
+    axes: dict = {}
+    for c, h in enumerate(header):
+        match = re.match(r"^(.*?)[_.\s-]([xyz])$", h, flags=re.IGNORECASE)
+        if c == time_col or not match:
+            continue
+        landmark, side = _canonical(match.group(1))
+        if landmark is None:
+            continue
+        axes.setdefault((landmark, side), {})[match.group(2).lower()] = data[:, c]
+    raw = {}
+    three_d = any("z" in v for v in axes.values())
+    for key, cols in axes.items():
+        need = ("x", "y", "z") if three_d else ("x", "y")
+        absent = [a for a in need if a not in cols]
+        if absent:
+            raise ValueError(f"{path}: marker {key[0]!r}: missing column(s) for axis {absent}")
+        raw[key] = np.column_stack([cols[a] for a in need])
+    chosen, notes = _pick_sides(path, raw)
+    if three_d:
+        chosen, note = _to_sagittal(chosen)
+        notes.append(note)
+    scale, note = _units(path, declared, chosen)
+    notes.append(note)
+    return time, {k: v * scale for k, v in chosen.items()}, notes
+
+
+def read_trc(path: str | Path):
+    """Markers from an OpenSim .trc file (units from its header). Returns like read_markers_csv."""
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read TRC file: {exc.strerror}") from None
+    if len(lines) < 6 or not lines[0].startswith("PathFileType"):
+        raise ValueError(f"{path}: not a TRC file (first line must start with 'PathFileType')")
+    keys, values = lines[1].split("\t"), lines[2].split("\t")
+    header = dict(zip([k.strip() for k in keys], [v.strip() for v in values]))
+    unit = header.get("Units", "").lower()
+    if unit not in UNIT_SCALE:
+        raise ValueError(f"{path}: header field Units = {header.get('Units')!r}: expected m, mm or cm")
+    names = lines[3].split("\t")
+    if len(names) < 3 or names[0].strip().lower() != "frame#" or names[1].strip().lower() != "time":
+        raise ValueError(f"{path}: line 4 must start with 'Frame#<TAB>Time', got {names[:2]}")
+    markers = [n.strip() for n in names[2:] if n.strip()]
+    body = [ln.split("\t") for ln in lines[5:] if ln.strip()]
+    if not body:
+        raise ValueError(f"{path}: no data rows")
+    ncol = 2 + 3 * len(markers)
+    data = np.full((len(body), ncol), np.nan)
+    for r, row in enumerate(body):
+        for c, cell in enumerate(row[:ncol]):
+            cell = cell.strip()
+            if cell:
+                try:
+                    data[r, c] = float(cell)
+                except ValueError:
+                    raise ValueError(f"{path}: data row {r + 1}, column {c + 1}: {cell!r} is not a number") from None
+    time = data[:, 1]
+    _check_time(path, time, "Time")
+    raw = {}
+    for m, name in enumerate(markers):
+        landmark, side = _canonical(name)
+        if landmark is not None:
+            raw[(landmark, side)] = data[:, 2 + 3 * m:5 + 3 * m]
+    chosen, notes = _pick_sides(path, raw)
+    chosen, note = _to_sagittal(chosen)
+    scale = UNIT_SCALE[unit]
+    return time, {k: v * scale for k, v in chosen.items()}, [*notes, note, f"units {unit} (TRC header)"]
+
+
+MOT_NAMES = {  # column -> (joint index, sign to our convention)
+    "ankle_dorsiflexion": (0, 1.0), "knee_flexion": (1, 1.0), "hip_flexion": (2, 1.0), "lumbar_flexion": (3, 1.0),
+    "ankle_angle_r": (0, 1.0), "ankle_angle_l": (0, 1.0), "knee_angle_r": (1, 1.0), "knee_angle_l": (1, 1.0),
+    "hip_flexion_r": (2, 1.0), "hip_flexion_l": (2, 1.0), "lumbar_extension": (3, -1.0),
+}
+
+
+def read_mot(path: str | Path):
+    """Joint angles from an OpenSim .mot/.sto file (degrees or radians as its header says).
+
+    Understands our own columns (ankle_dorsiflexion, knee_flexion, hip_flexion,
+    lumbar_flexion) and OpenSim's gait/Rajagopal names (ankle_angle_r, knee_angle_r,
+    hip_flexion_r, lumbar_extension). Models whose chain runs from the foot (like Moco's
+    squatToStand) store flexion as negative: if the knee is mostly negative, hip, knee and
+    ankle are negated and a note says so. Returns (time [s], q [rad] (T, 4), notes).
+    """
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read motion file: {exc.strerror}") from None
+    try:
+        end = next(i for i, ln in enumerate(lines) if ln.strip().lower() == "endheader")
+    except StopIteration:
+        raise ValueError(f"{path}: no 'endheader' line: not an OpenSim .mot/.sto file") from None
+    head = {ln.split("=")[0].strip().lower(): ln.split("=", 1)[1].strip() for ln in lines[:end] if "=" in ln}
+    degrees = head.get("indegrees", "").lower()
+    if degrees not in ("yes", "no"):
+        raise ValueError(f"{path}: header inDegrees = {head.get('indegrees')!r}: expected yes or no")
+    if end + 1 >= len(lines):
+        raise ValueError(f"{path}: no column names after endheader")
+    columns = lines[end + 1].split()
+    if not columns or columns[0].lower() != "time":
+        raise ValueError(f"{path}: first column must be 'time', got {columns[:1]}")
+    rows = [ln.split() for ln in lines[end + 2:] if ln.strip()]
+    if not rows:
+        raise ValueError(f"{path}: no data rows")
+    try:
+        data = np.array([[float(v) for v in row] for row in rows])
+    except ValueError as exc:
+        raise ValueError(f"{path}: non-numeric value ({exc})") from None
+    if data.ndim != 2 or data.shape[1] != len(columns):
+        raise ValueError(f"{path}: every row needs {len(columns)} values")
+    time = data[:, 0]
+    _check_time(path, time)
+    q = np.zeros((len(time), 4))
+    found = set()
+    for c, name in enumerate(columns[1:], start=1):
+        if name in MOT_NAMES:
+            j, sign = MOT_NAMES[name]
+            if j in found:
+                continue  # keep the first side given
+            values = data[:, c]
+            q[:, j] = sign * (np.radians(values) if degrees == "yes" else values)
+            found.add(j)
+    notes = [f"angles in {'degrees' if degrees == 'yes' else 'radians'} (header)"]
+    for j, joint in ((1, "knee"), (2, "hip")):
+        if j not in found:
+            raise ValueError(f"{path}: no {joint} angle column; expected one of "
+                             f"{[n for n, (k, _) in MOT_NAMES.items() if k == j]}")
+    if np.median(q[:, 1]) < -math.radians(5):
+        q[:, :3] *= -1.0
+        notes.append("knee mostly negative: model chain runs from the foot (e.g. Moco squatToStand); "
+                     "hip, knee and ankle negated to flexion-positive")
+    if 3 not in found:
+        notes.append("no lumbar column: lumbar flexion set to 0")
+    return time, q, notes

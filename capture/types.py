@@ -1,0 +1,49 @@
+"""The expert's kinematics in our conventions (SI, x forward, y up, origin under the ankle)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+JOINT_COLUMNS = ("ankle_dorsiflexion", "knee_flexion", "hip_flexion", "lumbar_flexion")
+
+
+@dataclasses.dataclass(frozen=True)
+class Kinematics:
+    """Joint angles, points and COMs of a sagittal motion, one row per frame."""
+
+    time: np.ndarray
+    """[s], (T,)"""
+    q: np.ndarray
+    """Joint angles (ankle dorsiflexion, knee, hip, lumbar flexion) [rad], (T, 4)."""
+    points: dict
+    """Joint/landmark positions [m] by name ('ankle', 'knee', 'hip', ...), each (T, 2)."""
+    segment_com: dict
+    """Segment COMs [m] by segment name (de Leva 1996 fractions), each (T, 2)."""
+    body_com: np.ndarray
+    """Whole-body COM of the segments measured [m], (T, 2)."""
+    confidence: np.ndarray
+    """Per frame in [0, 1]: 1 measured, 0 interpolated across a gap, (T,)."""
+    source: str = ""
+    notes: tuple[str, ...] = ()
+    """What the reader decided (units detected, sides flipped, gaps filled)."""
+
+    def to_dataframe(self):
+        """A pandas DataFrame: time_s, angles in degrees, points and COMs in metres, confidence."""
+        import pandas as pd
+
+        columns = {"time_s": self.time}
+        for j, name in enumerate(JOINT_COLUMNS):
+            columns[f"{name}_deg"] = np.degrees(self.q[:, j])
+        for group in (self.points, self.segment_com):
+            for name, xy in group.items():
+                suffix = "" if group is self.points else "_com"
+                columns[f"{name}{suffix}_x_m"] = xy[:, 0]
+                columns[f"{name}{suffix}_y_m"] = xy[:, 1]
+        columns["body_com_x_m"], columns["body_com_y_m"] = self.body_com[:, 0], self.body_com[:, 1]
+        columns["confidence"] = self.confidence
+        return pd.DataFrame(columns)
+
+    def to_csv(self, path) -> None:
+        self.to_dataframe().to_csv(path, index=False, float_format="%.6f")

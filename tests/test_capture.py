@@ -1,0 +1,151 @@
+"""capture: markers made by forward kinematics of a known body come back as its angles."""
+
+import numpy as np
+import pytest
+
+import capture
+import sim
+from cli import demo
+
+
+def marker_table(model, q, *, facing=1.0, scale=1.0):
+    """Markers of ``model`` at angles q (T, 4): ankle, knee, hip, lumbar, shoulder, heel, toe."""
+    kin = sim.kinematics(model, q)
+    joints = kin.joint_pos
+    chest = model.body_link == 3
+    shoulder = joints[:, 3] + 2.0 * (kin.body_pos[:, np.flatnonzero(chest)[0]] - joints[:, 3])
+    points = {"ankle": joints[:, 0], "knee": joints[:, 1], "hip": joints[:, 2], "lumbar": joints[:, 3],
+              "shoulder": shoulder,
+              "heel": np.tile([model.heel_x, 0.0], (len(q), 1)), "toe": np.tile([model.toe_x, 0.0], (len(q), 1))}
+    return {k: (v * np.array([facing, 1.0]) + np.array([0.37, 0.0])) * scale for k, v in points.items()}
+
+
+def write_csv(path, time, points, *, header_comment=None, names=None):
+    names = names or {}
+    cols = ["time"] + [f"{names.get(k, k)}_{a}" for k in points for a in "xy"]
+    lines = ([header_comment] if header_comment else []) + [",".join(cols)]
+    for i, t in enumerate(time):
+        values = [f"{t:.6f}"] + ["" if np.isnan(v) else f"{v:.9f}" for k in points for v in points[k][i]]
+        lines.append(",".join(values))
+    path.write_text("\n".join(lines) + "\n")
+
+
+@pytest.fixture(scope="module")
+def squat():
+    t, q, _ = demo.expert_squat(duration=3.0, rate=100.0)
+    return t, q
+
+
+def test_noise_free_angles_recovered(tmp_path, paper, squat):
+    t, q = squat
+    write_csv(tmp_path / "m.csv", t, marker_table(paper, q))
+    kin = capture.read_kinematics(tmp_path / "m.csv", cutoff_hz=None)
+    np.testing.assert_allclose(kin.q, q, atol=1e-6)
+    np.testing.assert_allclose(kin.points["ankle"], np.tile([0.0, paper.ankle_height], (len(t), 1)), atol=1e-7)
+
+
+def test_noisy_markers_with_gap(tmp_path, paper, squat, rng):
+    t, q = squat
+    points = {k: v + rng.normal(0.0, 0.002, v.shape) for k, v in marker_table(paper, q).items()}
+    points["knee"][120:130] = np.nan  # a 10-frame gap
+    write_csv(tmp_path / "m.csv", t, points)
+    kin = capture.read_kinematics(tmp_path / "m.csv")  # default 6 Hz low-pass
+    rms = np.degrees(np.sqrt(np.mean((kin.q - q) ** 2, axis=0)))
+    assert (rms < 0.5).all(), rms
+    assert (kin.confidence[120:130] == 0).all() and kin.confidence[:120].min() == 1
+    assert any("knee: filled 10" in note for note in kin.notes)
+
+
+def test_facing_left_equals_right_and_mm_equals_m(tmp_path, paper, squat):
+    t, q = squat
+    write_csv(tmp_path / "right.csv", t, marker_table(paper, q))
+    write_csv(tmp_path / "left.csv", t, marker_table(paper, q, facing=-1.0))
+    write_csv(tmp_path / "mm.csv", t, marker_table(paper, q, scale=1000.0), names={"ankle": "r_ankle"})
+    right = capture.read_kinematics(tmp_path / "right.csv", cutoff_hz=None)
+    left = capture.read_kinematics(tmp_path / "left.csv", cutoff_hz=None)
+    mm = capture.read_kinematics(tmp_path / "mm.csv", cutoff_hz=None)
+    np.testing.assert_allclose(left.q, right.q, atol=1e-7)  # files hold 9 decimals
+    np.testing.assert_allclose(mm.q, right.q, atol=1e-7)
+    assert any("flipped" in n for n in left.notes) and any("units mm (detected" in n for n in mm.notes)
+    frame = mm.to_dataframe()
+    assert {"time_s", "knee_flexion_deg", "knee_x_m", "thigh_com_y_m", "confidence"} <= set(frame.columns)
+    assert frame["knee_flexion_deg"].max() == pytest.approx(100.0, abs=1e-4)
+
+
+def test_trc_and_mot_readers(tmp_path, paper, squat):
+    t, q = squat
+    pts = marker_table(paper, q, scale=1000.0)
+    names = list(pts)
+    lines = ["PathFileType\t4\t(X/Y/Z)\tsquat.trc",
+             "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+             f"100\t100\t{len(t)}\t{len(names)}\tmm\t100\t1\t{len(t)}",
+             "Frame#\tTime\t" + "\t\t\t".join(f"R.{n}" for n in names),
+             "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(len(names)))]
+    for i, ti in enumerate(t):
+        lines.append(f"{i + 1}\t{ti:.5f}\t" + "\t".join(f"{pts[n][i, 0]:.6f}\t{pts[n][i, 1]:.6f}\t0.000000" for n in names))
+    (tmp_path / "m.trc").write_text("\n".join(lines) + "\n")
+    kin = capture.read_kinematics(tmp_path / "m.trc", cutoff_hz=None)
+    np.testing.assert_allclose(kin.q, q, atol=1e-6)
+    # OpenSim angles: Rajagopal names in degrees, lumbar_extension negative = flexion
+    deg = np.degrees(q)
+    rows = "\n".join(f"{ti:.4f}\t{a:.8f}\t{k:.8f}\t{h:.8f}\t{-lu:.8f}" for ti, (a, k, h, lu) in zip(t, deg))
+    header = "squat\nversion=1\nnRows={}\nnColumns=5\ninDegrees=yes\nendheader\n".format(len(t))
+    (tmp_path / "a.mot").write_text(header + "time\tankle_angle_r\tknee_angle_r\thip_flexion_r\tlumbar_extension\n" + rows)
+    mot = capture.read_kinematics(tmp_path / "a.mot")
+    np.testing.assert_allclose(mot.q, q, atol=1e-9)
+    # Moco's squatToStand stores flexion negative (chain from the foot)
+    rows = "\n".join(f"{ti:.4f}\t{-k:.8f}\t{-h:.8f}\t{-a:.8f}" for ti, (a, k, h, _) in zip(t, np.radians(deg)))
+    (tmp_path / "moco.sto").write_text(header.replace("inDegrees=yes", "inDegrees=no").replace("nColumns=5", "nColumns=4")
+                                       + "time\tknee_angle_r\thip_flexion_r\tankle_angle_r\n" + rows)
+    moco = capture.read_kinematics(tmp_path / "moco.sto")
+    np.testing.assert_allclose(moco.q[:, :3], q[:, :3], atol=1e-7)
+    assert any("negated" in n for n in moco.notes)
+
+
+def _csv(tmp_path, text, name="bad.csv"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+BAD = {
+    "empty file": ("", r"empty marker file"),
+    "no data": ("time,ankle_x,ankle_y\n", r"no data rows"),
+    "no time": ("t0,ankle_x\n1,2\n", r"no 'time' column"),
+    "time goes back": ("time,ankle_x,ankle_y,knee_x,knee_y,hip_x,hip_y,shoulder_x,shoulder_y\n"
+                       "0,0,0.1,0,0.5,0,0.9,0,1.4\n0.02,0,0.1,0,0.5,0,0.9,0,1.4\n0.01,0,0.1,0,0.5,0,0.9,0,1.4\n",
+                       r"column 'time' is not strictly increasing: row 3 has 0.01"),
+    "duplicated column": ("time,ankle_x,ankle_x\n0,1,2\n", r"column 'ankle_x' appears twice"),
+    "all-NaN marker": ("time,ankle_x,ankle_y,knee_x,knee_y,hip_x,hip_y,shoulder_x,shoulder_y\n"
+                       "0,,,0,0.5,0,0.9,0,1.4\n0.01,,,0,0.5,0,0.9,0,1.4\n", r"marker 'ankle': every sample is missing"),
+    "missing marker": ("time,ankle_x,ankle_y,knee_x,knee_y\n0,0,0.1,0,0.5\n0.01,0,0.1,0,0.5\n",
+                       r"missing marker\(s\) \['hip', 'shoulder'\]"),
+    "unknown units": ("# units: furlong\ntime,ankle_x,ankle_y,knee_x,knee_y,hip_x,hip_y,shoulder_x,shoulder_y\n"
+                      "0,0,0.1,0,0.5,0,0.9,0,1.4\n", r"units 'furlong'"),
+    "not a number": ("time,ankle_x,ankle_y,knee_x,knee_y,hip_x,hip_y,shoulder_x,shoulder_y\n"
+                     "0,0,abc,0,0.5,0,0.9,0,1.4\n", r"row 2, column 'ankle_y': 'abc' is not a number"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_marker_csv_is_a_clear_error(tmp_path, case):
+    text, pattern = BAD[case]
+    path = _csv(tmp_path, text)
+    with pytest.raises(ValueError, match=pattern) as info:
+        capture.read_kinematics(path)
+    assert str(path) in str(info.value)
+
+
+def test_other_bad_inputs(tmp_path):
+    with pytest.raises(ValueError, match="no such file"):
+        capture.read_kinematics(tmp_path / "nothing.csv")
+    with pytest.raises(ValueError, match="video input is not available yet"):
+        capture.read_kinematics(_csv(tmp_path, "x", "clip.mp4"))
+    with pytest.raises(ValueError, match="unknown input type '.xyz'"):
+        capture.read_kinematics(_csv(tmp_path, "x", "data.xyz"))
+    with pytest.raises(ValueError, match="no 'endheader'"):
+        capture.read_kinematics(_csv(tmp_path, "time\tknee_angle_r\n0\t1\n", "a.mot"))
+    with pytest.raises(ValueError, match="inDegrees"):
+        capture.read_kinematics(_csv(tmp_path, "x\nendheader\ntime\tknee_angle_r\n0\t1\n", "b.mot"))
+    with pytest.raises(ValueError, match="not a TRC file"):
+        capture.read_kinematics(_csv(tmp_path, "hello\n1\n2\n3\n4\n5\n", "c.trc"))
