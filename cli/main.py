@@ -246,6 +246,17 @@ def cmd_run(args) -> int:
     return _plan_and_write(args, problem, (kin.time, kin.q), adapted.changes, inputs)
 
 
+def _plan_options(parser, default_out: str) -> None:
+    """Options every planning command takes."""
+    parser.add_argument("--user", help="user profile .toml (height_m, mass_kg, sex, strength, joint ranges); "
+                        "default: plan on the expert's own body")
+    parser.add_argument("--out", default=default_out, help=f"output folder (replaced atomically) [{default_out}]")
+    parser.add_argument("--device", default="cpu", help="cpu or cuda [cpu]")
+    parser.add_argument("--max-seconds", type=float, default=120.0, help="planning time budget [s] [120]")
+    parser.add_argument("--quiet", action="store_true", help="print nothing on success")
+    parser.add_argument("--verbose", action="store_true", help="print capture notes and search progress")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="muscleplan", description=(
         "Turn an expert's movement into a muscle-driven plan for this user's body. "
@@ -269,29 +280,18 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="plan the built-in expert squat end to end (no download, CPU)",
                           description="Plan standing -> squat -> standing for the built-in 'paper' body "
                           "from an expert squat the package generates, and write the plan and its report.")
-    demo.add_argument("--out", default="out/demo", help="output folder (replaced atomically) [out/demo]")
-    demo.add_argument("--device", default="cpu", help="cpu or cuda [cpu]")
-    demo.add_argument("--user", help="user profile .toml (height_m, mass_kg, sex, strength, joint ranges); "
-                      "default: plan on the expert's own body")
-    demo.add_argument("--max-seconds", type=float, default=120.0, help="planning time budget [s] [120]")
-    demo.add_argument("--quiet", action="store_true", help="print nothing on success")
-    demo.add_argument("--verbose", action="store_true", help="print search progress")
+    _plan_options(demo, "out/demo")
     demo.set_defaults(func=cmd_demo)
     run = sub.add_parser("run", help="from an expert recording to a plan for this user (capture, retarget, plan, report)",
                          description="INPUT: CSV or TRC markers (sagittal; see capture.readers for the CSV "
                          "columns), or OpenSim .mot/.sto joint angles. Video input is not available yet.")
     run.add_argument("input", help="expert recording: .csv, .trc, .mot or .sto")
-    run.add_argument("--user", help="user profile .toml; default: the expert's own body")
-    run.add_argument("--out", default="out/run", help="output folder (replaced atomically) [out/run]")
-    run.add_argument("--device", default="cpu", help="cpu or cuda [cpu]")
+    _plan_options(run, "out/run")
     run.add_argument("--keyframes", default="auto",
                      help="'auto' (start, lowest whole-body COM, end) or times 'T1,T2,...' [s] [auto]")
     run.add_argument("--units", choices=["m", "mm", "cm"], help="marker units (default: from the file or detected)")
     run.add_argument("--cutoff-hz", type=float, default=6.0, help="low-pass cutoff for markers [Hz] [6]")
     run.add_argument("--expert-mass", type=float, default=70.0, help="expert body mass for marker input [kg] [70]")
-    run.add_argument("--max-seconds", type=float, default=120.0, help="planning time budget [s] [120]")
-    run.add_argument("--quiet", action="store_true", help="print nothing on success")
-    run.add_argument("--verbose", action="store_true", help="print capture notes and search progress")
     run.set_defaults(func=cmd_run)
     return parser
 

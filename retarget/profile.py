@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from pathlib import Path
 
 import sim
@@ -124,13 +123,5 @@ def profile_from_dict(data: dict, *, origin: str = "<profile>", muscles=None) ->
 
 
 def load_profile(path: str | Path, *, muscles=None) -> UserProfile:
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read user profile: {exc.strerror}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: not valid TOML: {exc}") from None
-    return profile_from_dict(data, origin=str(path), muscles=muscles)
+    """Read and validate a profile file (format: module docstring)."""
+    return profile_from_dict(sim.read_toml(path, "user profile"), origin=str(path), muscles=muscles)

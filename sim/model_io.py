@@ -100,18 +100,22 @@ class _Reader:
         return value
 
 
-def load_model(path: str | Path) -> Model:
-    """Read and validate a model file. Raises ``ValueError`` naming file, field and value."""
+def read_toml(path: str | Path, what: str) -> dict:
+    """Parse a TOML file; ``ValueError`` naming the file if it cannot be read or parsed."""
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as exc:
-        raise ValueError(f"{path}: cannot read model file: {exc.strerror}") from None
+        raise ValueError(f"{path}: cannot read {what}: {exc.strerror}") from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{path}: not valid TOML: {exc}") from None
-    return model_from_dict(data, origin=str(path))
+
+
+def load_model(path: str | Path) -> Model:
+    """Read and validate a model file. Raises ``ValueError`` naming file, field and value."""
+    return model_from_dict(read_toml(path, "model file"), origin=str(path))
 
 
 def preset(name: str) -> Model:

@@ -103,5 +103,5 @@ def test_demo_with_user_profile(tmp_path):
     assert summary["inputs"]["adaptations"], "the expert's squat needs balancing on this body"
     assert all("balance" in a["reason"] for a in summary["inputs"]["adaptations"])
     motion = _rows(out / "motion.csv")
-    # a taller body: the head stands higher than on the 1.93 m paper body scaled to 1.80 m... i.e. ~1.7 m
+    # the head of a 1.80 m person standing: its COM about 1.6-1.7 m above the floor
     assert 1.55 < float(motion[0]["head_com_y_m"]) < 1.8
