@@ -230,7 +230,7 @@ def cmd_run(args) -> int:
         user = retarget.build_user_model(profile, base)
     else:
         user = expert_body
-    adapted = retarget.adapt(targets, user)
+    adapted = retarget.adapt(targets, user, energy_ratio=args.energy_ratio, expert=expert_body)
     first, rest = adapted.targets[0], adapted.targets[1:]
     if not rest:
         raise InputError(f"{path}: only one keyframe identified; give --keyframes with two or more times")
@@ -292,6 +292,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--units", choices=["m", "mm", "cm"], help="marker units (default: from the file or detected)")
     run.add_argument("--cutoff-hz", type=float, default=6.0, help="low-pass cutoff for markers [Hz] [6]")
     run.add_argument("--expert-mass", type=float, default=70.0, help="expert body mass for marker input [kg] [70]")
+    run.add_argument("--energy-ratio", action="store_true",
+                     help="where a keyframe exceeds the user's range, match the expert's relative COM drop "
+                     "(the paper's adaptation step)")
     run.set_defaults(func=cmd_run)
     return parser
 

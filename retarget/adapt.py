@@ -11,14 +11,21 @@ from sim import whole_body_com
 from retarget.types import Change, Retargeted, Target
 
 
-def adapt(targets, user: sim.Model, *, balance_margin: float = 0.02) -> Retargeted:
+def adapt(targets, user: sim.Model, *, balance_margin: float = 0.02, energy_ratio: bool = False,
+          expert: sim.Model | None = None) -> Retargeted:
     """Carry the expert's joint angles over to ``user`` and repair what the body cannot do.
 
     1. Angles outside the user's ranges are set to the nearest limit (and held there).
-    2. If the whole-body COM is then not over the foot (heel + margin .. toe - margin), the
+    2. With ``energy_ratio`` (the paper's adaptation step, method.md section 6; needs the
+       ``expert`` body): where step 1 changed a keyframe, the other joints move as little as
+       possible so that the user's change of potential energy from standing, relative to
+       standing (COM height drop / standing COM height), equals the expert's.
+    3. If the whole-body COM is then not over the foot (heel + margin .. toe - margin), the
        other joints move as little as possible (least squares in angle) to bring it back.
     Segment COMs are recomputed on the user's body. Every change is recorded with its reason.
     """
+    if energy_ratio and expert is None:
+        raise ValueError("adapt: energy_ratio needs the expert's body (expert=...)")
     out, changes = [], []
     lo_x, hi_x = user.heel_x + balance_margin, user.toe_x - balance_margin
     for target in targets:
@@ -31,6 +38,15 @@ def adapt(targets, user: sim.Model, *, balance_margin: float = 0.02) -> Retarget
                                       f"outside the user's range {math.degrees(user.joint_min[j]):.0f}.."
                                       f"{math.degrees(user.joint_max[j]):.0f} deg"))
                 q[j], clamped[j] = limited, True
+        if energy_ratio and clamped.any():
+            before = q.copy()
+            q = _match_energy_ratio(user, expert, target.q, q, ~clamped & ~user.joint_locked, lo_x, hi_x)
+            ratio = _drop_ratio(expert, target.q)
+            for j, name in enumerate(sim.JOINT_NAMES):
+                if abs(q[j] - before[j]) > 1e-9:
+                    changes.append(Change(target.name, name, float(before[j]), float(q[j]),
+                                          f"energy ratio: COM height drop matched to the expert's "
+                                          f"{100 * ratio:.1f}% of standing COM height"))
         com_x = whole_body_com(user, q[None])[0, 0]
         if not lo_x <= com_x <= hi_x:
             fixed = q.copy()
@@ -46,6 +62,39 @@ def adapt(targets, user: sim.Model, *, balance_margin: float = 0.02) -> Retarget
         com = sim.kinematics(user, q[None]).body_pos[0]
         out.append(Target(target.name, target.time, target.frame, q, qd, com))
     return Retargeted(tuple(out), tuple(changes))
+
+
+def _drop_ratio(model: sim.Model, q) -> float:
+    """(standing COM height - COM height at q) / standing COM height."""
+    standing = whole_body_com(model, np.zeros((1, 4)))[0, 1]
+    return float((standing - whole_body_com(model, np.asarray(q)[None])[0, 1]) / standing)
+
+
+def _match_energy_ratio(user, expert, q_expert, q, free, lo_x, hi_x):
+    """Least change of the free joints giving the expert's relative COM drop, COM over the foot."""
+    import scipy.optimize
+
+    idx = np.flatnonzero(free)
+    if idx.size == 0:
+        return q
+    goal = _drop_ratio(expert, q_expert)
+
+    def full(x):
+        out = q.copy()
+        out[idx] = x
+        return out
+
+    constraints = [{"type": "eq", "fun": lambda x: _drop_ratio(user, full(x)) - goal},
+                   {"type": "ineq", "fun": lambda x: whole_body_com(user, full(x)[None])[0, 0] - lo_x},
+                   {"type": "ineq", "fun": lambda x: hi_x - whole_body_com(user, full(x)[None])[0, 0]}]
+    result = scipy.optimize.minimize(lambda x: np.sum((x - q[idx]) ** 2), q[idx], method="SLSQP",
+                                     bounds=list(zip(user.joint_min[idx], user.joint_max[idx])),
+                                     constraints=constraints, options={"ftol": 1e-12, "maxiter": 300})
+    candidate = full(result.x)
+    if abs(_drop_ratio(user, candidate) - goal) > 1e-4:
+        raise ValueError(f"energy ratio: cannot drop the COM by {100 * goal:.1f}% of standing height within the "
+                         f"user's ranges from {np.degrees(q).round(1).tolist()} deg")
+    return candidate
 
 
 def retarget(targets, user: sim.Model, **options) -> Retargeted:

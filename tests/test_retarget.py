@@ -147,3 +147,30 @@ def test_profile_file_errors(tmp_path):
     assert me.strength["vasti"] == 0.5 and me.strength["rectus_femoris"] == 0.6
     with pytest.raises(ValueError, match="missing user.sex"):
         retarget.profile_from_dict({"user": {"height_m": 1.7, "mass_kg": 60}})
+
+
+def test_energy_ratio_adaptation():
+    """Knee capped at 90 deg, energy-ratio option: the other joints flex until the user's COM
+    drops by the same fraction of standing height as the expert's; recorded as such."""
+    expert = sim.preset("paper")
+    user = retarget.build_user_model(profile(joint_range_deg={"knee": [0.0, 90.0]}))
+    t, q, _ = demo.expert_squat(depth_deg=[25.0, 110.0, 95.0, 10.0])
+    targets = retarget.identify_keyframes(t, q, expert)
+    plain = retarget.adapt(targets, user)
+    matched = retarget.adapt(targets, user, energy_ratio=True, expert=expert)
+
+    def drop(model, pose):
+        standing = retarget.whole_body_com(model, np.zeros((1, 4)))[0, 1]
+        return (standing - retarget.whole_body_com(model, pose[None])[0, 1]) / standing
+
+    deep_expert = next(x for x in targets if x.name == "deepest")
+    deep_plain = next(x for x in plain.targets if x.name == "deepest")
+    deep = next(x for x in matched.targets if x.name == "deepest")
+    assert drop(user, deep.q) == pytest.approx(drop(expert, deep_expert.q), abs=1e-4)
+    assert drop(user, deep_plain.q) < drop(expert, deep_expert.q) - 0.01  # clamping alone is shallower
+    assert math.degrees(deep.q[1]) <= 90.0 + 1e-9
+    x = retarget.whole_body_com(user, deep.q[None])[0, 0]
+    assert user.heel_x < x < user.toe_x
+    assert any("energy ratio" in c.reason for c in matched.changes)
+    with pytest.raises(ValueError, match="needs the expert's body"):
+        retarget.adapt(targets, user, energy_ratio=True)
