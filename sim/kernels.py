@@ -249,175 +249,187 @@ def fold_locked(mass: wp.mat44, rhs: wp.vec4, free: wp.vec4):
     return mass, rhs
 
 
-def _rollout(
-    model: ModelArrays,
-    q_start: wp.array(dtype=wp.vec4),
-    qd_start: wp.array(dtype=wp.vec4),
-    act_start: wp.array2d(dtype=float),
-    control: wp.array3d(dtype=float),
-    steps: int,
-    dt: float,
-    activation_dynamics: int,
-    record_every: int,
-    offset: int,
-    # outputs
-    q_out: wp.array(dtype=wp.vec4),
-    qd_out: wp.array(dtype=wp.vec4),
-    act_out: wp.array2d(dtype=float),
-    work_out: wp.array(dtype=wp.vec4),
-    margin_out: wp.array(dtype=float),
-    flags_out: wp.array(dtype=int),
-    traj_q: wp.array2d(dtype=wp.vec4),
-    traj_qd: wp.array2d(dtype=wp.vec4),
-    traj_act: wp.array3d(dtype=float),
-):
-    tid = wp.tid() + offset
-    q = q_start[tid]
-    qd = qd_start[tid]
-    act = vec_muscles(0.0)
-    excitation = vec_muscles(0.0)
-    for i in range(model.nmuscle):
-        act[i] = act_start[tid, i]
-    per_segment = steps // control.shape[1]
-    gravity = wp.vec2(0.0, -model.gravity)
-    work = wp.vec4(0.0)
-    margin = float(1.0e30)
-    flags = int(0)
-    for step in range(steps):
-        segment = step // per_segment
-        # 1. activations used this step (excitation -> activation when switched on)
-        effort = float(0.0)
-        # 2-3. muscle lengths, forces and joint torques
-        torque = wp.vec4(0.0)
-        muscle_power = float(0.0)
-        if step % per_segment == 0:
-            for i in range(model.nmuscle):
-                excitation[i] = wp.clamp(control[tid, segment, i], 0.0, 1.0)
-        for i in range(model.nmuscle):
-            a = excitation[i]
-            if activation_dynamics != 0:
-                a = act[i]
-                time_constant = model.tau_deactivation
-                if excitation[i] > a:
-                    time_constant = model.tau_activation
-                act[i] = wp.clamp(a + dt * (excitation[i] - a) / time_constant, model.activation_min, 1.0)
-            else:
-                act[i] = a
-            effort += a * a
-            mus = model.muscles[i]
-            r = mus.moment_arm
-            l_ce = mus.length_offset - wp.dot(r, q)
-            rate = -wp.dot(r, qd)
-            f_lce = force_length(l_ce, mus.l_opt, mus.inv_width)
-            v_max = max_velocity(a, f_lce, mus.v_vm, mus.v_er)
-            f_vce = force_velocity(rate, v_max, mus.v_sh, mus.v_shl, mus.v_ml)
-            f_pe = passive_force(l_ce, mus.l_opt, mus.pe_rate, mus.pe_norm)
-            f = mus.f_max * (a * f_lce * f_vce + f_pe)
-            torque += r * f
-            muscle_power += wp.abs(f * rate)
-        passive = wp.vec4(0.0)
-        for j in range(4):
-            passive[j] = limit_torque(q[j], qd[j], model.joint_min[j], model.joint_max[j],
-                                      model.limit_stiffness, model.limit_angle_scale,
-                                      model.limit_damping) - model.joint_damping[j] * qd[j]
-        # 4. kinematics: link orientations, rotated link vectors w_k and moments u_k = R v_k
-        phi = wp.vec4(q[0], q[0] - q[1], q[0] - q[1] + q[2], q[0] - q[1] + q[2] + q[3])
-        phid = wp.vec4(qd[0], qd[0] - qd[1], qd[0] - qd[1] + qd[2], qd[0] - qd[1] + qd[2] + qd[3])
-        cosp = wp.vec4(wp.cos(phi[0]), wp.cos(phi[1]), wp.cos(phi[2]), wp.cos(phi[3]))
-        sinp = wp.vec4(wp.sin(phi[0]), wp.sin(phi[1]), wp.sin(phi[2]), wp.sin(phi[3]))
-        w = rotate_columns(cosp, sinp, model.link_next)
-        u = rotate_columns(cosp, sinp, model.link_moment)
-        # 5. equations of motion in link angles (composite links, see chain_mass_matrix):
-        #    M_phi phidd = S^-T tau + Q_gravity + Q_centripetal
-        tau = torque + passive
-        rhs = wp.vec4(tau[0] + tau[1], -tau[1] - tau[2], tau[2] - tau[3], tau[3])
-        rhs += chain_gravity_force(u, model.gravity) + chain_centripetal_force(w, u, phid)
-        mass = chain_mass_matrix(w, u, model.link_diag)
-        free = model.joint_free
-        mass, rhs = fold_locked(mass, rhs, free)
-        phidd = solve_spd4(mass, rhs)
-        for k in range(1, 4):
-            if free[k] == 0.0:
-                phidd[k] = phidd[k - 1]
-        qdd = wp.vec4(phidd[0], phidd[0] - phidd[1], phidd[2] - phidd[1], phidd[3] - phidd[2])
-        # 6. ground reaction: R = sum_b m_b (pddot_b - g) + foot weight, with
-        #    sum_b m_b (p_b - ankle) = sum_k u_k; centre of pressure from the foot's moment
-        #    balance about the ankle: x_cop R_y = -h R_body_x - tau_ankle + foot weight moment.
-        grf = -model.total_mass * gravity
-        for k in range(4):
-            uk = wp.vec2(u[0, k], u[1, k])
-            grf += perp(uk) * phidd[k] - uk * (phid[k] * phid[k])
-        moment = -model.ankle_height * grf[0] - tau[0] + model.foot_com[0] * model.foot_mass * model.gravity
-        grf = grf + wp.vec2(0.0, model.foot_mass * model.gravity)
-        # segment forces N_b = m_b (pddot_b - g) and powers |N_b . pdot_b|, joint by joint
-        joint_vel = mat24(0.0)
-        joint_acc = mat24(0.0)
-        for k in range(3):
-            wk = wp.vec2(w[0, k], w[1, k])
-            vel = wp.vec2(joint_vel[0, k], joint_vel[1, k]) + perp(wk) * phid[k]
-            acc = wp.vec2(joint_acc[0, k], joint_acc[1, k]) + perp(wk) * phidd[k] - wk * (phid[k] * phid[k])
-            joint_vel[0, k + 1] = vel[0]
-            joint_vel[1, k + 1] = vel[1]
-            joint_acc[0, k + 1] = acc[0]
-            joint_acc[1, k + 1] = acc[1]
-        segment_power = float(0.0)
-        for b in range(model.nbody):
-            body = model.bodies[b]
-            k = body.link
-            c = rotate(cosp[k], sinp[k], body.com)
-            vel = wp.vec2(joint_vel[0, k], joint_vel[1, k]) + perp(c) * phid[k]
-            acc = wp.vec2(joint_acc[0, k], joint_acc[1, k]) + perp(c) * phidd[k] - c * (phid[k] * phid[k])
-            segment_power += wp.abs(body.mass * wp.dot(acc - gravity, vel))
-        cop = moment / grf[1]
-        inside = wp.min(cop - model.heel_x, model.toe_x - cop)
-        if not (inside >= 0.0 and grf[1] >= 0.0):
-            flags = flags | _BALANCE
-        if wp.isnan(inside):
-            inside = -1.0e30
-        margin = wp.min(margin, inside)
-        # 7. cost terms (method.md section 6), each as sum |.| dt
-        work += dt * wp.vec4(wp.abs(torque[0] * qd[0]) + wp.abs(torque[1] * qd[1])
-                             + wp.abs(torque[2] * qd[2]) + wp.abs(torque[3] * qd[3]),
-                             segment_power, muscle_power, effort)
-        # 8. semi-implicit Euler
-        qd_new = wp.cw_mul(qd + qdd * dt, free)
-        q_new = q + qd_new * dt
-        finite = wp.isfinite(q_new) and wp.isfinite(qd_new)
-        if not finite:
-            flags = flags | _NONFINITE
-            break
-        for j in range(4):
-            if q_new[j] < model.joint_min[j] or q_new[j] > model.joint_max[j]:
-                flags = flags | _JOINT_LIMIT
-        q = q_new
-        qd = qd_new
-        if record_every > 0:
-            if (step + 1) % record_every == 0:
-                row = (step + 1) // record_every - 1
-                traj_q[tid, row] = q
-                traj_qd[tid, row] = qd
-                for i in range(model.nmuscle):
-                    traj_act[tid, row, i] = act[i]
-    q_out[tid] = q
-    qd_out[tid] = qd
-    for i in range(model.nmuscle):
-        act_out[tid, i] = act[i]
-    work_out[tid] = work
-    margin_out[tid] = margin
-    flags_out[tid] = flags
+def _make_rollout(nmuscle: int, nbody: int):
+    """The rollout kernel function for a model with ``nmuscle`` muscles and ``nbody`` bodies.
 
+    The counts are compile-time constants (closure values), so the muscle and body loops are
+    unrolled: the independent per-muscle chains then overlap, and per-thread activations live
+    in registers rather than local memory on the GPU.
+    """
 
-rollout_kernel = wp.kernel(_rollout)
-"""The rollout with IEEE float32 arithmetic (CPU, and CUDA when asked for)."""
+    def _rollout(
+        model: ModelArrays,
+        q_start: wp.array(dtype=wp.vec4),
+        qd_start: wp.array(dtype=wp.vec4),
+        act_start: wp.array2d(dtype=float),
+        control: wp.array3d(dtype=float),
+        steps: int,
+        dt: float,
+        activation_dynamics: int,
+        record_every: int,
+        offset: int,
+        # outputs
+        q_out: wp.array(dtype=wp.vec4),
+        qd_out: wp.array(dtype=wp.vec4),
+        act_out: wp.array2d(dtype=float),
+        work_out: wp.array(dtype=wp.vec4),
+        margin_out: wp.array(dtype=float),
+        flags_out: wp.array(dtype=int),
+        traj_q: wp.array2d(dtype=wp.vec4),
+        traj_qd: wp.array2d(dtype=wp.vec4),
+        traj_act: wp.array3d(dtype=float),
+    ):
+        tid = wp.tid() + offset
+        q = q_start[tid]
+        qd = qd_start[tid]
+        act = vec_muscles(0.0)
+        excitation = vec_muscles(0.0)
+        for i in range(nmuscle):
+            act[i] = act_start[tid, i]
+        per_segment = steps // control.shape[1]
+        gravity = wp.vec2(0.0, -model.gravity)
+        work = wp.vec4(0.0)
+        margin = float(1.0e30)
+        flags = int(0)
+        for step in range(steps):
+            segment = step // per_segment
+            # 1. activations used this step (excitation -> activation when switched on)
+            effort = float(0.0)
+            # 2-3. muscle lengths, forces and joint torques
+            torque = wp.vec4(0.0)
+            muscle_power = float(0.0)
+            if step % per_segment == 0:
+                for i in range(nmuscle):
+                    excitation[i] = wp.clamp(control[tid, segment, i], 0.0, 1.0)
+            for i in range(nmuscle):
+                a = excitation[i]
+                if activation_dynamics != 0:
+                    a = act[i]
+                    time_constant = model.tau_deactivation
+                    if excitation[i] > a:
+                        time_constant = model.tau_activation
+                    act[i] = wp.clamp(a + dt * (excitation[i] - a) / time_constant, model.activation_min, 1.0)
+                else:
+                    act[i] = a
+                effort += a * a
+                mus = model.muscles[i]
+                r = mus.moment_arm
+                l_ce = mus.length_offset - wp.dot(r, q)
+                rate = -wp.dot(r, qd)
+                f_lce = force_length(l_ce, mus.l_opt, mus.inv_width)
+                v_max = max_velocity(a, f_lce, mus.v_vm, mus.v_er)
+                f_vce = force_velocity(rate, v_max, mus.v_sh, mus.v_shl, mus.v_ml)
+                f_pe = passive_force(l_ce, mus.l_opt, mus.pe_rate, mus.pe_norm)
+                f = mus.f_max * (a * f_lce * f_vce + f_pe)
+                torque += r * f
+                muscle_power += wp.abs(f * rate)
+            passive = wp.vec4(0.0)
+            for j in range(4):
+                passive[j] = limit_torque(q[j], qd[j], model.joint_min[j], model.joint_max[j],
+                                          model.limit_stiffness, model.limit_angle_scale,
+                                          model.limit_damping) - model.joint_damping[j] * qd[j]
+            # 4. kinematics: link orientations, rotated link vectors w_k and moments u_k = R v_k
+            phi = wp.vec4(q[0], q[0] - q[1], q[0] - q[1] + q[2], q[0] - q[1] + q[2] + q[3])
+            phid = wp.vec4(qd[0], qd[0] - qd[1], qd[0] - qd[1] + qd[2], qd[0] - qd[1] + qd[2] + qd[3])
+            cosp = wp.vec4(wp.cos(phi[0]), wp.cos(phi[1]), wp.cos(phi[2]), wp.cos(phi[3]))
+            sinp = wp.vec4(wp.sin(phi[0]), wp.sin(phi[1]), wp.sin(phi[2]), wp.sin(phi[3]))
+            w = rotate_columns(cosp, sinp, model.link_next)
+            u = rotate_columns(cosp, sinp, model.link_moment)
+            # 5. equations of motion in link angles (composite links, see chain_mass_matrix):
+            #    M_phi phidd = S^-T tau + Q_gravity + Q_centripetal
+            tau = torque + passive
+            rhs = wp.vec4(tau[0] + tau[1], -tau[1] - tau[2], tau[2] - tau[3], tau[3])
+            rhs += chain_gravity_force(u, model.gravity) + chain_centripetal_force(w, u, phid)
+            mass = chain_mass_matrix(w, u, model.link_diag)
+            free = model.joint_free
+            mass, rhs = fold_locked(mass, rhs, free)
+            phidd = solve_spd4(mass, rhs)
+            for k in range(1, 4):
+                if free[k] == 0.0:
+                    phidd[k] = phidd[k - 1]
+            qdd = wp.vec4(phidd[0], phidd[0] - phidd[1], phidd[2] - phidd[1], phidd[3] - phidd[2])
+            # 6. ground reaction: R = sum_b m_b (pddot_b - g) + foot weight, with
+            #    sum_b m_b (p_b - ankle) = sum_k u_k; centre of pressure from the foot's moment
+            #    balance about the ankle: x_cop R_y = -h R_body_x - tau_ankle + foot weight moment.
+            grf = -model.total_mass * gravity
+            for k in range(4):
+                uk = wp.vec2(u[0, k], u[1, k])
+                grf += perp(uk) * phidd[k] - uk * (phid[k] * phid[k])
+            moment = -model.ankle_height * grf[0] - tau[0] + model.foot_com[0] * model.foot_mass * model.gravity
+            grf = grf + wp.vec2(0.0, model.foot_mass * model.gravity)
+            # segment forces N_b = m_b (pddot_b - g) and powers |N_b . pdot_b|, joint by joint
+            joint_vel = mat24(0.0)
+            joint_acc = mat24(0.0)
+            for k in range(3):
+                wk = wp.vec2(w[0, k], w[1, k])
+                vel = wp.vec2(joint_vel[0, k], joint_vel[1, k]) + perp(wk) * phid[k]
+                acc = wp.vec2(joint_acc[0, k], joint_acc[1, k]) + perp(wk) * phidd[k] - wk * (phid[k] * phid[k])
+                joint_vel[0, k + 1] = vel[0]
+                joint_vel[1, k + 1] = vel[1]
+                joint_acc[0, k + 1] = acc[0]
+                joint_acc[1, k + 1] = acc[1]
+            segment_power = float(0.0)
+            for b in range(nbody):
+                body = model.bodies[b]
+                k = body.link
+                c = rotate(cosp[k], sinp[k], body.com)
+                vel = wp.vec2(joint_vel[0, k], joint_vel[1, k]) + perp(c) * phid[k]
+                acc = wp.vec2(joint_acc[0, k], joint_acc[1, k]) + perp(c) * phidd[k] - c * (phid[k] * phid[k])
+                segment_power += wp.abs(body.mass * wp.dot(acc - gravity, vel))
+            cop = moment / grf[1]
+            inside = wp.min(cop - model.heel_x, model.toe_x - cop)
+            if not (inside >= 0.0 and grf[1] >= 0.0):
+                flags = flags | _BALANCE
+            if wp.isnan(inside):
+                inside = -1.0e30
+            margin = wp.min(margin, inside)
+            # 7. cost terms (method.md section 6), each as sum |.| dt
+            work += dt * wp.vec4(wp.abs(torque[0] * qd[0]) + wp.abs(torque[1] * qd[1])
+                                 + wp.abs(torque[2] * qd[2]) + wp.abs(torque[3] * qd[3]),
+                                 segment_power, muscle_power, effort)
+            # 8. semi-implicit Euler
+            qd_new = wp.cw_mul(qd + qdd * dt, free)
+            q_new = q + qd_new * dt
+            finite = wp.isfinite(q_new) and wp.isfinite(qd_new)
+            if not finite:
+                flags = flags | _NONFINITE
+                break
+            for j in range(4):
+                if q_new[j] < model.joint_min[j] or q_new[j] > model.joint_max[j]:
+                    flags = flags | _JOINT_LIMIT
+            q = q_new
+            qd = qd_new
+            if record_every > 0:
+                if (step + 1) % record_every == 0:
+                    row = (step + 1) // record_every - 1
+                    traj_q[tid, row] = q
+                    traj_qd[tid, row] = qd
+                    for i in range(nmuscle):
+                        traj_act[tid, row, i] = act[i]
+        q_out[tid] = q
+        qd_out[tid] = qd
+        for i in range(nmuscle):
+            act_out[tid, i] = act[i]
+        work_out[tid] = work
+        margin_out[tid] = margin
+        flags_out[tid] = flags
+
+    return _rollout
+
 
 _VARIANTS: dict = {}
 
 
-def rollout_kernel_fast(max_registers: int | None = None):
-    """The same rollout compiled with fast math, for CUDA only: approximate exp/sin/cos and
-    division. (On the CPU, clang's fast math assumes finite values and would drop the checks
-    that raise FLAG_NONFINITE.) ``max_registers`` caps registers per thread."""
-    if max_registers not in _VARIANTS:
-        _VARIANTS[max_registers] = wp.kernel(_rollout, module="unique", cuda_max_registers=max_registers,
-                                             module_options={"fast_math": True, "enable_backward": False})
-    return _VARIANTS[max_registers]
+def rollout_kernel(nmuscle: int, nbody: int, *, fast_math: bool = False, max_registers: int | None = None):
+    """The rollout kernel specialised to a model's muscle and body counts (cached).
+
+    ``fast_math`` (CUDA only): approximate exp/sin/cos and division. On the CPU, clang's fast
+    math assumes finite values and would drop the checks that raise FLAG_NONFINITE.
+    ``max_registers`` caps registers per thread on CUDA.
+    """
+    key = (nmuscle, nbody, fast_math, max_registers)
+    if key not in _VARIANTS:
+        options = {"enable_backward": False, "fast_math": fast_math}
+        _VARIANTS[key] = wp.kernel(_make_rollout(nmuscle, nbody), module="unique",
+                                   cuda_max_registers=max_registers, module_options=options)
+    return _VARIANTS[key]

@@ -72,7 +72,8 @@ class Simulator:
         self.fast_math = self._device.is_cuda if fast_math is None else bool(fast_math)
         if self.fast_math and not self._device.is_cuda:
             raise ValueError("fast_math is for CUDA devices only (on the CPU it would drop NaN checks)")
-        self._kernel = (kernels.rollout_kernel_fast(max_registers) if self.fast_math else kernels.rollout_kernel)
+        self._kernel = kernels.rollout_kernel(model.nmuscle, model.nbody, fast_math=self.fast_math,
+                                              max_registers=max_registers)
         self.model, self.dt, self.activation_dynamics = model, float(dt), bool(activation_dynamics)
         self.device = str(self._device)
         cores = os.cpu_count() or 1
