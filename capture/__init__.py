@@ -26,6 +26,8 @@ def read_kinematics(path, *, units=None, cutoff_hz=6.0, model=None) -> Kinematic
     if suffix in VIDEO_SUFFIXES:
         raise ValueError(f"{path}: video input is not available yet (the ONNX pose model is an open issue); "
                          "give markers (.csv, .trc) or joint angles (.mot, .sto)")
+    if suffix == ".csv" and _is_kinematics_csv(path):
+        return read_kinematics_csv(path)
     if suffix == ".csv":
         time, points, notes = read_markers_csv(path, units=units)
     elif suffix == ".trc":
@@ -40,5 +42,32 @@ def read_kinematics(path, *, units=None, cutoff_hz=6.0, model=None) -> Kinematic
     return kinematics_from_points(time, points, cutoff_hz=cutoff_hz, source=str(path), notes=notes)
 
 
-__all__ = ["JOINT_COLUMNS", "VIDEO_SUFFIXES", "Kinematics", "facing_sign", "fill_gaps", "kinematics_from_angles",
+def _is_kinematics_csv(path: Path) -> bool:
+    with open(path) as handle:
+        return "knee_flexion_deg" in handle.readline()
+
+
+def read_kinematics_csv(path) -> Kinematics:
+    """A file written by ``Kinematics.to_csv`` (``muscleplan capture``), as it was."""
+    import numpy as np
+    import pandas as pd
+
+    frame = pd.read_csv(path)
+    missing = [c for c in ("time_s", *[f"{j}_deg" for j in JOINT_COLUMNS], "confidence") if c not in frame]
+    if missing:
+        raise ValueError(f"{path}: kinematics file lacks column(s) {missing}")
+    time = frame["time_s"].to_numpy(float)
+    q = np.radians(frame[[f"{j}_deg" for j in JOINT_COLUMNS]].to_numpy(float))
+    points, coms = {}, {}
+    for column in frame.columns:
+        if column.endswith("_x_m") and column != "body_com_x_m":
+            name = column[:-4]
+            target = coms if name.endswith("_com") else points
+            target[name[:-4] if name.endswith("_com") else name] = frame[[column, name + "_y_m"]].to_numpy(float)
+    body = frame[["body_com_x_m", "body_com_y_m"]].to_numpy(float)
+    return Kinematics(time, q, points, coms, body, frame["confidence"].to_numpy(float), str(path),
+                      (f"read back from {path}",))
+
+
+__all__ = ["read_kinematics_csv", "JOINT_COLUMNS", "VIDEO_SUFFIXES", "Kinematics", "facing_sign", "fill_gaps", "kinematics_from_angles",
            "kinematics_from_points", "lowpass", "read_kinematics", "read_markers_csv", "read_mot", "read_trc"]

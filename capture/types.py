@@ -46,4 +46,5 @@ class Kinematics:
         return pd.DataFrame(columns)
 
     def to_csv(self, path) -> None:
-        self.to_dataframe().to_csv(path, index=False, float_format="%.6f")
+        """Write every column (``read_kinematics`` reads the file back)."""
+        self.to_dataframe().to_csv(path, index=False, float_format="%.10g")

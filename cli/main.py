@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -148,6 +147,7 @@ def cmd_demo(args) -> int:
 
     device = _check_device(args.device)
     expert_body = sim.preset("paper")
+    profile = None
     if args.user:
         import retarget
 
@@ -158,13 +158,17 @@ def cmd_demo(args) -> int:
     else:
         model, changes = expert_body, ()
         problem, expert, _ = demo.demo_problem(model, device=device, max_seconds=args.max_seconds)
+    from cli import pipeline
+
+    source = "built-in expert squat (cli.demo.expert_squat)"
+    document = pipeline.document_from_problem(problem, expert, changes, source=source, user_profile=profile)
     if not args.quiet:
         print(f"planning the built-in expert squat (standing -> squat -> standing) on {model.name!r}, "
               f"{device}...", file=sys.stderr, flush=True)
-    return _plan_and_write(args, problem, expert, changes, {"source": "built-in expert squat (cli.demo.expert_squat)"})
+    return _plan_and_write(args, problem, expert, document["changes"], {"source": source}, document)
 
 
-def _plan_and_write(args, problem, expert, changes, inputs) -> int:
+def _plan_and_write(args, problem, expert, changes, inputs, document) -> int:
     """Plan, write the output folder atomically, print the summary; the exit code."""
     from cli import report
     from cli.output import atomic_directory
@@ -177,15 +181,15 @@ def _plan_and_write(args, problem, expert, changes, inputs) -> int:
                 print(f"  keyframe {keyframe}: {expansions} expansions, best h {best.h:.1f} J, "
                       f"t = {best.depth * problem.control_steps * problem.dt:.2f} s", file=sys.stderr, flush=True)
     result = run_plan(problem, progress=progress)
-    inputs = {**inputs, "user_profile": getattr(args, "user", None), "adaptations": [
-        {"keyframe": c.target, "joint": c.joint, "before_deg": float(np.degrees(c.before)),
-         "after_deg": float(np.degrees(c.after)), "reason": c.reason} for c in changes]}
+    inputs = {**inputs, "user_profile": getattr(args, "user", None) or document.get("user_profile_path"),
+              "adaptations": list(changes)}
     with atomic_directory(Path(args.out)) as tmp:
         summary = report.write_plan(tmp, result, problem, expert=expert, inputs=inputs)
+        (tmp / "targets.json").write_text(json.dumps(document, indent=1))
     if not args.quiet:
         for c in changes:
-            print(f"  adapted {c.target}: {c.joint} {np.degrees(c.before):.1f} -> {np.degrees(c.after):.1f} deg "
-                  f"({c.reason})")
+            print(f"  adapted {c['keyframe']}: {c['joint']} {c['before_deg']:.1f} -> {c['after_deg']:.1f} deg "
+                  f"({c['reason']})")
         for k in summary["keyframes"]:
             worst = max(k["angle_error_deg"].values())
             print(f"  {k['name']:8s} {'reached' if k['reached'] else 'MISSED '} at {k['time_s']:.2f} s, "
@@ -198,52 +202,117 @@ def _plan_and_write(args, problem, expert, changes, inputs) -> int:
     return EXIT_OK
 
 
-def cmd_run(args) -> int:
+def _keyframe_times(text: str):
+    if text == "auto":
+        return "auto"
+    try:
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        raise InputError(f"--keyframes {text!r}: expected 'auto' or times in seconds 'T1,T2,...'") from None
+
+
+def _read_input(args):
     import capture
-    import plan
+
+    path = Path(args.input)
+    kin = capture.read_kinematics(path, units=getattr(args, "units", None), cutoff_hz=args.cutoff_hz)
+    if args.verbose:
+        for note in kin.notes:
+            print(f"  capture: {note}", file=sys.stderr)
+    return kin
+
+
+def _document(args, kin) -> dict:
     import retarget
     import sim
-    from cli import demo
+    from cli import pipeline
+
+    profile = None
+    if args.user:
+        profile = retarget.load_profile(args.user, muscles=sim.preset("paper").muscle_names)
+    return pipeline.retarget_document(kin, source=str(args.input), user_profile=profile, user_profile_path=args.user,
+                                      keyframes=_keyframe_times(args.keyframes), energy_ratio=args.energy_ratio,
+                                      expert_mass=args.expert_mass)
+
+
+def _plan_document(args, document) -> int:
+    from cli import pipeline
 
     device = _check_device(args.device)
-    path = Path(args.input)
-    base = sim.preset("paper")
-    if path.suffix.lower() in (".mot", ".sto"):
-        expert_body = base  # angles only: the expert is placed on the reference body
-        kin = capture.read_kinematics(path, model=expert_body, cutoff_hz=args.cutoff_hz)
-    else:
-        kin = capture.read_kinematics(path, units=args.units, cutoff_hz=args.cutoff_hz)
-        expert_body = retarget.build_user_model(retarget.expert_profile(kin.points, mass=args.expert_mass), base)
-    for note in kin.notes:
-        if args.verbose:
-            print(f"  capture: {note}", file=sys.stderr)
-    times = None
-    if args.keyframes != "auto":
-        try:
-            times = [float(v) for v in args.keyframes.split(",")]
-        except ValueError:
-            raise InputError(f"--keyframes {args.keyframes!r}: expected 'auto' or times in seconds 'T1,T2,...'") from None
-    q = np.clip(kin.q, expert_body.joint_min, expert_body.joint_max)
-    targets = retarget.identify_keyframes(kin.time, q, expert_body, times=times)
-    if args.user:
-        profile = retarget.load_profile(args.user, muscles=base.muscle_names)
-        user = retarget.build_user_model(profile, base)
-    else:
-        user = expert_body
-    adapted = retarget.adapt(targets, user, energy_ratio=args.energy_ratio, expert=expert_body)
-    first, rest = adapted.targets[0], adapted.targets[1:]
-    if not rest:
-        raise InputError(f"{path}: only one keyframe identified; give --keyframes with two or more times")
-    start = plan.standing_start(user, first.q)
-    keyframes = [plan.Keyframe.from_target(x, velocity_tol=0.1 if i == len(rest) - 1 else 0.3)
-                 for i, x in enumerate(rest)]
-    keyframes[-1] = dataclasses.replace(keyframes[-1], qd=np.zeros(4))  # end at rest
-    problem = demo.planning_problem(user, start, keyframes, device=device, max_seconds=args.max_seconds)
+    problem, expert, changes = pipeline.problem_from_document(document, device=device, max_seconds=args.max_seconds)
     if not args.quiet:
-        print(f"planning {len(keyframes)} keyframe(s) from {path} on {user.name!r}, {device}...", file=sys.stderr,
-              flush=True)
-    inputs = {"source": str(path), "capture_notes": list(kin.notes), "keyframe_frames": [t.frame for t in targets]}
-    return _plan_and_write(args, problem, (kin.time, kin.q), adapted.changes, inputs)
+        print(f"planning {len(problem.keyframes)} keyframe(s) from {document['source']} on {problem.model.name!r}, "
+              f"{device}...", file=sys.stderr, flush=True)
+    inputs = {"source": document["source"], "capture_notes": document.get("capture_notes", []),
+              "keyframe_frames": [k["frame"] for k in document["keyframes"]]}
+    return _plan_and_write(args, problem, expert, changes, inputs, document)
+
+
+def cmd_run(args) -> int:
+    _check_device(args.device)
+    return _plan_document(args, _document(args, _read_input(args)))
+
+
+def _write_atomic(path: Path, write) -> None:
+    """Write a file through a temporary sibling renamed into place."""
+    import os
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(handle)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def cmd_capture(args) -> int:
+    kin = _read_input(args)
+    out = Path(args.out)
+    _write_atomic(out, kin.to_csv)
+    if not args.quiet:
+        print(f"{len(kin.time)} frames, {kin.time[-1] - kin.time[0]:.2f} s; knee flexion "
+              f"{np.degrees(kin.q[:, 1]).min():.0f}..{np.degrees(kin.q[:, 1]).max():.0f} deg -> {out}")
+        for note in kin.notes:
+            print(f"  {note}")
+    return EXIT_OK
+
+
+def cmd_retarget(args) -> int:
+    document = _document(args, _read_input(args))
+    out = Path(args.out)
+    _write_atomic(out, lambda p: p.write_text(json.dumps(document, indent=1)))
+    if not args.quiet:
+        for k in document["keyframes"]:
+            print(f"  {k['name']:10s} t = {k['time_s']:.2f} s: " + ", ".join(
+                f"{j} {v:.1f}" for j, v in zip(("ankle", "knee", "hip", "lumbar"), k["angles_deg"])) + " deg")
+        for c in document["changes"]:
+            print(f"  adapted {c['keyframe']}: {c['joint']} {c['before_deg']:.1f} -> {c['after_deg']:.1f} deg "
+                  f"({c['reason']})")
+        print(f"-> {out}")
+    return EXIT_OK
+
+
+def cmd_plan(args) -> int:
+    from cli import pipeline
+
+    return _plan_document(args, pipeline.read_document(args.targets))
+
+
+def cmd_report(args) -> int:
+    from cli import report
+
+    folder = Path(args.folder)
+    if not (folder / "plan.json").exists() or not (folder / "targets.json").exists():
+        raise InputError(f"{folder}: not a plan folder (needs plan.json and targets.json, "
+                         "written by 'muscleplan plan', 'run' or 'demo')")
+    written = report.redraw(folder)
+    if not args.quiet:
+        print(f"redrew {', '.join(written)} in {folder}")
+    return EXIT_OK
 
 
 def _plan_options(parser, default_out: str) -> None:
@@ -296,6 +365,48 @@ def build_parser() -> argparse.ArgumentParser:
                      help="where a keyframe exceeds the user's range, match the expert's relative COM drop "
                      "(the paper's adaptation step)")
     run.set_defaults(func=cmd_run)
+
+    cap = sub.add_parser("capture", help="stage 1: expert recording -> kinematics CSV",
+                         description="Read markers (.csv, .trc) or joint angles (.mot, .sto) and write the expert's "
+                         "kinematics (angles in degrees, points and COMs in metres) as CSV.")
+    cap.add_argument("input", help="expert recording: .csv, .trc, .mot or .sto")
+    cap.add_argument("--out", default="out/kinematics.csv", help="kinematics CSV to write [out/kinematics.csv]")
+    cap.add_argument("--units", choices=["m", "mm", "cm"], help="marker units (default: from the file or detected)")
+    cap.add_argument("--cutoff-hz", type=float, default=6.0, help="low-pass cutoff for markers [Hz] [6]")
+    cap.add_argument("--quiet", action="store_true", help="print nothing on success")
+    cap.add_argument("--verbose", action="store_true", help="print what the reader decided")
+    cap.set_defaults(func=cmd_capture)
+
+    ret = sub.add_parser("retarget", help="stage 2: kinematics -> keyframes for this user's body (targets.json)",
+                         description="Identify keyframes in the expert motion and adapt them to the user's body.")
+    ret.add_argument("input", help="kinematics CSV from 'muscleplan capture' (or any input 'capture' reads)")
+    ret.add_argument("--out", default="out/targets.json", help="targets file to write [out/targets.json]")
+    ret.add_argument("--user", help="user profile .toml; default: the expert's own body")
+    ret.add_argument("--keyframes", default="auto", help="'auto' or times 'T1,T2,...' [s] [auto]")
+    ret.add_argument("--energy-ratio", action="store_true", help="the paper's energy-ratio adaptation")
+    ret.add_argument("--expert-mass", type=float, default=70.0, help="expert body mass for marker input [kg] [70]")
+    ret.add_argument("--units", choices=["m", "mm", "cm"], help="marker units when reading raw markers")
+    ret.add_argument("--cutoff-hz", type=float, default=6.0, help="low-pass cutoff for raw markers [Hz] [6]")
+    ret.add_argument("--quiet", action="store_true", help="print nothing on success")
+    ret.add_argument("--verbose", action="store_true", help="print capture notes")
+    ret.set_defaults(func=cmd_retarget)
+
+    pla = sub.add_parser("plan", help="stage 3: targets.json -> plan folder (A* over the simulator)",
+                         description="Plan a muscle-driven motion through the targets and write the plan folder.")
+    pla.add_argument("targets", help="targets.json from 'muscleplan retarget'")
+    pla.add_argument("--out", default="out/plan", help="output folder (replaced atomically) [out/plan]")
+    pla.add_argument("--device", default="cpu", help="cpu or cuda [cpu]")
+    pla.add_argument("--max-seconds", type=float, default=120.0, help="planning time budget [s] [120]")
+    pla.add_argument("--quiet", action="store_true", help="print nothing on success")
+    pla.add_argument("--verbose", action="store_true", help="print search progress")
+    pla.set_defaults(func=cmd_plan, user=None)
+
+    rep = sub.add_parser("report", help="stage 4: redraw the figures of a plan folder from its files",
+                         description="Redraw activations.png, angles.png, filmstrip.png and balance.png from the "
+                         "CSV, plan.json and targets.json files of a plan folder (e.g. after editing them).")
+    rep.add_argument("folder", help="plan folder written by 'muscleplan plan', 'run' or 'demo'")
+    rep.add_argument("--quiet", action="store_true", help="print nothing on success")
+    rep.set_defaults(func=cmd_report)
     return parser
 
 

@@ -186,3 +186,45 @@ def write_figures(folder: Path, result, problem, *, expert=None):
         a.grid(alpha=0.3)
     fig.savefig(folder / "balance.png", dpi=110)
     plt.close(fig)
+
+
+def redraw(folder: Path) -> list[str]:
+    """Redraw the figures of a plan folder from motion.csv, activations.csv, grf.csv,
+    plan.json and targets.json. Each figure is written to a temporary name and renamed."""
+    import os
+    import tempfile
+    import types
+
+    import pandas as pd
+
+    from cli import pipeline
+
+    folder = Path(folder)
+    summary = json.loads((folder / "plan.json").read_text())
+    document = pipeline.read_document(folder / "targets.json")
+    model = pipeline.user_model(document)
+    motion = pd.read_csv(folder / "motion.csv")
+    acts = pd.read_csv(folder / "activations.csv")
+    grf = pd.read_csv(folder / "grf.csv")
+    joints = [JOINT_COLUMNS[j] for j in sim.JOINT_NAMES]
+    muscles = tuple(c for c in acts.columns if c != "time_s")
+    result = types.SimpleNamespace(
+        time=motion["time_s"].to_numpy(float), q=np.radians(motion[[f"{j}_deg" for j in joints]].to_numpy(float)),
+        activation=acts[list(muscles)].to_numpy(float), muscle_names=muscles,
+        cop=grf["cop_x_m"].to_numpy(float), grf=grf[["grf_x_N", "grf_y_N"]].to_numpy(float),
+        keyframes=[types.SimpleNamespace(reached=k["reached"], time=k["time_s"]) for k in summary["keyframes"]])
+    problem = types.SimpleNamespace(model=model, keyframes=[types.SimpleNamespace(q=np.radians(k["angles_deg"]))
+                                                           for k in document["keyframes"][1:]])
+    motion_doc = document["expert_motion"]
+    expert = (np.asarray(motion_doc["time_s"]), np.radians(np.asarray(motion_doc["angles_deg"])))
+    tmp = Path(tempfile.mkdtemp(prefix=".report.", dir=folder))
+    try:
+        write_figures(tmp, result, problem, expert=expert)
+        names = sorted(p.name for p in tmp.iterdir())
+        for name in names:
+            os.replace(tmp / name, folder / name)
+    finally:
+        for leftover in tmp.iterdir():
+            leftover.unlink()
+        tmp.rmdir()
+    return names

@@ -125,3 +125,15 @@ def profile_from_dict(data: dict, *, origin: str = "<profile>", muscles=None) ->
 def load_profile(path: str | Path, *, muscles=None) -> UserProfile:
     """Read and validate a profile file (format: module docstring)."""
     return profile_from_dict(sim.read_toml(path, "user profile"), origin=str(path), muscles=muscles)
+
+
+def profile_to_dict(profile: UserProfile) -> dict:
+    """The profile as the TOML tables ``profile_from_dict`` reads (strength per muscle)."""
+    data = {"user": {"height_m": profile.height, "mass_kg": profile.mass, "sex": profile.sex, "name": profile.name}}
+    if profile.segment_lengths:
+        data["segments_m"] = dict(profile.segment_lengths)
+    if profile.strength:
+        data["strength"] = dict(profile.strength)
+    if profile.joint_ranges:
+        data["joint_range_deg"] = {k: [math.degrees(a), math.degrees(b)] for k, (a, b) in profile.joint_ranges.items()}
+    return data

@@ -1,0 +1,40 @@
+"""Stage by stage: capture -> retarget -> plan -> report, each reading what the last wrote."""
+
+import json
+
+import pytest
+
+from cli.main import main
+from tests.test_cli_run import marker_csv  # noqa: F401  (fixture)
+
+
+def test_stages_chain(marker_csv, tmp_path):  # noqa: F811
+    kin, targets, folder = tmp_path / "kin.csv", tmp_path / "targets.json", tmp_path / "plan"
+    assert main(["capture", str(marker_csv), "--out", str(kin), "--quiet"]) == 0
+    header = kin.read_text().splitlines()[0].split(",")
+    assert {"time_s", "knee_flexion_deg", "hip_x_m", "thigh_com_y_m", "confidence"} <= set(header)
+    assert main(["retarget", str(kin), "--out", str(targets), "--quiet"]) == 0
+    doc = json.loads(targets.read_text())
+    assert doc["format"] == "muscleplan-targets/1" and [k["name"] for k in doc["keyframes"]] == ["start", "deepest", "end"]
+    assert doc["expert_profile"]["segments_m"]["thigh"] == pytest.approx(0.40, abs=0.01)  # measured from markers
+    assert main(["plan", str(targets), "--out", str(folder), "--quiet"]) == 0
+    summary = json.loads((folder / "plan.json").read_text())
+    assert summary["feasible"] and (folder / "targets.json").exists()
+    (folder / "filmstrip.png").unlink()
+    before = (folder / "activations.png").stat().st_mtime_ns
+    assert main(["report", str(folder), "--quiet"]) == 0
+    assert (folder / "filmstrip.png").stat().st_size > 1000
+    assert (folder / "activations.png").stat().st_mtime_ns >= before
+    assert not list(folder.glob(".report.*"))
+
+
+def test_stage_bad_inputs_exit_2(tmp_path, capsys):
+    not_targets = tmp_path / "x.json"
+    not_targets.write_text('{"format": "something-else"}')
+    assert main(["plan", str(not_targets), "--out", str(tmp_path / "never"), "--quiet"]) == 2
+    assert not (tmp_path / "never").exists()
+    assert main(["report", str(tmp_path), "--quiet"]) == 2
+    assert main(["capture", str(tmp_path / "missing.trc"), "--out", str(tmp_path / "k.csv"), "--quiet"]) == 2
+    assert not (tmp_path / "k.csv").exists()
+    err = capsys.readouterr().err
+    assert "muscleplan-targets/1" in err and "not a plan folder" in err and "no such file" in err
