@@ -183,7 +183,8 @@ class _Search:
         return children
 
 
-_ATTEMPT_WEIGHTS = (1.0, 1.4, 0.7, 2.0)
+_ATTEMPTS = ((1.0, 1.0), (1.4, 1.0), (1.4, 0.7), (0.7, 1.35), (2.0, 1.0))
+"""Per attempt: (heuristic weight factor, via-goal spacing factor); seeds differ too."""
 
 
 def plan(problem: Problem, *, progress=None) -> Plan:
@@ -191,8 +192,8 @@ def plan(problem: Problem, *, progress=None) -> Plan:
     keyframes: returns the best partial plan with a diagnosis instead. Deterministic.
 
     Greedy (weighted) search can get trapped; when an attempt spends its share of the budget
-    without completing, the next attempt replans from the start with another action seed and
-    heuristic weight (x1, x1.4, x0.7, x2), up to ``problem.attempts``.
+    without completing, the next attempt replans from the start with another action seed,
+    heuristic weight and via-goal spacing (``_ATTEMPTS``), up to ``problem.attempts``.
     """
     t0 = time.perf_counter()
     search = _Search(problem)
@@ -204,9 +205,10 @@ def plan(problem: Problem, *, progress=None) -> Plan:
                         (problem.budgets.max_seconds - spent) / left, problem.budgets.max_nodes)
         if share.max_seconds <= 0:
             break
+        weight_factor, spacing_factor = _ATTEMPTS[attempt % len(_ATTEMPTS)]
         variant = dataclasses.replace(
-            problem, budgets=share,
-            heuristic_weight=max(1.0, problem.heuristic_weight * _ATTEMPT_WEIGHTS[attempt % len(_ATTEMPT_WEIGHTS)]),
+            problem, budgets=share, heuristic_weight=max(1.0, problem.heuristic_weight * weight_factor),
+            via_spacing=None if problem.via_spacing is None else problem.via_spacing * spacing_factor,
             actions=dataclasses.replace(problem.actions, seed=problem.actions.seed + attempt))
         search.reset(variant)
         result = _plan_once(variant, search, progress, t0)

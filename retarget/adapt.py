@@ -11,7 +11,7 @@ from sim import whole_body_com
 from retarget.types import Change, Retargeted, Target
 
 
-def adapt(targets, user: sim.Model, *, balance_margin: float = 0.02, energy_ratio: bool = False,
+def adapt(targets, user: sim.Model, *, balance_margin: float = 0.04, energy_ratio: bool = False,
           expert: sim.Model | None = None) -> Retargeted:
     """Carry the expert's joint angles over to ``user`` and repair what the body cannot do.
 
@@ -22,6 +22,8 @@ def adapt(targets, user: sim.Model, *, balance_margin: float = 0.02, energy_rati
        standing (COM height drop / standing COM height), equals the expert's.
     3. If the whole-body COM is then not over the foot (heel + margin .. toe - margin), the
        other joints move as little as possible (least squares in angle) to bring it back.
+       The 4 cm default margin leaves room to arrive at the pose: a keyframe at rest right at
+       the heel is reachable in statics but hardly in dynamics (planning failed far more often).
     Segment COMs are recomputed on the user's body. Every change is recorded with its reason.
     """
     if energy_ratio and expert is None:
