@@ -57,6 +57,7 @@ def write_plan(folder: Path, result, problem, *, expert=None, inputs: dict | Non
     summary = plan_summary(result, problem, inputs or {})
     (folder / "plan.json").write_text(json.dumps(summary, indent=2))
     write_figures(folder, result, problem, expert=expert)
+    write_video(folder / "motion.mp4", result, problem, expert=expert)
     return summary
 
 
@@ -220,6 +221,7 @@ def redraw(folder: Path) -> list[str]:
     tmp = Path(tempfile.mkdtemp(prefix=".report.", dir=folder))
     try:
         write_figures(tmp, result, problem, expert=expert)
+        write_video(tmp / "motion.mp4", result, problem, expert=expert)
         names = sorted(p.name for p in tmp.iterdir())
         for name in names:
             os.replace(tmp / name, folder / name)
@@ -228,3 +230,48 @@ def redraw(folder: Path) -> list[str]:
             leftover.unlink()
         tmp.rmdir()
     return names
+
+
+def write_video(path: Path, result, problem, *, expert=None, fps: float = 30.0, size=(960, 540)) -> int:
+    """motion.mp4: the plan's stick figure (blue), the expert's beside it (orange), with time,
+    floor, foot and the centre of pressure (red dot). Returns the number of frames."""
+    import cv2
+
+    model = problem.model
+    width, height = size
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+    if not writer.isOpened():
+        raise RuntimeError(f"{path}: OpenCV cannot open an mp4 writer here")
+    scale = 0.8 * height / 2.1  # pixels per metre: the standing body fits the height
+    panels = [("plan", result.time, result.q, (200, 110, 30))]
+    if expert is not None:
+        panels.append(("expert", expert[0], expert[1], (30, 130, 240)))
+    duration = max(p[1][-1] for p in panels)
+    frames = int(duration * fps) + 1
+    for f in range(frames):
+        now = f / fps
+        image = np.full((height, width, 3), 255, np.uint8)
+        for i, (label, times, qs, colour) in enumerate(panels):
+            origin = np.array([width * (i + 0.5) / len(panels), 0.92 * height])
+
+            def px(point, origin=origin):
+                return (int(origin[0] + scale * point[0]), int(origin[1] - scale * point[1]))
+
+            row = min(int(np.searchsorted(times, now)), len(times) - 1)
+            points, head = _stick(model, qs[row])
+            cv2.line(image, px((-0.6, 0)), px((0.6, 0)), (150, 150, 150), 2, cv2.LINE_AA)
+            foot = [px((model.heel_x, 0)), px((0, model.ankle_height)), px((model.toe_x, 0))]
+            cv2.polylines(image, [np.array(foot)], True, (80, 80, 80), 3, cv2.LINE_AA)
+            for a, b in zip(points[:-1], points[1:]):
+                cv2.line(image, px(a), px(b), colour, 6, cv2.LINE_AA)
+            cv2.circle(image, px(head), int(0.1 * scale), colour, 3, cv2.LINE_AA)
+            if label == "plan":
+                cv2.circle(image, px((result.cop[row], 0)), 7, (40, 40, 220), -1, cv2.LINE_AA)
+            done = " (done)" if now > times[-1] else ""
+            cv2.putText(image, f"{label} {min(now, times[-1]):.2f} s{done}", (int(origin[0] - 90), 30),
+                        cv2.FONT_HERSHEY_SIMPLEX, 0.8, colour, 2, cv2.LINE_AA)
+        cv2.putText(image, "red dot: centre of pressure", (10, height - 12), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                    (40, 40, 220), 1, cv2.LINE_AA)
+        writer.write(image)
+    writer.release()
+    return frames

@@ -9,7 +9,8 @@ import pytest
 from cli.main import main
 
 FILES = ["plan.json", "motion.csv", "activations.csv", "muscle_forces.csv", "torques.csv", "grf.csv",
-         "plan.mot", "activations.sto", "activations.png", "angles.png", "filmstrip.png", "balance.png"]
+         "plan.mot", "activations.sto", "activations.png", "angles.png", "filmstrip.png", "balance.png",
+         "motion.mp4", "targets.json"]
 
 
 @pytest.fixture(scope="module")
@@ -30,6 +31,18 @@ def test_demo_writes_every_file(demo_out):
     for name in FILES:
         assert (out / name).stat().st_size > 100, name
     assert not list(out.parent.glob(".out.*"))  # no temporary folder left behind
+
+
+def test_demo_video(demo_out):
+    import cv2
+
+    _, out = demo_out
+    video = cv2.VideoCapture(str(out / "motion.mp4"))
+    frames = int(video.get(cv2.CAP_PROP_FRAME_COUNT))
+    duration = __import__("json").loads((out / "plan.json").read_text())["duration_s"]
+    assert abs(frames - (int(duration * 30) + 1)) <= 1 and video.get(cv2.CAP_PROP_FRAME_WIDTH) == 960
+    ok, image = video.read()
+    assert ok and image.std() > 5  # something is drawn
 
 
 def test_demo_plan_json_agrees_with_csvs(demo_out):
