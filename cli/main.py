@@ -175,12 +175,22 @@ def _plan_and_write(args, problem, expert, changes, inputs, document) -> int:
     from plan import plan as run_plan
 
     progress = None
-    if args.verbose:
+    live = sys.stderr.isatty() and not args.quiet
+    if args.verbose or live:
+        names = [k.name for k in problem.keyframes]
+
         def progress(keyframe, expansions, best):
-            if expansions % 200 < problem.batch:
-                print(f"  keyframe {keyframe}: {expansions} expansions, best h {best.h:.1f} J, "
-                      f"t = {best.depth * problem.control_steps * problem.dt:.2f} s", file=sys.stderr, flush=True)
+            if expansions % 50 >= problem.batch:
+                return
+            line = (f"  planning {names[keyframe]!r} ({keyframe + 1}/{len(names)}): {expansions} expansions, "
+                    f"{best.depth * problem.control_steps * problem.dt:.2f} s of motion, h = {best.h:.0f} J")
+            if args.verbose:
+                print(line, file=sys.stderr, flush=True)
+            else:
+                print("\r" + line.ljust(100), end="", file=sys.stderr, flush=True)
     result = run_plan(problem, progress=progress)
+    if live and not args.verbose:
+        print("\r" + " " * 100 + "\r", end="", file=sys.stderr, flush=True)
     inputs = {**inputs, "user_profile": getattr(args, "user", None) or document.get("user_profile_path"),
               "adaptations": list(changes)}
     with atomic_directory(Path(args.out)) as tmp:

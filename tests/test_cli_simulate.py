@@ -35,3 +35,25 @@ def test_simulate_bad_input_exit_2(tmp_path, capsys):
         assert not out.exists()
     err = capsys.readouterr().err
     assert "deltoid" in err and "missing.csv" in err and "--pose-deg" in err and "tpu" in err
+
+
+def test_interrupted_write_leaves_nothing_half_written(tmp_path):
+    """An error while the folder is being written: no new folder, the old one untouched."""
+    import pytest
+
+    from cli.output import atomic_directory
+
+    target = tmp_path / "out"
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_directory(target) as tmp:
+            (tmp / "half.csv").write_text("1,2")
+            raise KeyboardInterrupt
+    assert not target.exists() and list(tmp_path.iterdir()) == []
+    target.mkdir()
+    (target / "old.csv").write_text("kept")
+    with pytest.raises(RuntimeError):
+        with atomic_directory(target) as tmp:
+            (tmp / "new.csv").write_text("x")
+            raise RuntimeError("disk full")
+    assert (target / "old.csv").read_text() == "kept" and not (target / "new.csv").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
