@@ -37,10 +37,16 @@ def squat_problem(device, settings):
     squat = plan.Keyframe(q=np.radians([25.0, 100.0, 90.0, 10.0]), qd=np.zeros(4), velocity_tol=0.3, name="squat")
     stand = plan.Keyframe(q=np.zeros(4), qd=np.zeros(4), velocity_tol=0.1, name="stand")
     return plan.Problem(
-        model=model, start=plan.standing_start(model), keyframes=(squat, stand),
-        actions=plan.ActionSet(steps=(0.02, 0.05), sample=settings["sample"]), heuristic_weight=10.0,
-        batch=settings["batch"], children_per_expansion=settings["keep"], device=device,
-        budgets=plan.Budgets(max_expansions=8000, max_seconds=120))
+        model=model,
+        start=plan.standing_start(model),
+        keyframes=(squat, stand),
+        actions=plan.ActionSet(steps=(0.02, 0.05), sample=settings["sample"]),
+        heuristic_weight=10.0,
+        batch=settings["batch"],
+        children_per_expansion=settings["keep"],
+        device=device,
+        budgets=plan.Budgets(max_expansions=8000, max_seconds=120),
+    )
 
 
 def moco_rise_problem(device, settings):
@@ -50,10 +56,18 @@ def moco_rise_problem(device, settings):
     # one search to standing (no via-goals): on this model the joint-space line from Moco's
     # squat is a poor guide, the rise must first bring the trunk over the knees
     return plan.Problem(
-        model=model, start=start, keyframes=(stand,), balance=False, via_spacing=None,
-        actions=plan.ActionSet(steps=(0.02, 0.05), sample=settings["sample"]), heuristic_weight=10.0,
-        batch=settings["batch"], children_per_expansion=settings["keep"], device=device,
-        budgets=plan.Budgets(max_expansions=8000, max_seconds=120))
+        model=model,
+        start=start,
+        keyframes=(stand,),
+        balance=False,
+        via_spacing=None,
+        actions=plan.ActionSet(steps=(0.02, 0.05), sample=settings["sample"]),
+        heuristic_weight=10.0,
+        batch=settings["batch"],
+        children_per_expansion=settings["keep"],
+        device=device,
+        budgets=plan.Budgets(max_expansions=8000, max_seconds=120),
+    )
 
 
 def run_case(name, build, device):
@@ -64,18 +78,28 @@ def run_case(name, build, device):
     result = plan.plan(problem)
     seconds = time.perf_counter() - t0
     row = {
-        "case": name, "preset": problem.model.name, "device": result.stats["device"],
-        "plan_seconds": seconds, "expansions": result.stats["expansions"],
+        "case": name,
+        "preset": problem.model.name,
+        "device": result.stats["device"],
+        "plan_seconds": seconds,
+        "expansions": result.stats["expansions"],
         "successors": result.stats["successors"],
         "keyframe_errors_deg": [np.degrees(k.angle_error).round(3).tolist() for k in result.keyframes],
         "com_errors_m": [k.com_error.round(4).tolist() for k in result.keyframes],
         "keyframes_reached": [k.reached for k in result.keyframes],
-        "feasible": result.feasible, "cost": result.cost, "effort": result.cost_terms["effort"],
-        "motion_seconds": float(result.time[-1]), "diagnosis": result.diagnosis, **settings,
+        "feasible": result.feasible,
+        "cost": result.cost,
+        "effort": result.cost_terms["effort"],
+        "motion_seconds": float(result.time[-1]),
+        "diagnosis": result.diagnosis,
+        **settings,
     }
-    print(f"{name:10s} {row['device']:8s} {seconds:8.2f} s  {row['expansions']:6d} exp  "
-          f"{row['successors']:9d} succ  feasible={row['feasible']}  cost={row['cost']:.0f} J  "
-          f"motion={row['motion_seconds']:.2f} s", flush=True)
+    print(
+        f"{name:10s} {row['device']:8s} {seconds:8.2f} s  {row['expansions']:6d} exp  "
+        f"{row['successors']:9d} succ  feasible={row['feasible']}  cost={row['cost']:.0f} J  "
+        f"motion={row['motion_seconds']:.2f} s",
+        flush=True,
+    )
     return row
 
 

@@ -34,8 +34,13 @@ from sim import reference  # noqa: E402
 # integration 16, flags 10.
 FLOPS_PER_CAND_STEP = 11 * 48 + 24 + 56 + 18 + 4 + 60 + 46 + 40 + 36 + 120 + 12 + 16 + 10
 # Non-tensor FP32 peaks (NVIDIA datasheets); "H100 80GB HBM3" is the SXM5 part.
-FP32_PEAK = [("H100 PCIe", 51.2e12), ("H100 NVL", 60.0e12), ("H100 80GB HBM3", 66.9e12), ("H100 SXM", 66.9e12),
-             ("H200", 66.9e12)]
+FP32_PEAK = [
+    ("H100 PCIe", 51.2e12),
+    ("H100 NVL", 60.0e12),
+    ("H100 80GB HBM3", 66.9e12),
+    ("H100 SXM", 66.9e12),
+    ("H200", 66.9e12),
+]
 
 
 def _median_time(fn, *, min_seconds=0.4, max_repeats=50, sync=lambda: None):
@@ -65,8 +70,9 @@ def _inputs(model, nbatch, seed):
 def bench_warp(model, device, threads, nbatch, steps, seed, block_dim=128, fast_math=None, max_registers=None):
     import warp as wp
 
-    simulator = sim.Simulator(model, device=device, threads=threads, block_dim=block_dim, fast_math=fast_math,
-                              max_registers=max_registers)
+    simulator = sim.Simulator(
+        model, device=device, threads=threads, block_dim=block_dim, fast_math=fast_math, max_registers=max_registers
+    )
     q, qd, act, control = _inputs(model, nbatch, seed)
     buf = simulator.buffers(nbatch)
     for name, value in (("q_start", q), ("qd_start", qd), ("act_start", act), ("control", control[:, None])):
@@ -93,7 +99,7 @@ def bench_mujoco(model, nbatch, steps, seed, threads):
     rng = np.random.default_rng(seed)
     nstate = mujoco.mj_stateSize(mj, mujoco.mjtState.mjSTATE_FULLPHYSICS)
     state = np.zeros((nbatch, nstate))
-    state[:, 1:1 + mj.nq] = rng.uniform(-0.2, 0.2, (nbatch, mj.nq))  # [time, qpos, qvel, ...]
+    state[:, 1 : 1 + mj.nq] = rng.uniform(-0.2, 0.2, (nbatch, mj.nq))  # [time, qpos, qvel, ...]
     control = rng.uniform(-20.0, 20.0, (nbatch, steps, mj.nu))
     data = datas[0] if threads == 1 else datas
     return _median_time(lambda: rollout.rollout(mj, data, state, control))
@@ -110,7 +116,9 @@ def cuda_matches_cpu(model, seed=7, nbatch=2048, steps=20, fast_math=None):
         "max_abs_qd_diff": float(np.abs(cpu.qd - gpu.qd).max()),
         "max_rel_cost_diff": float((np.abs(cpu.cost - gpu.cost) / np.maximum(np.abs(cpu.cost), 1e-9)).max()),
         "flags_equal_fraction": float((cpu.flags == gpu.flags).mean()),
-        "max_abs_margin_diff_feasible_m": float(np.abs(cpu.cop_margin[ok] - gpu.cop_margin[ok]).max()) if ok.any() else None,
+        "max_abs_margin_diff_feasible_m": float(np.abs(cpu.cop_margin[ok] - gpu.cop_margin[ok]).max())
+        if ok.any()
+        else None,
     }
 
 
@@ -136,12 +144,25 @@ def main(argv=None):
     rows = []
 
     def add(impl, device, threads, nbatch, seconds, block_dim=None, variant=""):
-        rows.append({"impl": impl, "device": device, "threads": threads, "batch": nbatch,
-                     "steps": args.steps, "seconds": seconds, "block_dim": block_dim, "variant": variant,
-                     "cand_steps_per_s": nbatch * args.steps / seconds})
+        rows.append(
+            {
+                "impl": impl,
+                "device": device,
+                "threads": threads,
+                "batch": nbatch,
+                "steps": args.steps,
+                "seconds": seconds,
+                "block_dim": block_dim,
+                "variant": variant,
+                "cand_steps_per_s": nbatch * args.steps / seconds,
+            }
+        )
         r = rows[-1]
-        print(f"{impl:10s} {device:8s} {threads:3d} {str(block_dim or ''):>5s} {variant:9s} {nbatch:7d} "
-              f"{r['cand_steps_per_s']:12.4g}", flush=True)
+        print(
+            f"{impl:10s} {device:8s} {threads:3d} {str(block_dim or ''):>5s} {variant:9s} {nbatch:7d} "
+            f"{r['cand_steps_per_s']:12.4g}",
+            flush=True,
+        )
 
     print(f"{'impl':10s} {'device':8s} {'thr':>3s} {'block':>5s} {'variant':9s} {'batch':>7s} {'cand-steps/s':>12s}")
     block_dims = [int(b) for b in args.block_dims.split(",")]
@@ -155,8 +176,17 @@ def main(argv=None):
                 fast = variant.startswith("fast")
                 regs = int(variant.split("-r")[1]) if "-r" in variant else None
                 for block_dim in block_dims:
-                    _, kernel, full = bench_warp(model, "cuda", 1, nbatch, args.steps, seed=nbatch, block_dim=block_dim,
-                                                 fast_math=fast, max_registers=regs)
+                    _, kernel, full = bench_warp(
+                        model,
+                        "cuda",
+                        1,
+                        nbatch,
+                        args.steps,
+                        seed=nbatch,
+                        block_dim=block_dim,
+                        fast_math=fast,
+                        max_registers=regs,
+                    )
                     add("warp", "cuda", 1, nbatch, kernel, block_dim, variant)
                     add("warp+copy", "cuda", 1, nbatch, full, block_dim, variant)
         if "numpy" not in skip:
@@ -166,12 +196,19 @@ def main(argv=None):
                 add("mujoco", "cpu", threads, nbatch, bench_mujoco(model, nbatch, args.steps, nbatch, threads))
 
     def rate(impl, device, threads, nbatch):
-        hits = [r["cand_steps_per_s"] for r in rows if (r["impl"], r["device"], r["threads"], r["batch"])
-                == (impl, device, threads, nbatch)]
+        hits = [
+            r["cand_steps_per_s"]
+            for r in rows
+            if (r["impl"], r["device"], r["threads"], r["batch"]) == (impl, device, threads, nbatch)
+        ]
         return max(hits) if hits else None
 
-    summary = {"machine": platform.node(), "cpu_cores": cores, "preset": args.preset,
-               "flops_per_cand_step": FLOPS_PER_CAND_STEP}
+    summary = {
+        "machine": platform.node(),
+        "cpu_cores": cores,
+        "preset": args.preset,
+        "flops_per_cand_step": FLOPS_PER_CAND_STEP,
+    }
     big = [b for b in batches if b >= 10000]
     for nbatch in big:
         w1, m1 = rate("warp", "cpu", 1, nbatch), rate("mujoco", "cpu", 1, nbatch)
@@ -187,8 +224,11 @@ def main(argv=None):
         name = wp.get_device("cuda").name
         summary["cuda_device"] = name
         top = max(batches)
-        cuda_rate = max(r["cand_steps_per_s"] for r in rows if r["impl"] == "warp" and r["device"].startswith("cuda")
-                        and r["batch"] == top)
+        cuda_rate = max(
+            r["cand_steps_per_s"]
+            for r in rows
+            if r["impl"] == "warp" and r["device"].startswith("cuda") and r["batch"] == top
+        )
         summary[f"cuda_cand_steps_per_s_batch{top}_best_block"] = cuda_rate
         peak = next((v for k, v in FP32_PEAK if k in name), None)
         if peak:

@@ -24,8 +24,10 @@ def read_kinematics(path, *, units=None, cutoff_hz=6.0, model=None) -> Kinematic
     if not path.exists():
         raise ValueError(f"{path}: no such file")
     if suffix in VIDEO_SUFFIXES:
-        raise ValueError(f"{path}: video input is not available yet (the ONNX pose model is an open issue); "
-                         "give markers (.csv, .trc) or joint angles (.mot, .sto)")
+        raise ValueError(
+            f"{path}: video input is not available yet (the ONNX pose model is an open issue); "
+            "give markers (.csv, .trc) or joint angles (.mot, .sto)"
+        )
     if suffix == ".csv" and _is_kinematics_csv(path):
         return read_kinematics_csv(path)
     if suffix == ".csv":
@@ -65,9 +67,23 @@ def read_kinematics_csv(path) -> Kinematics:
             target = coms if name.endswith("_com") else points
             target[name[:-4] if name.endswith("_com") else name] = frame[[column, name + "_y_m"]].to_numpy(float)
     body = frame[["body_com_x_m", "body_com_y_m"]].to_numpy(float)
-    return Kinematics(time, q, points, coms, body, frame["confidence"].to_numpy(float), str(path),
-                      (f"read back from {path}",))
+    return Kinematics(
+        time, q, points, coms, body, frame["confidence"].to_numpy(float), str(path), (f"read back from {path}",)
+    )
 
 
-__all__ = ["read_kinematics_csv", "JOINT_COLUMNS", "VIDEO_SUFFIXES", "Kinematics", "facing_sign", "fill_gaps", "kinematics_from_angles",
-           "kinematics_from_points", "lowpass", "read_kinematics", "read_markers_csv", "read_mot", "read_trc"]
+__all__ = [
+    "read_kinematics_csv",
+    "JOINT_COLUMNS",
+    "VIDEO_SUFFIXES",
+    "Kinematics",
+    "facing_sign",
+    "fill_gaps",
+    "kinematics_from_angles",
+    "kinematics_from_points",
+    "lowpass",
+    "read_kinematics",
+    "read_markers_csv",
+    "read_mot",
+    "read_trc",
+]

@@ -15,8 +15,11 @@ from capture.types import Kinematics
 
 # de Leva (1996) COM location from the proximal end, as a fraction of the segment, and mass
 # fraction (male): for the segments a sagittal marker set can see.
-_COM = {"shank": ("knee", "ankle", 0.4459, 2 * 0.0433), "thigh": ("hip", "knee", 0.4095, 2 * 0.1416),
-        "trunk": ("shoulder", "hip", 0.5514, 0.4346 + 0.0694 + 2 * 0.0494)}
+_COM = {
+    "shank": ("knee", "ankle", 0.4459, 2 * 0.0433),
+    "thigh": ("hip", "knee", 0.4095, 2 * 0.1416),
+    "trunk": ("shoulder", "hip", 0.5514, 0.4346 + 0.0694 + 2 * 0.0494),
+}
 """trunk: C7..hip COM of trunk + head + arms ~ 0.55 of the way from the shoulder (de Leva
 trunk COM 0.4486 from C7 weighted with head and arms above it: our approximation)."""
 
@@ -74,8 +77,16 @@ def facing_sign(points) -> float:
     return float(np.sign(np.nanmean(d[deep])) or 1.0)
 
 
-def kinematics_from_points(time, points: dict, *, cutoff_hz: float | None = 6.0, max_gap_s: float = 0.25,
-                           ankle_height: float | None = None, source: str = "", notes=()) -> Kinematics:
+def kinematics_from_points(
+    time,
+    points: dict,
+    *,
+    cutoff_hz: float | None = 6.0,
+    max_gap_s: float = 0.25,
+    ankle_height: float | None = None,
+    source: str = "",
+    notes=(),
+) -> Kinematics:
     """Joint angles and COMs from sagittal points [m] (y up), any facing direction."""
     time = np.asarray(time, dtype=np.float64)
     rate = 1.0 / np.median(np.diff(time))
@@ -88,8 +99,10 @@ def kinematics_from_points(time, points: dict, *, cutoff_hz: float | None = 6.0,
         confidence[interpolated] = 0.0
         if np.isnan(values).any():
             frames = int(np.isnan(values).any(axis=1).sum())
-            raise ValueError(f"{source or 'markers'}: marker {name!r} has {frames} frame(s) missing in a gap longer "
-                             f"than {max_gap_s} s (or at the start/end); trim the recording or fill the gaps")
+            raise ValueError(
+                f"{source or 'markers'}: marker {name!r} has {frames} frame(s) missing in a gap longer "
+                f"than {max_gap_s} s (or at the start/end); trim the recording or fill the gaps"
+            )
         filled[name] = lowpass(values, rate, cutoff_hz)
     sign = facing_sign(filled)
     if sign < 0:
@@ -133,5 +146,6 @@ def kinematics_from_angles(time, q, model, *, source: str = "", notes=()) -> Kin
     points = {"ankle": joints[:, 0], "knee": joints[:, 1], "hip": joints[:, 2], "lumbar": joints[:, 3]}
     coms = {name: kin.body_pos[:, b] for b, name in enumerate(model.body_names)}
     body = sim.whole_body_com(model, q)
-    return Kinematics(np.asarray(time, float), np.asarray(q, float), points, coms, body,
-                      np.ones(len(time)), source, tuple(notes))
+    return Kinematics(
+        np.asarray(time, float), np.asarray(q, float), points, coms, body, np.ones(len(time)), source, tuple(notes)
+    )

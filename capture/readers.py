@@ -70,8 +70,10 @@ def _pick_sides(origin, raw: dict) -> tuple[dict, list[str]]:
             raise ValueError(f"{origin}: marker {landmark!r}: every sample is missing (all NaN)")
     missing = [m for m in REQUIRED if m not in chosen]
     if missing:
-        raise ValueError(f"{origin}: missing marker(s) {missing}; found {sorted(chosen)} "
-                         f"(expected columns like ankle_x, ankle_y; see capture.readers)")
+        raise ValueError(
+            f"{origin}: missing marker(s) {missing}; found {sorted(chosen)} "
+            f"(expected columns like ankle_x, ankle_y; see capture.readers)"
+        )
     return chosen, notes
 
 
@@ -84,8 +86,10 @@ def _check_time(origin, time, column="time"):
     steps = np.diff(time)
     if np.any(steps <= 0):
         bad = int(np.flatnonzero(steps <= 0)[0]) + 1
-        raise ValueError(f"{origin}: column {column!r} is not strictly increasing: row {bad + 1} has "
-                         f"{time[bad]} after {time[bad - 1]}")
+        raise ValueError(
+            f"{origin}: column {column!r} is not strictly increasing: row {bad + 1} has "
+            f"{time[bad]} after {time[bad - 1]}"
+        )
 
 
 def _units(origin, declared, points2d) -> tuple[float, str]:
@@ -218,7 +222,7 @@ def read_trc(path: str | Path):
     for m, name in enumerate(markers):
         landmark, side = _canonical(name)
         if landmark is not None:
-            raw[(landmark, side)] = data[:, 2 + 3 * m:5 + 3 * m]
+            raw[(landmark, side)] = data[:, 2 + 3 * m : 5 + 3 * m]
     chosen, notes = _pick_sides(path, raw)
     chosen, note = _to_sagittal(chosen)
     scale = UNIT_SCALE[unit]
@@ -226,9 +230,17 @@ def read_trc(path: str | Path):
 
 
 MOT_NAMES = {  # column -> (joint index, sign to our convention)
-    "ankle_dorsiflexion": (0, 1.0), "knee_flexion": (1, 1.0), "hip_flexion": (2, 1.0), "lumbar_flexion": (3, 1.0),
-    "ankle_angle_r": (0, 1.0), "ankle_angle_l": (0, 1.0), "knee_angle_r": (1, 1.0), "knee_angle_l": (1, 1.0),
-    "hip_flexion_r": (2, 1.0), "hip_flexion_l": (2, 1.0), "lumbar_extension": (3, -1.0),
+    "ankle_dorsiflexion": (0, 1.0),
+    "knee_flexion": (1, 1.0),
+    "hip_flexion": (2, 1.0),
+    "lumbar_flexion": (3, 1.0),
+    "ankle_angle_r": (0, 1.0),
+    "ankle_angle_l": (0, 1.0),
+    "knee_angle_r": (1, 1.0),
+    "knee_angle_l": (1, 1.0),
+    "hip_flexion_r": (2, 1.0),
+    "hip_flexion_l": (2, 1.0),
+    "lumbar_extension": (3, -1.0),
 }
 
 
@@ -259,7 +271,7 @@ def read_mot(path: str | Path):
     columns = lines[end + 1].split()
     if not columns or columns[0].lower() != "time":
         raise ValueError(f"{path}: first column must be 'time', got {columns[:1]}")
-    rows = [ln.split() for ln in lines[end + 2:] if ln.strip()]
+    rows = [ln.split() for ln in lines[end + 2 :] if ln.strip()]
     if not rows:
         raise ValueError(f"{path}: no data rows")
     try:
@@ -283,12 +295,15 @@ def read_mot(path: str | Path):
     notes = [f"angles in {'degrees' if degrees == 'yes' else 'radians'} (header)"]
     for j, joint in ((1, "knee"), (2, "hip")):
         if j not in found:
-            raise ValueError(f"{path}: no {joint} angle column; expected one of "
-                             f"{[n for n, (k, _) in MOT_NAMES.items() if k == j]}")
+            raise ValueError(
+                f"{path}: no {joint} angle column; expected one of {[n for n, (k, _) in MOT_NAMES.items() if k == j]}"
+            )
     if np.median(q[:, 1]) < -math.radians(5):
         q[:, :3] *= -1.0
-        notes.append("knee mostly negative: model chain runs from the foot (e.g. Moco squatToStand); "
-                     "hip, knee and ankle negated to flexion-positive")
+        notes.append(
+            "knee mostly negative: model chain runs from the foot (e.g. Moco squatToStand); "
+            "hip, knee and ankle negated to flexion-positive"
+        )
     if 3 not in found:
         notes.append("no lumbar column: lumbar flexion set to 0")
     return time, q, notes

@@ -27,8 +27,10 @@ def expert_squat(duration: float = 3.0, rate: float = 100.0, depth_deg=SQUAT_DEG
 def squat_keyframes(t, q, qd):
     """The deepest frame (by knee flexion) and the last frame, as planner keyframes."""
     deepest = int(np.argmax(q[:, 1]))
-    return (plan.Keyframe(q=q[deepest], qd=qd[deepest], velocity_tol=0.3, time=float(t[deepest]), name="squat"),
-            plan.Keyframe(q=q[-1], qd=np.zeros(4), velocity_tol=0.1, time=float(t[-1]), name="stand"))
+    return (
+        plan.Keyframe(q=q[deepest], qd=qd[deepest], velocity_tol=0.3, time=float(t[deepest]), name="squat"),
+        plan.Keyframe(q=q[-1], qd=np.zeros(4), velocity_tol=0.1, time=float(t[-1]), name="stand"),
+    )
 
 
 def user_keyframes(user: sim.Model, expert_body: sim.Model, t, q):
@@ -41,19 +43,33 @@ def user_keyframes(user: sim.Model, expert_body: sim.Model, t, q):
     keyframes = []
     for target in adapted.targets:
         end = target.name == "end"
-        keyframes.append(plan.Keyframe(q=target.q, qd=np.zeros(4) if end else target.qd, com=target.com,
-                                       time=target.time, name=names.get(target.name, target.name),
-                                       velocity_tol=0.1 if end else 0.3))
+        keyframes.append(
+            plan.Keyframe(
+                q=target.q,
+                qd=np.zeros(4) if end else target.qd,
+                com=target.com,
+                time=target.time,
+                name=names.get(target.name, target.name),
+                velocity_tol=0.1 if end else 0.3,
+            )
+        )
     return tuple(keyframes), adapted.changes
 
 
 def planning_problem(model: sim.Model, start, keyframes, *, device: str = "cpu", max_seconds: float = 120.0):
     """A planning problem with the settings the demo and ``muscleplan run`` use."""
     return plan.Problem(
-        model=model, start=start, keyframes=tuple(keyframes),
-        actions=plan.ActionSet(steps=(0.02, 0.05), sample=256), heuristic_weight=10.0, batch=4,
-        children_per_expansion=32, device=device, attempts=5,
-        budgets=plan.Budgets(max_expansions=10000, max_seconds=max_seconds))
+        model=model,
+        start=start,
+        keyframes=tuple(keyframes),
+        actions=plan.ActionSet(steps=(0.02, 0.05), sample=256),
+        heuristic_weight=10.0,
+        batch=4,
+        children_per_expansion=32,
+        device=device,
+        attempts=5,
+        budgets=plan.Budgets(max_expansions=10000, max_seconds=max_seconds),
+    )
 
 
 def demo_problem(model: sim.Model, *, device: str = "cpu", max_seconds: float = 120.0, expert_body=None):

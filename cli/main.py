@@ -82,8 +82,10 @@ def cmd_simulate(args) -> int:
     model = _load_model(args.model)
     q0 = _pose(args.pose_deg)
     if np.any(q0 < model.joint_min) or np.any(q0 > model.joint_max):
-        raise InputError(f"--pose-deg {args.pose_deg}: outside the joint ranges "
-                         f"{np.degrees(model.joint_min).round(1).tolist()}..{np.degrees(model.joint_max).round(1).tolist()} deg")
+        raise InputError(
+            f"--pose-deg {args.pose_deg}: outside the joint ranges "
+            f"{np.degrees(model.joint_min).round(1).tolist()}..{np.degrees(model.joint_max).round(1).tolist()} deg"
+        )
     if not (0 < args.seconds <= 60):
         raise InputError(f"--seconds {args.seconds}: expected 0 < seconds <= 60")
     q0[model.joint_locked] = 0.0
@@ -92,8 +94,9 @@ def cmd_simulate(args) -> int:
         schedule = read_schedule(Path(args.activations), model.muscle_names, args.seconds, args.dt)
     else:
         schedule = np.repeat(hold[None], round(args.seconds / args.dt), axis=0)
-    simulator = sim.Simulator(model, device=_check_device(args.device), dt=args.dt,
-                              activation_dynamics=args.activation_dynamics)
+    simulator = sim.Simulator(
+        model, device=_check_device(args.device), dt=args.dt, activation_dynamics=args.activation_dynamics
+    )
     nsteps = schedule.shape[0]
     result = simulator.rollout(q0[None], np.zeros((1, 4)), hold[None], schedule[None], nsteps, record_every=1)
     traj = result.trajectory
@@ -103,35 +106,56 @@ def cmd_simulate(args) -> int:
     with atomic_directory(Path(args.out)) as tmp:
         with open(tmp / "motion.csv", "w", newline="") as handle:
             writer = csv.writer(handle)
-            writer.writerow(["time_s"] + [f"{j}_deg" for j in sim.JOINT_NAMES]
-                            + [f"{j}_vel_deg_s" for j in sim.JOINT_NAMES]
-                            + ["grf_x_N", "grf_y_N", "cop_x_m"])
+            writer.writerow(
+                ["time_s"]
+                + [f"{j}_deg" for j in sim.JOINT_NAMES]
+                + [f"{j}_vel_deg_s" for j in sim.JOINT_NAMES]
+                + ["grf_x_N", "grf_y_N", "cop_x_m"]
+            )
             for i in range(nsteps):
-                writer.writerow([f"{time[i]:.4f}", *(np.degrees(q[i]).round(5) + 0.0), *(np.degrees(qd[i]).round(4) + 0.0),
-                                 *(dyn.grf[i].round(4) + 0.0), f"{dyn.cop[i]:.5f}"])
+                writer.writerow(
+                    [
+                        f"{time[i]:.4f}",
+                        *(np.degrees(q[i]).round(5) + 0.0),
+                        *(np.degrees(qd[i]).round(4) + 0.0),
+                        *(dyn.grf[i].round(4) + 0.0),
+                        f"{dyn.cop[i]:.5f}",
+                    ]
+                )
         with open(tmp / "activations.csv", "w", newline="") as handle:
             writer = csv.writer(handle)
             writer.writerow(["time_s", *model.muscle_names])
             for i in range(nsteps):
                 writer.writerow([f"{time[i]:.4f}", *act[i].round(5)])
         summary = {
-            "model": model.name, "device": simulator.device, "dt_s": args.dt, "steps": nsteps,
-            "start_pose_deg": np.degrees(q0).tolist(), "hold_activations": dict(zip(model.muscle_names, hold.tolist())),
+            "model": model.name,
+            "device": simulator.device,
+            "dt_s": args.dt,
+            "steps": nsteps,
+            "start_pose_deg": np.degrees(q0).tolist(),
+            "hold_activations": dict(zip(model.muscle_names, hold.tolist())),
             "hold_residual_Nm": residual.tolist(),
             "final_pose_deg": np.degrees(result.q[0]).tolist(),
-            "flags": {"balance_lost": bool(result.flags[0] & sim.FLAG_BALANCE),
-                      "joint_limit": bool(result.flags[0] & sim.FLAG_JOINT_LIMIT),
-                      "non_finite": bool(result.flags[0] & sim.FLAG_NONFINITE)},
+            "flags": {
+                "balance_lost": bool(result.flags[0] & sim.FLAG_BALANCE),
+                "joint_limit": bool(result.flags[0] & sim.FLAG_JOINT_LIMIT),
+                "non_finite": bool(result.flags[0] & sim.FLAG_NONFINITE),
+            },
             "min_cop_margin_m": float(result.cop_margin[0]),
-            "work_J": {"joint_torque": float(result.torque_work[0]), "segment_force": float(result.segment_work[0]),
-                       "muscle": float(result.muscle_work[0])},
+            "work_J": {
+                "joint_torque": float(result.torque_work[0]),
+                "segment_force": float(result.segment_work[0]),
+                "muscle": float(result.muscle_work[0]),
+            },
             "effort_s": float(result.effort[0]),
         }
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
     if not args.quiet:
-        print(f"simulated {args.seconds} s of {model.name!r} on {simulator.device}: final pose "
-              f"{np.degrees(result.q[0]).round(2).tolist()} deg, min COP margin "
-              f"{result.cop_margin[0] * 100:.1f} cm -> {args.out}")
+        print(
+            f"simulated {args.seconds} s of {model.name!r} on {simulator.device}: final pose "
+            f"{np.degrees(result.q[0]).round(2).tolist()} deg, min COP margin "
+            f"{result.cop_margin[0] * 100:.1f} cm -> {args.out}"
+        )
     return EXIT_OK
 
 
@@ -153,8 +177,9 @@ def cmd_demo(args) -> int:
 
         profile = retarget.load_profile(args.user, muscles=expert_body.muscle_names)
         model = retarget.build_user_model(profile, expert_body)
-        problem, expert, changes = demo.demo_problem(model, device=device, max_seconds=args.max_seconds,
-                                                     expert_body=expert_body)
+        problem, expert, changes = demo.demo_problem(
+            model, device=device, max_seconds=args.max_seconds, expert_body=expert_body
+        )
     else:
         model, changes = expert_body, ()
         problem, expert, _ = demo.demo_problem(model, device=device, max_seconds=args.max_seconds)
@@ -163,8 +188,11 @@ def cmd_demo(args) -> int:
     source = "built-in expert squat (cli.demo.expert_squat)"
     document = pipeline.document_from_problem(problem, expert, changes, source=source, user_profile=profile)
     if not args.quiet:
-        print(f"planning the built-in expert squat (standing -> squat -> standing) on {model.name!r}, "
-              f"{device}...", file=sys.stderr, flush=True)
+        print(
+            f"planning the built-in expert squat (standing -> squat -> standing) on {model.name!r}, {device}...",
+            file=sys.stderr,
+            flush=True,
+        )
     return _plan_and_write(args, problem, expert, document["changes"], {"source": source}, document)
 
 
@@ -182,30 +210,42 @@ def _plan_and_write(args, problem, expert, changes, inputs, document) -> int:
         def progress(keyframe, expansions, best):
             if expansions % 50 >= problem.batch:
                 return
-            line = (f"  planning {names[keyframe]!r} ({keyframe + 1}/{len(names)}): {expansions} expansions, "
-                    f"{best.depth * problem.control_steps * problem.dt:.2f} s of motion, h = {best.h:.0f} J")
+            line = (
+                f"  planning {names[keyframe]!r} ({keyframe + 1}/{len(names)}): {expansions} expansions, "
+                f"{best.depth * problem.control_steps * problem.dt:.2f} s of motion, h = {best.h:.0f} J"
+            )
             if args.verbose:
                 print(line, file=sys.stderr, flush=True)
             else:
                 print("\r" + line.ljust(100), end="", file=sys.stderr, flush=True)
+
     result = run_plan(problem, progress=progress)
     if live and not args.verbose:
         print("\r" + " " * 100 + "\r", end="", file=sys.stderr, flush=True)
-    inputs = {**inputs, "user_profile": getattr(args, "user", None) or document.get("user_profile_path"),
-              "adaptations": list(changes)}
+    inputs = {
+        **inputs,
+        "user_profile": getattr(args, "user", None) or document.get("user_profile_path"),
+        "adaptations": list(changes),
+    }
     with atomic_directory(Path(args.out)) as tmp:
         summary = report.write_plan(tmp, result, problem, expert=expert, inputs=inputs)
         (tmp / "targets.json").write_text(json.dumps(document, indent=1))
     if not args.quiet:
         for c in changes:
-            print(f"  adapted {c['keyframe']}: {c['joint']} {c['before_deg']:.1f} -> {c['after_deg']:.1f} deg "
-                  f"({c['reason']})")
+            print(
+                f"  adapted {c['keyframe']}: {c['joint']} {c['before_deg']:.1f} -> {c['after_deg']:.1f} deg "
+                f"({c['reason']})"
+            )
         for k in summary["keyframes"]:
             worst = max(k["angle_error_deg"].values())
-            print(f"  {k['name']:8s} {'reached' if k['reached'] else 'MISSED '} at {k['time_s']:.2f} s, "
-                  f"worst joint error {worst:.2f} deg, worst COM error {100 * max(k['com_error_m'].values()):.1f} cm")
-        print(f"plan: {summary['duration_s']:.2f} s of motion, cost {summary['cost_J']:.0f} J, feasible "
-              f"{summary['feasible']}, planned in {result.stats['seconds']:.1f} s -> {args.out}")
+            print(
+                f"  {k['name']:8s} {'reached' if k['reached'] else 'MISSED '} at {k['time_s']:.2f} s, "
+                f"worst joint error {worst:.2f} deg, worst COM error {100 * max(k['com_error_m'].values()):.1f} cm"
+            )
+        print(
+            f"plan: {summary['duration_s']:.2f} s of motion, cost {summary['cost_J']:.0f} J, feasible "
+            f"{summary['feasible']}, planned in {result.stats['seconds']:.1f} s -> {args.out}"
+        )
     if not result.complete:
         print(f"muscleplan {args.command}: plan incomplete: {result.diagnosis}", file=sys.stderr)
         return EXIT_INCOMPLETE
@@ -240,9 +280,15 @@ def _document(args, kin) -> dict:
     profile = None
     if args.user:
         profile = retarget.load_profile(args.user, muscles=sim.preset("paper").muscle_names)
-    return pipeline.retarget_document(kin, source=str(args.input), user_profile=profile, user_profile_path=args.user,
-                                      keyframes=_keyframe_times(args.keyframes), energy_ratio=args.energy_ratio,
-                                      expert_mass=args.expert_mass)
+    return pipeline.retarget_document(
+        kin,
+        source=str(args.input),
+        user_profile=profile,
+        user_profile_path=args.user,
+        keyframes=_keyframe_times(args.keyframes),
+        energy_ratio=args.energy_ratio,
+        expert_mass=args.expert_mass,
+    )
 
 
 def _plan_document(args, document) -> int:
@@ -251,10 +297,17 @@ def _plan_document(args, document) -> int:
     device = _check_device(args.device)
     problem, expert, changes = pipeline.problem_from_document(document, device=device, max_seconds=args.max_seconds)
     if not args.quiet:
-        print(f"planning {len(problem.keyframes)} keyframe(s) from {document['source']} on {problem.model.name!r}, "
-              f"{device}...", file=sys.stderr, flush=True)
-    inputs = {"source": document["source"], "capture_notes": document.get("capture_notes", []),
-              "keyframe_frames": [k["frame"] for k in document["keyframes"]]}
+        print(
+            f"planning {len(problem.keyframes)} keyframe(s) from {document['source']} on {problem.model.name!r}, "
+            f"{device}...",
+            file=sys.stderr,
+            flush=True,
+        )
+    inputs = {
+        "source": document["source"],
+        "capture_notes": document.get("capture_notes", []),
+        "keyframe_frames": [k["frame"] for k in document["keyframes"]],
+    }
     return _plan_and_write(args, problem, expert, changes, inputs, document)
 
 
@@ -284,8 +337,10 @@ def cmd_capture(args) -> int:
     out = Path(args.out)
     _write_atomic(out, kin.to_csv)
     if not args.quiet:
-        print(f"{len(kin.time)} frames, {kin.time[-1] - kin.time[0]:.2f} s; knee flexion "
-              f"{np.degrees(kin.q[:, 1]).min():.0f}..{np.degrees(kin.q[:, 1]).max():.0f} deg -> {out}")
+        print(
+            f"{len(kin.time)} frames, {kin.time[-1] - kin.time[0]:.2f} s; knee flexion "
+            f"{np.degrees(kin.q[:, 1]).min():.0f}..{np.degrees(kin.q[:, 1]).max():.0f} deg -> {out}"
+        )
         for note in kin.notes:
             print(f"  {note}")
     return EXIT_OK
@@ -297,11 +352,16 @@ def cmd_retarget(args) -> int:
     _write_atomic(out, lambda p: p.write_text(json.dumps(document, indent=1)))
     if not args.quiet:
         for k in document["keyframes"]:
-            print(f"  {k['name']:10s} t = {k['time_s']:.2f} s: " + ", ".join(
-                f"{j} {v:.1f}" for j, v in zip(("ankle", "knee", "hip", "lumbar"), k["angles_deg"])) + " deg")
+            print(
+                f"  {k['name']:10s} t = {k['time_s']:.2f} s: "
+                + ", ".join(f"{j} {v:.1f}" for j, v in zip(("ankle", "knee", "hip", "lumbar"), k["angles_deg"]))
+                + " deg"
+            )
         for c in document["changes"]:
-            print(f"  adapted {c['keyframe']}: {c['joint']} {c['before_deg']:.1f} -> {c['after_deg']:.1f} deg "
-                  f"({c['reason']})")
+            print(
+                f"  adapted {c['keyframe']}: {c['joint']} {c['before_deg']:.1f} -> {c['after_deg']:.1f} deg "
+                f"({c['reason']})"
+            )
         print(f"-> {out}")
     return EXIT_OK
 
@@ -317,8 +377,10 @@ def cmd_report(args) -> int:
 
     folder = Path(args.folder)
     if not (folder / "plan.json").exists() or not (folder / "targets.json").exists():
-        raise InputError(f"{folder}: not a plan folder (needs plan.json and targets.json, "
-                         "written by 'muscleplan plan', 'run' or 'demo')")
+        raise InputError(
+            f"{folder}: not a plan folder (needs plan.json and targets.json, "
+            "written by 'muscleplan plan', 'run' or 'demo')"
+        )
     written = report.redraw(folder)
     if not args.quiet:
         print(f"redrew {', '.join(written)} in {folder}")
@@ -327,8 +389,11 @@ def cmd_report(args) -> int:
 
 def _plan_options(parser, default_out: str) -> None:
     """Options every planning command takes."""
-    parser.add_argument("--user", help="user profile .toml (height_m, mass_kg, sex, strength, joint ranges); "
-                        "default: plan on the expert's own body")
+    parser.add_argument(
+        "--user",
+        help="user profile .toml (height_m, mass_kg, sex, strength, joint ranges); "
+        "default: plan on the expert's own body",
+    )
     parser.add_argument("--out", default=default_out, help=f"output folder (replaced atomically) [{default_out}]")
     parser.add_argument("--device", default="cpu", help="cpu or cuda [cpu]")
     parser.add_argument("--max-seconds", type=float, default=120.0, help="planning time budget [s] [120]")
@@ -337,48 +402,74 @@ def _plan_options(parser, default_out: str) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="muscleplan", description=(
-        "Turn an expert's movement into a muscle-driven plan for this user's body. "
-        "Units: SI inside; angles in degrees on the command line and in files."))
+    parser = argparse.ArgumentParser(
+        prog="muscleplan",
+        description=(
+            "Turn an expert's movement into a muscle-driven plan for this user's body. "
+            "Units: SI inside; angles in degrees on the command line and in files."
+        ),
+    )
     sub = parser.add_subparsers(dest="command", required=True)
-    simulate = sub.add_parser("simulate", help="forward-simulate an activation schedule on a model",
-                              description="Forward-simulate a model from a pose at rest. Without "
-                              "--activations the muscles hold the start pose (quiet standing).")
+    simulate = sub.add_parser(
+        "simulate",
+        help="forward-simulate an activation schedule on a model",
+        description="Forward-simulate a model from a pose at rest. Without "
+        "--activations the muscles hold the start pose (quiet standing).",
+    )
     simulate.add_argument("--model", default="paper", help="preset (paper, moco-squat) or model .toml [paper]")
-    simulate.add_argument("--pose-deg", default="0,0,0,0",
-                          help="start pose 'ankle,knee,hip,lumbar' in degrees (dorsiflexion/flexion +) [0,0,0,0]")
+    simulate.add_argument(
+        "--pose-deg",
+        default="0,0,0,0",
+        help="start pose 'ankle,knee,hip,lumbar' in degrees (dorsiflexion/flexion +) [0,0,0,0]",
+    )
     simulate.add_argument("--activations", help="CSV: time_s, then one column per muscle (0..1), piecewise constant")
     simulate.add_argument("--seconds", type=float, default=1.0, help="duration [s] [1.0]")
     simulate.add_argument("--dt", type=float, default=1e-3, help="time step [s] [0.001]")
-    simulate.add_argument("--activation-dynamics", action="store_true",
-                          help="treat the schedule as excitations with first-order activation dynamics")
+    simulate.add_argument(
+        "--activation-dynamics",
+        action="store_true",
+        help="treat the schedule as excitations with first-order activation dynamics",
+    )
     simulate.add_argument("--device", default="cpu", help="cpu or cuda [cpu]")
     simulate.add_argument("--out", default="out/simulate", help="output folder (replaced atomically) [out/simulate]")
     simulate.add_argument("--quiet", action="store_true", help="print nothing on success")
     simulate.set_defaults(func=cmd_simulate)
-    demo = sub.add_parser("demo", help="plan the built-in expert squat end to end (no download, CPU)",
-                          description="Plan standing -> squat -> standing for the built-in 'paper' body "
-                          "from an expert squat the package generates, and write the plan and its report.")
+    demo = sub.add_parser(
+        "demo",
+        help="plan the built-in expert squat end to end (no download, CPU)",
+        description="Plan standing -> squat -> standing for the built-in 'paper' body "
+        "from an expert squat the package generates, and write the plan and its report.",
+    )
     _plan_options(demo, "out/demo")
     demo.set_defaults(func=cmd_demo)
-    run = sub.add_parser("run", help="from an expert recording to a plan for this user (capture, retarget, plan, report)",
-                         description="INPUT: CSV or TRC markers (sagittal; see capture.readers for the CSV "
-                         "columns), or OpenSim .mot/.sto joint angles. Video input is not available yet.")
+    run = sub.add_parser(
+        "run",
+        help="from an expert recording to a plan for this user (capture, retarget, plan, report)",
+        description="INPUT: CSV or TRC markers (sagittal; see capture.readers for the CSV "
+        "columns), or OpenSim .mot/.sto joint angles. Video input is not available yet.",
+    )
     run.add_argument("input", help="expert recording: .csv, .trc, .mot or .sto")
     _plan_options(run, "out/run")
-    run.add_argument("--keyframes", default="auto",
-                     help="'auto' (start, lowest whole-body COM, end) or times 'T1,T2,...' [s] [auto]")
+    run.add_argument(
+        "--keyframes", default="auto", help="'auto' (start, lowest whole-body COM, end) or times 'T1,T2,...' [s] [auto]"
+    )
     run.add_argument("--units", choices=["m", "mm", "cm"], help="marker units (default: from the file or detected)")
     run.add_argument("--cutoff-hz", type=float, default=6.0, help="low-pass cutoff for markers [Hz] [6]")
     run.add_argument("--expert-mass", type=float, default=70.0, help="expert body mass for marker input [kg] [70]")
-    run.add_argument("--energy-ratio", action="store_true",
-                     help="where a keyframe exceeds the user's range, match the expert's relative COM drop "
-                     "(the paper's adaptation step)")
+    run.add_argument(
+        "--energy-ratio",
+        action="store_true",
+        help="where a keyframe exceeds the user's range, match the expert's relative COM drop "
+        "(the paper's adaptation step)",
+    )
     run.set_defaults(func=cmd_run)
 
-    cap = sub.add_parser("capture", help="stage 1: expert recording -> kinematics CSV",
-                         description="Read markers (.csv, .trc) or joint angles (.mot, .sto) and write the expert's "
-                         "kinematics (angles in degrees, points and COMs in metres) as CSV.")
+    cap = sub.add_parser(
+        "capture",
+        help="stage 1: expert recording -> kinematics CSV",
+        description="Read markers (.csv, .trc) or joint angles (.mot, .sto) and write the expert's "
+        "kinematics (angles in degrees, points and COMs in metres) as CSV.",
+    )
     cap.add_argument("input", help="expert recording: .csv, .trc, .mot or .sto")
     cap.add_argument("--out", default="out/kinematics.csv", help="kinematics CSV to write [out/kinematics.csv]")
     cap.add_argument("--units", choices=["m", "mm", "cm"], help="marker units (default: from the file or detected)")
@@ -387,8 +478,11 @@ def build_parser() -> argparse.ArgumentParser:
     cap.add_argument("--verbose", action="store_true", help="print what the reader decided")
     cap.set_defaults(func=cmd_capture)
 
-    ret = sub.add_parser("retarget", help="stage 2: kinematics -> keyframes for this user's body (targets.json)",
-                         description="Identify keyframes in the expert motion and adapt them to the user's body.")
+    ret = sub.add_parser(
+        "retarget",
+        help="stage 2: kinematics -> keyframes for this user's body (targets.json)",
+        description="Identify keyframes in the expert motion and adapt them to the user's body.",
+    )
     ret.add_argument("input", help="kinematics CSV from 'muscleplan capture' (or any input 'capture' reads)")
     ret.add_argument("--out", default="out/targets.json", help="targets file to write [out/targets.json]")
     ret.add_argument("--user", help="user profile .toml; default: the expert's own body")
@@ -401,8 +495,11 @@ def build_parser() -> argparse.ArgumentParser:
     ret.add_argument("--verbose", action="store_true", help="print capture notes")
     ret.set_defaults(func=cmd_retarget)
 
-    pla = sub.add_parser("plan", help="stage 3: targets.json -> plan folder (A* over the simulator)",
-                         description="Plan a muscle-driven motion through the targets and write the plan folder.")
+    pla = sub.add_parser(
+        "plan",
+        help="stage 3: targets.json -> plan folder (A* over the simulator)",
+        description="Plan a muscle-driven motion through the targets and write the plan folder.",
+    )
     pla.add_argument("targets", help="targets.json from 'muscleplan retarget'")
     pla.add_argument("--out", default="out/plan", help="output folder (replaced atomically) [out/plan]")
     pla.add_argument("--device", default="cpu", help="cpu or cuda [cpu]")
@@ -411,9 +508,12 @@ def build_parser() -> argparse.ArgumentParser:
     pla.add_argument("--verbose", action="store_true", help="print search progress")
     pla.set_defaults(func=cmd_plan, user=None)
 
-    rep = sub.add_parser("report", help="stage 4: redraw the figures of a plan folder from its files",
-                         description="Redraw activations.png, angles.png, filmstrip.png and balance.png from the "
-                         "CSV, plan.json and targets.json files of a plan folder (e.g. after editing them).")
+    rep = sub.add_parser(
+        "report",
+        help="stage 4: redraw the figures of a plan folder from its files",
+        description="Redraw activations.png, angles.png, filmstrip.png and balance.png from the "
+        "CSV, plan.json and targets.json files of a plan folder (e.g. after editing them).",
+    )
     rep.add_argument("folder", help="plan folder written by 'muscleplan plan', 'run' or 'demo'")
     rep.add_argument("--quiet", action="store_true", help="print nothing on success")
     rep.set_defaults(func=cmd_report)

@@ -25,16 +25,27 @@ def _model(base_name: str, profile: dict | None):
     return retarget.build_user_model(retarget.profile_from_dict(profile, muscles=base.muscle_names), base)
 
 
-def retarget_document(kin, *, source: str, user_profile=None, user_profile_path=None, keyframes="auto",
-                      energy_ratio=False, expert_mass=70.0, base_name="paper") -> dict:
+def retarget_document(
+    kin,
+    *,
+    source: str,
+    user_profile=None,
+    user_profile_path=None,
+    keyframes="auto",
+    energy_ratio=False,
+    expert_mass=70.0,
+    base_name="paper",
+) -> dict:
     """Identify and adapt the keyframes of ``kin`` for the user: the targets.json content."""
     import retarget
-    import sim
 
-    base = sim.preset(base_name)
-    angles_only = set(kin.points) == {"ankle", "knee", "hip", "lumbar"} and Path(source).suffix.lower() in (".mot", ".sto")
-    expert_profile = None if angles_only else retarget.profile_to_dict(
-        retarget.expert_profile(kin.points, mass=expert_mass))
+    angles_only = set(kin.points) == {"ankle", "knee", "hip", "lumbar"} and Path(source).suffix.lower() in (
+        ".mot",
+        ".sto",
+    )
+    expert_profile = (
+        None if angles_only else retarget.profile_to_dict(retarget.expert_profile(kin.points, mass=expert_mass))
+    )
     expert = _model(base_name, expert_profile)
     user_dict = None if user_profile is None else retarget.profile_to_dict(user_profile)
     user = expert if user_dict is None else _model(base_name, user_dict)
@@ -45,13 +56,33 @@ def retarget_document(kin, *, source: str, user_profile=None, user_profile_path=
         raise ValueError(f"{source}: only one keyframe identified; give two or more keyframe times")
     adapted = retarget.adapt(targets, user, energy_ratio=energy_ratio, expert=expert)
     return {
-        "format": FORMAT, "source": source, "base_preset": base_name,
-        "expert_profile": expert_profile, "user_profile": user_dict, "user_profile_path": user_profile_path,
-        "keyframes": [{"name": t.name, "time_s": t.time, "frame": t.frame,
-                       "angles_deg": np.degrees(t.q).tolist(), "velocities_deg_s": np.degrees(t.qd).tolist(),
-                       "com_m": t.com.tolist()} for t in adapted.targets],
-        "changes": [{"keyframe": c.target, "joint": c.joint, "before_deg": float(np.degrees(c.before)),
-                     "after_deg": float(np.degrees(c.after)), "reason": c.reason} for c in adapted.changes],
+        "format": FORMAT,
+        "source": source,
+        "base_preset": base_name,
+        "expert_profile": expert_profile,
+        "user_profile": user_dict,
+        "user_profile_path": user_profile_path,
+        "keyframes": [
+            {
+                "name": t.name,
+                "time_s": t.time,
+                "frame": t.frame,
+                "angles_deg": np.degrees(t.q).tolist(),
+                "velocities_deg_s": np.degrees(t.qd).tolist(),
+                "com_m": t.com.tolist(),
+            }
+            for t in adapted.targets
+        ],
+        "changes": [
+            {
+                "keyframe": c.target,
+                "joint": c.joint,
+                "before_deg": float(np.degrees(c.before)),
+                "after_deg": float(np.degrees(c.after)),
+                "reason": c.reason,
+            }
+            for c in adapted.changes
+        ],
         "expert_motion": {"time_s": kin.time.tolist(), "angles_deg": np.degrees(kin.q).tolist()},
         "capture_notes": list(kin.notes),
     }
@@ -66,8 +97,10 @@ def read_document(path) -> dict:
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: not valid JSON: {exc}") from None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        raise ValueError(f"{path}: format = {doc.get('format') if isinstance(doc, dict) else None!r}: expected "
-                         f"{FORMAT!r} (a file written by 'muscleplan retarget')")
+        raise ValueError(
+            f"{path}: format = {doc.get('format') if isinstance(doc, dict) else None!r}: expected "
+            f"{FORMAT!r} (a file written by 'muscleplan retarget')"
+        )
     for key in ("base_preset", "keyframes", "expert_motion"):
         if key not in doc:
             raise ValueError(f"{path}: missing field {key!r}")
@@ -77,8 +110,9 @@ def read_document(path) -> dict:
 
 
 def user_model(doc: dict):
-    return _model(doc["base_preset"], doc["user_profile"] if doc.get("user_profile") is not None
-                  else doc.get("expert_profile"))
+    return _model(
+        doc["base_preset"], doc["user_profile"] if doc.get("user_profile") is not None else doc.get("expert_profile")
+    )
 
 
 def problem_from_document(doc: dict, *, device="cpu", max_seconds=120.0):
@@ -92,10 +126,16 @@ def problem_from_document(doc: dict, *, device="cpu", max_seconds=120.0):
     keyframes = []
     for i, k in enumerate(kfs[1:]):
         last = i == len(kfs) - 2
-        keyframes.append(plan.Keyframe(
-            q=np.radians(k["angles_deg"]), qd=np.zeros(4) if last else np.radians(k["velocities_deg_s"]),
-            com=np.asarray(k["com_m"]) if k.get("com_m") else None, time=k["time_s"], name=k["name"],
-            velocity_tol=0.1 if last else 0.3))
+        keyframes.append(
+            plan.Keyframe(
+                q=np.radians(k["angles_deg"]),
+                qd=np.zeros(4) if last else np.radians(k["velocities_deg_s"]),
+                com=np.asarray(k["com_m"]) if k.get("com_m") else None,
+                time=k["time_s"],
+                name=k["name"],
+                velocity_tol=0.1 if last else 0.3,
+            )
+        )
     problem = demo.planning_problem(model, start, keyframes, device=device, max_seconds=max_seconds)
     motion = doc["expert_motion"]
     expert = (np.asarray(motion["time_s"]), np.radians(np.asarray(motion["angles_deg"])))
@@ -107,17 +147,48 @@ def document_from_problem(problem, expert, changes, *, source, user_profile=None
     import retarget
 
     start = problem.start
-    keyframes = [{"name": "start", "time_s": 0.0, "frame": 0, "angles_deg": np.degrees(start.q).tolist(),
-                  "velocities_deg_s": [0.0] * 4, "com_m": []}]
+    keyframes = [
+        {
+            "name": "start",
+            "time_s": 0.0,
+            "frame": 0,
+            "angles_deg": np.degrees(start.q).tolist(),
+            "velocities_deg_s": [0.0] * 4,
+            "com_m": [],
+        }
+    ]
     for k in problem.keyframes:
-        keyframes.append({"name": k.name, "time_s": k.time, "frame": None, "angles_deg": np.degrees(k.q).tolist(),
-                          "velocities_deg_s": np.degrees(k.qd if k.qd is not None else np.zeros(4)).tolist(),
-                          "com_m": [] if k.com is None else np.asarray(k.com).tolist()})
-    return {"format": FORMAT, "source": source, "base_preset": base_name, "expert_profile": None,
-            "user_profile": None if user_profile is None else retarget.profile_to_dict(user_profile),
-            "user_profile_path": None, "keyframes": keyframes,
-            "changes": [{"keyframe": c.target, "joint": c.joint, "before_deg": float(np.degrees(c.before)),
-                         "after_deg": float(np.degrees(c.after)), "reason": c.reason} for c in changes],
-            "expert_motion": {"time_s": np.asarray(expert[0]).tolist(),
-                              "angles_deg": np.degrees(np.asarray(expert[1])).tolist()},
-            "capture_notes": []}
+        keyframes.append(
+            {
+                "name": k.name,
+                "time_s": k.time,
+                "frame": None,
+                "angles_deg": np.degrees(k.q).tolist(),
+                "velocities_deg_s": np.degrees(k.qd if k.qd is not None else np.zeros(4)).tolist(),
+                "com_m": [] if k.com is None else np.asarray(k.com).tolist(),
+            }
+        )
+    return {
+        "format": FORMAT,
+        "source": source,
+        "base_preset": base_name,
+        "expert_profile": None,
+        "user_profile": None if user_profile is None else retarget.profile_to_dict(user_profile),
+        "user_profile_path": None,
+        "keyframes": keyframes,
+        "changes": [
+            {
+                "keyframe": c.target,
+                "joint": c.joint,
+                "before_deg": float(np.degrees(c.before)),
+                "after_deg": float(np.degrees(c.after)),
+                "reason": c.reason,
+            }
+            for c in changes
+        ],
+        "expert_motion": {
+            "time_s": np.asarray(expert[0]).tolist(),
+            "angles_deg": np.degrees(np.asarray(expert[1])).tolist(),
+        },
+        "capture_notes": [],
+    }

@@ -11,8 +11,12 @@ import numpy as np
 
 import sim
 
-JOINT_COLUMNS = {"ankle": "ankle_dorsiflexion", "knee": "knee_flexion", "hip": "hip_flexion",
-                 "lumbar": "lumbar_flexion"}
+JOINT_COLUMNS = {
+    "ankle": "ankle_dorsiflexion",
+    "knee": "knee_flexion",
+    "hip": "hip_flexion",
+    "lumbar": "lumbar_flexion",
+}
 
 
 def _write_csv(path: Path, header, rows):
@@ -24,8 +28,15 @@ def _write_csv(path: Path, header, rows):
 
 def _storage(path: Path, name: str, header, table, *, degrees: bool):
     """OpenSim storage (.mot/.sto): tab-separated with the standard header block."""
-    lines = [name, "version=1", f"nRows={len(table)}", f"nColumns={len(header)}",
-             f"inDegrees={'yes' if degrees else 'no'}", "endheader", "\t".join(header)]
+    lines = [
+        name,
+        "version=1",
+        f"nRows={len(table)}",
+        f"nColumns={len(header)}",
+        f"inDegrees={'yes' if degrees else 'no'}",
+        "endheader",
+        "\t".join(header),
+    ]
     lines += ["\t".join(f"{v:.6f}" for v in row) for row in table]
     path.write_text("\n".join(lines) + "\n")
 
@@ -37,23 +48,42 @@ def write_plan(folder: Path, result, problem, *, expert=None, inputs: dict | Non
     joints = [JOINT_COLUMNS[j] for j in sim.JOINT_NAMES]
     com = result.segment_com
     body_cols = [f"{b}_com_{axis}_m" for b in result.body_names for axis in ("x", "y")]
-    _write_csv(folder / "motion.csv", ["time_s", *[f"{j}_deg" for j in joints],
-                                       *[f"{j}_vel_deg_s" for j in joints], *body_cols],
-               [[f"{t[i]:.4f}", *np.round(deg[i], 5), *np.round(np.degrees(result.qd[i]), 4),
-                 *np.round(com[i].ravel(), 5)] for i in range(len(t))])
-    _write_csv(folder / "activations.csv", ["time_s", *result.muscle_names],
-               [[f"{t[i]:.4f}", *np.round(result.activation[i], 5)] for i in range(len(t))])
-    _write_csv(folder / "muscle_forces.csv", ["time_s", *[f"{m}_N" for m in result.muscle_names]],
-               [[f"{t[i]:.4f}", *np.round(result.muscle_force[i], 3)] for i in range(len(t))])
-    _write_csv(folder / "torques.csv", ["time_s", *[f"{j}_moment_Nm" for j in joints]],
-               [[f"{t[i]:.4f}", *np.round(result.joint_torque[i], 4)] for i in range(len(t))])
-    _write_csv(folder / "grf.csv", ["time_s", "grf_x_N", "grf_y_N", "cop_x_m"],
-               [[f"{t[i]:.4f}", *np.round(result.grf[i], 4), f"{result.cop[i]:.5f}"] for i in range(len(t))])
-    _storage(folder / "plan.mot", "muscleplan joint angles", ["time", *joints],
-             np.column_stack([t, deg]), degrees=True)
-    _storage(folder / "activations.sto", "muscleplan activations", ["time", *[f"{m}/activation" for m in
-                                                                          result.muscle_names]],
-             np.column_stack([t, result.activation]), degrees=False)
+    _write_csv(
+        folder / "motion.csv",
+        ["time_s", *[f"{j}_deg" for j in joints], *[f"{j}_vel_deg_s" for j in joints], *body_cols],
+        [
+            [f"{t[i]:.4f}", *np.round(deg[i], 5), *np.round(np.degrees(result.qd[i]), 4), *np.round(com[i].ravel(), 5)]
+            for i in range(len(t))
+        ],
+    )
+    _write_csv(
+        folder / "activations.csv",
+        ["time_s", *result.muscle_names],
+        [[f"{t[i]:.4f}", *np.round(result.activation[i], 5)] for i in range(len(t))],
+    )
+    _write_csv(
+        folder / "muscle_forces.csv",
+        ["time_s", *[f"{m}_N" for m in result.muscle_names]],
+        [[f"{t[i]:.4f}", *np.round(result.muscle_force[i], 3)] for i in range(len(t))],
+    )
+    _write_csv(
+        folder / "torques.csv",
+        ["time_s", *[f"{j}_moment_Nm" for j in joints]],
+        [[f"{t[i]:.4f}", *np.round(result.joint_torque[i], 4)] for i in range(len(t))],
+    )
+    _write_csv(
+        folder / "grf.csv",
+        ["time_s", "grf_x_N", "grf_y_N", "cop_x_m"],
+        [[f"{t[i]:.4f}", *np.round(result.grf[i], 4), f"{result.cop[i]:.5f}"] for i in range(len(t))],
+    )
+    _storage(folder / "plan.mot", "muscleplan joint angles", ["time", *joints], np.column_stack([t, deg]), degrees=True)
+    _storage(
+        folder / "activations.sto",
+        "muscleplan activations",
+        ["time", *[f"{m}/activation" for m in result.muscle_names]],
+        np.column_stack([t, result.activation]),
+        degrees=False,
+    )
     summary = plan_summary(result, problem, inputs or {})
     (folder / "plan.json").write_text(json.dumps(summary, indent=2))
     write_figures(folder, result, problem, expert=expert)
@@ -66,26 +96,54 @@ def plan_summary(result, problem, inputs: dict) -> dict:
 
     model = problem.model
     return {
-        "inputs": {**inputs, "model": model.name, "keyframes": [
-            {"name": kf.name, "time_s": kf.time, "angles_deg": dict(zip(sim.JOINT_NAMES, np.degrees(kf.q).round(3).tolist())),
-             "angle_tol_deg": float(np.degrees(kf.angle_tol)), "com_tol_m": kf.com_tol,
-             "velocity_tol_rad_s": kf.velocity_tol} for kf in problem.keyframes],
+        "inputs": {
+            **inputs,
+            "model": model.name,
+            "keyframes": [
+                {
+                    "name": kf.name,
+                    "time_s": kf.time,
+                    "angles_deg": dict(zip(sim.JOINT_NAMES, np.degrees(kf.q).round(3).tolist())),
+                    "angle_tol_deg": float(np.degrees(kf.angle_tol)),
+                    "com_tol_m": kf.com_tol,
+                    "velocity_tol_rad_s": kf.velocity_tol,
+                }
+                for kf in problem.keyframes
+            ],
             "actions": {"steps": list(problem.actions.steps), "sample": problem.actions.sample},
-            "control_interval_s": problem.control_steps * problem.dt, "heuristic": problem.heuristic,
-            "heuristic_weight": problem.heuristic_weight},
-        "versions": {"muscleplan": _version(), "python": platform.python_version(), "numpy": np.__version__,
-                     "warp": warp.config.version},
-        "complete": result.complete, "feasible": result.feasible, "diagnosis": result.diagnosis,
-        "keyframes": [{"name": k.name, "reached": k.reached, "time_s": k.time,
-                       "angle_error_deg": dict(zip(sim.JOINT_NAMES, np.degrees(k.angle_error).round(4).tolist())),
-                       "com_error_m": dict(zip(result.body_names, k.com_error.round(5).tolist())),
-                       "velocity_error_rad_s": None if k.velocity_error is None else k.velocity_error.round(4).tolist()}
-                      for k in result.keyframes],
+            "control_interval_s": problem.control_steps * problem.dt,
+            "heuristic": problem.heuristic,
+            "heuristic_weight": problem.heuristic_weight,
+        },
+        "versions": {
+            "muscleplan": _version(),
+            "python": platform.python_version(),
+            "numpy": np.__version__,
+            "warp": warp.config.version,
+        },
+        "complete": result.complete,
+        "feasible": result.feasible,
+        "diagnosis": result.diagnosis,
+        "keyframes": [
+            {
+                "name": k.name,
+                "reached": k.reached,
+                "time_s": k.time,
+                "angle_error_deg": dict(zip(sim.JOINT_NAMES, np.degrees(k.angle_error).round(4).tolist())),
+                "com_error_m": dict(zip(result.body_names, k.com_error.round(5).tolist())),
+                "velocity_error_rad_s": None if k.velocity_error is None else k.velocity_error.round(4).tolist(),
+            }
+            for k in result.keyframes
+        ],
         "cost_J": result.cost,
-        "cost_terms": {"joint_torque_work_J": result.cost_terms["torque_work"],
-                       "segment_force_work_J": result.cost_terms["segment_work"],
-                       "muscle_work_J": result.cost_terms["muscle_work"], "effort_s": result.cost_terms["effort"]},
-        "duration_s": float(result.time[-1]), "rows": len(result.time),
+        "cost_terms": {
+            "joint_torque_work_J": result.cost_terms["torque_work"],
+            "segment_force_work_J": result.cost_terms["segment_work"],
+            "muscle_work_J": result.cost_terms["muscle_work"],
+            "effort_s": result.cost_terms["effort"],
+        },
+        "duration_s": float(result.time[-1]),
+        "rows": len(result.time),
         "min_cop_margin_m": float(np.minimum(result.cop - model.heel_x, model.toe_x - result.cop).min()),
         "peak_activation": dict(zip(result.muscle_names, result.activation.max(0).round(4).tolist())),
         "search": {k: v for k, v in result.stats.items() if k != "pruned"} | {"pruned": result.stats.get("pruned")},
@@ -125,12 +183,21 @@ def write_figures(folder: Path, result, problem, *, expert=None):
 
     fig, ax = plt.subplots(figsize=(10, 5), constrained_layout=True)
     for i, name in enumerate(result.muscle_names):
-        ax.plot(t, result.activation[:, i], color=colours[(2 * i) % 20 if i < 10 else (2 * i + 1) % 20],
-                label=name.replace("_", " "), lw=1.8)
+        ax.plot(
+            t,
+            result.activation[:, i],
+            color=colours[(2 * i) % 20 if i < 10 else (2 * i + 1) % 20],
+            label=name.replace("_", " "),
+            lw=1.8,
+        )
     for kt in key_times:
         ax.axvline(kt, color="0.5", ls=":", lw=1)
-    ax.set(xlabel="time [s]", ylabel="activation [-]", ylim=(0, max(0.05, result.activation.max() * 1.1)),
-           title="Muscle activations of the plan (dotted: keyframes reached)")
+    ax.set(
+        xlabel="time [s]",
+        ylabel="activation [-]",
+        ylim=(0, max(0.05, result.activation.max() * 1.1)),
+        title="Muscle activations of the plan (dotted: keyframes reached)",
+    )
     ax.legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=9)
     fig.savefig(folder / "activations.png", dpi=110)
     plt.close(fig)
@@ -154,8 +221,13 @@ def write_figures(folder: Path, result, problem, *, expert=None):
     plt.close(fig)
 
     frames = 8
-    fig, axes = plt.subplots(2 if expert is not None else 1, frames, figsize=(2 * frames, 6.5 if expert is not None else 3.6),
-                             squeeze=False, constrained_layout=True)
+    fig, axes = plt.subplots(
+        2 if expert is not None else 1,
+        frames,
+        figsize=(2 * frames, 6.5 if expert is not None else 3.6),
+        squeeze=False,
+        constrained_layout=True,
+    )
     rows = [("plan", t, result.q)] + ([("expert", expert[0], expert[1])] if expert is not None else [])
     for r, (label, times, qs) in enumerate(rows):
         for c, when in enumerate(np.linspace(times[0], times[-1], frames)):
@@ -210,12 +282,17 @@ def redraw(folder: Path) -> list[str]:
     joints = [JOINT_COLUMNS[j] for j in sim.JOINT_NAMES]
     muscles = tuple(c for c in acts.columns if c != "time_s")
     result = types.SimpleNamespace(
-        time=motion["time_s"].to_numpy(float), q=np.radians(motion[[f"{j}_deg" for j in joints]].to_numpy(float)),
-        activation=acts[list(muscles)].to_numpy(float), muscle_names=muscles,
-        cop=grf["cop_x_m"].to_numpy(float), grf=grf[["grf_x_N", "grf_y_N"]].to_numpy(float),
-        keyframes=[types.SimpleNamespace(reached=k["reached"], time=k["time_s"]) for k in summary["keyframes"]])
-    problem = types.SimpleNamespace(model=model, keyframes=[types.SimpleNamespace(q=np.radians(k["angles_deg"]))
-                                                           for k in document["keyframes"][1:]])
+        time=motion["time_s"].to_numpy(float),
+        q=np.radians(motion[[f"{j}_deg" for j in joints]].to_numpy(float)),
+        activation=acts[list(muscles)].to_numpy(float),
+        muscle_names=muscles,
+        cop=grf["cop_x_m"].to_numpy(float),
+        grf=grf[["grf_x_N", "grf_y_N"]].to_numpy(float),
+        keyframes=[types.SimpleNamespace(reached=k["reached"], time=k["time_s"]) for k in summary["keyframes"]],
+    )
+    problem = types.SimpleNamespace(
+        model=model, keyframes=[types.SimpleNamespace(q=np.radians(k["angles_deg"])) for k in document["keyframes"][1:]]
+    )
     motion_doc = document["expert_motion"]
     expert = (np.asarray(motion_doc["time_s"]), np.radians(np.asarray(motion_doc["angles_deg"])))
     tmp = Path(tempfile.mkdtemp(prefix=".report.", dir=folder))
@@ -268,10 +345,26 @@ def write_video(path: Path, result, problem, *, expert=None, fps: float = 30.0, 
             if label == "plan":
                 cv2.circle(image, px((result.cop[row], 0)), 7, (40, 40, 220), -1, cv2.LINE_AA)
             done = " (done)" if now > times[-1] else ""
-            cv2.putText(image, f"{label} {min(now, times[-1]):.2f} s{done}", (int(origin[0] - 90), 30),
-                        cv2.FONT_HERSHEY_SIMPLEX, 0.8, colour, 2, cv2.LINE_AA)
-        cv2.putText(image, "red dot: centre of pressure", (10, height - 12), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
-                    (40, 40, 220), 1, cv2.LINE_AA)
+            cv2.putText(
+                image,
+                f"{label} {min(now, times[-1]):.2f} s{done}",
+                (int(origin[0] - 90), 30),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.8,
+                colour,
+                2,
+                cv2.LINE_AA,
+            )
+        cv2.putText(
+            image,
+            "red dot: centre of pressure",
+            (10, height - 12),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.5,
+            (40, 40, 220),
+            1,
+            cv2.LINE_AA,
+        )
         writer.write(image)
     writer.release()
     return frames

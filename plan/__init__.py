@@ -7,11 +7,24 @@ budgets, device) and call ``plan``. ``astar`` is the generic search, tested on i
 from plan.astar import SearchNode, SearchResult, astar
 from plan.heuristics import energy_bound, mechanical_energy, paper_estimate
 from plan.planner import action_matrix, plan, standing_start
-from plan.types import (ActionSet, Budgets, CostWeights, Keyframe, KeyframeResult, Plan, PlanState,
-                        Problem)
+from plan.types import ActionSet, Budgets, CostWeights, Keyframe, KeyframeResult, Plan, PlanState, Problem
 
 __all__ = [
-    "ActionSet", "Budgets", "CostWeights", "Keyframe", "KeyframeResult", "Plan", "PlanState", "Problem",
-    "SearchNode", "SearchResult", "action_matrix", "astar", "energy_bound", "mechanical_energy",
-    "paper_estimate", "plan", "standing_start",
+    "ActionSet",
+    "Budgets",
+    "CostWeights",
+    "Keyframe",
+    "KeyframeResult",
+    "Plan",
+    "PlanState",
+    "Problem",
+    "SearchNode",
+    "SearchResult",
+    "action_matrix",
+    "astar",
+    "energy_bound",
+    "mechanical_energy",
+    "paper_estimate",
+    "plan",
+    "standing_start",
 ]

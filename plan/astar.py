@@ -89,8 +89,7 @@ def astar(
     expansions = generated = 0
 
     def finish(status, node, budget=None):
-        return SearchResult(status, _path(node), node.g, expansions, generated,
-                            time.perf_counter() - t0, budget)
+        return SearchResult(status, _path(node), node.g, expansions, generated, time.perf_counter() - t0, budget)
 
     while open_heap:
         if max_expansions is not None and expansions >= max_expansions:

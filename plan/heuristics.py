@@ -24,7 +24,6 @@ import numpy as np
 import sim
 from sim import reference
 
-
 MIN_TORQUE = 10.0
 """Floor of the per-joint torque scale [N·m] so joints with no gravity load still count."""
 
@@ -73,8 +72,18 @@ def energy_bound(model, weights, goal: Goal, q, qd, *, slack: float = 0.0):
     return bound
 
 
-def paper_estimate(model, weights, goal: Goal, q, qd, *, brake_accel: float = 4.0, min_torque: float = MIN_TORQUE,
-                   balance_margin: float = 0.04, balance_gain: float = 2.0):
+def paper_estimate(
+    model,
+    weights,
+    goal: Goal,
+    q,
+    qd,
+    *,
+    brake_accel: float = 4.0,
+    min_torque: float = MIN_TORQUE,
+    balance_margin: float = 0.04,
+    balance_gain: float = 2.0,
+):
     """The paper's gravity/inertia estimate plus the braking and balance terms [J], (n,).
 
     Balance term [beyond]: the capture point x_com + xdot_com sqrt(y_com / g) (where the COM
@@ -91,8 +100,9 @@ def paper_estimate(model, weights, goal: Goal, q, qd, *, brake_accel: float = 4.
     free = ~model.joint_locked
     h_torque = (torque * np.abs(error))[:, free].sum(1)
     vel = np.einsum("nbcj,nj->nbc", kin.jacobian, qd)
-    target_vel = 0.0 if goal.qd is None else np.einsum(
-        "bcj,j->bc", sim.kinematics(model, goal.q[None]).jacobian[0], goal.qd)
+    target_vel = (
+        0.0 if goal.qd is None else np.einsum("bcj,j->bc", sim.kinematics(model, goal.q[None]).jacobian[0], goal.qd)
+    )
     h_segment = model.gravity * np.abs(kin.body_pos[..., 1] - goal.com[None, :, 1]) @ model.body_mass
     h_segment += 0.5 * np.einsum("b,nbc->n", model.body_mass, (vel - target_vel) ** 2)
     h_brake = 0.0

@@ -29,8 +29,10 @@ def standing_start(model: sim.Model, q=None) -> PlanState:
     q = np.zeros(4) if q is None else np.asarray(q, dtype=np.float64)
     act, residual = sim.hold_activations(model, q)
     if np.abs(residual).max() > 1.0:
-        raise ValueError(f"pose {np.degrees(q).round(1).tolist()} deg cannot be held at rest by "
-                         f"{model.name!r}'s muscles (torque short by {np.abs(residual).max():.1f} N m)")
+        raise ValueError(
+            f"pose {np.degrees(q).round(1).tolist()} deg cannot be held at rest by "
+            f"{model.name!r}'s muscles (torque short by {np.abs(residual).max():.1f} N m)"
+        )
     return PlanState(q.copy(), np.zeros(4), act)
 
 
@@ -40,8 +42,9 @@ def action_matrix(nmuscle: int, steps, sample: int | None, rng) -> np.ndarray:
     total = len(levels) ** nmuscle
     if sample is None or sample >= total:
         if total > _MAX_ENUMERATED:
-            raise ValueError(f"{total} action combinations for {nmuscle} muscles: too many to enumerate; "
-                             f"set ActionSet(sample=...)")
+            raise ValueError(
+                f"{total} action combinations for {nmuscle} muscles: too many to enumerate; set ActionSet(sample=...)"
+            )
         return np.array(list(itertools.product(levels, repeat=nmuscle)))
     singles = [np.zeros(nmuscle)]
     for i, s in itertools.product(range(nmuscle), levels[1:]):
@@ -51,7 +54,7 @@ def action_matrix(nmuscle: int, steps, sample: int | None, rng) -> np.ndarray:
     rows = np.array(singles)
     extra = max(sample - len(rows), 0)
     drawn = levels[rng.integers(0, len(levels), size=(extra, nmuscle))]
-    return np.unique(np.vstack([rows, drawn]), axis=0)[:max(sample, len(rows))]
+    return np.unique(np.vstack([rows, drawn]), axis=0)[: max(sample, len(rows))]
 
 
 def _resolve(problem: Problem) -> list[heuristics.Goal]:
@@ -63,8 +66,19 @@ def _resolve(problem: Problem) -> list[heuristics.Goal]:
         com = sim.kinematics(model, q[None]).body_pos[0] if kf.com is None else np.asarray(kf.com, float)
         qd = kf.qd
         energy, trans = heuristics.mechanical_energy(model, q[None], (np.zeros(4) if qd is None else qd)[None])
-        goals.append(heuristics.Goal(q, qd, com, kf.angle_tol, kf.com_tol, kf.velocity_tol,
-                                     np.abs(sim.gravity_torque(model, q))[0], float(energy[0]), float(trans[0])))
+        goals.append(
+            heuristics.Goal(
+                q,
+                qd,
+                com,
+                kf.angle_tol,
+                kf.com_tol,
+                kf.velocity_tol,
+                np.abs(sim.gravity_torque(model, q))[0],
+                float(energy[0]),
+                float(trans[0]),
+            )
+        )
     return goals
 
 
@@ -88,9 +102,19 @@ def _via_goals(problem: Problem, origin: np.ndarray, goal: heuristics.Goal) -> l
         energy, trans = heuristics.mechanical_energy(model, q[None], np.zeros((1, 4)))
         # zero target velocity keeps the braking term (no runaway speed into a via-goal) while an
         # infinite velocity tolerance lets the plan pass through it at any speed
-        vias.append(heuristics.Goal(q, np.zeros(4), sim.kinematics(model, q[None]).body_pos[0], problem.via_tolerance[0],
-                                    problem.via_tolerance[1], math.inf, np.abs(sim.gravity_torque(model, q))[0],
-                                    float(energy[0]), float(trans[0])))
+        vias.append(
+            heuristics.Goal(
+                q,
+                np.zeros(4),
+                sim.kinematics(model, q[None]).body_pos[0],
+                problem.via_tolerance[0],
+                problem.via_tolerance[1],
+                math.inf,
+                np.abs(sim.gravity_torque(model, q))[0],
+                float(energy[0]),
+                float(trans[0]),
+            )
+        )
     return vias
 
 
@@ -122,8 +146,9 @@ class _Search:
         if actions.sample is None:
             self.fixed_actions = action_matrix(self.model.nmuscle, actions.steps, None, self.rng)
         res = problem.key_resolution
-        self.key_scale = np.concatenate([np.full(4, 1 / res[0]), np.full(4, 1 / res[1]),
-                                         np.full(self.model.nmuscle, 1 / res[2])])
+        self.key_scale = np.concatenate(
+            [np.full(4, 1 / res[0]), np.full(4, 1 / res[1]), np.full(self.model.nmuscle, 1 / res[2])]
+        )
 
     def key(self, state: PlanState):
         values = np.concatenate([state.q, state.qd, state.a]) * self.key_scale
@@ -159,8 +184,13 @@ class _Search:
         self.pruned["non_finite"] += int(np.count_nonzero(out.flags & sim.FLAG_NONFINITE))
         w = p.weights
         step_time = p.control_steps * p.dt
-        cost = (w.torque * out.torque_work + w.segment * out.segment_work + w.muscle * out.muscle_work
-                + w.effort * out.effort + w.time * step_time)
+        cost = (
+            w.torque * out.torque_work
+            + w.segment * out.segment_work
+            + w.muscle * out.muscle_work
+            + w.effort * out.effort
+            + w.time * step_time
+        )
         ok = np.flatnonzero(flags == 0)
         h = np.full(len(control), np.inf)
         if ok.size:
@@ -168,7 +198,7 @@ class _Search:
         f = cost + p.heuristic_weight * h
         keep = p.children_per_expansion
         children = []
-        for i, node in enumerate(nodes):
+        for i in range(len(nodes)):
             rows = np.arange(i * na, (i + 1) * na)
             rows = rows[flags[rows] == 0]
             if keep is not None and rows.size > keep:
@@ -201,15 +231,21 @@ def plan(problem: Problem, *, progress=None) -> Plan:
     for attempt in range(problem.attempts):
         left = problem.attempts - attempt
         spent = time.perf_counter() - t0
-        share = Budgets(max(1, (problem.budgets.max_expansions - total) // left),
-                        (problem.budgets.max_seconds - spent) / left, problem.budgets.max_nodes)
+        share = Budgets(
+            max(1, (problem.budgets.max_expansions - total) // left),
+            (problem.budgets.max_seconds - spent) / left,
+            problem.budgets.max_nodes,
+        )
         if share.max_seconds <= 0:
             break
         weight_factor, spacing_factor = _ATTEMPTS[attempt % len(_ATTEMPTS)]
         variant = dataclasses.replace(
-            problem, budgets=share, heuristic_weight=max(1.0, problem.heuristic_weight * weight_factor),
+            problem,
+            budgets=share,
+            heuristic_weight=max(1.0, problem.heuristic_weight * weight_factor),
             via_spacing=None if problem.via_spacing is None else problem.via_spacing * spacing_factor,
-            actions=dataclasses.replace(problem.actions, seed=problem.actions.seed + attempt))
+            actions=dataclasses.replace(problem.actions, seed=problem.actions.seed + attempt),
+        )
         search.reset(variant)
         result = _plan_once(variant, search, progress, t0)
         total += result.stats["expansions"]
@@ -246,8 +282,11 @@ def _plan_once(problem: Problem, search, progress, t0) -> Plan:
             origin = goal.q
             continue
         for target in [*_via_goals(problem, origin, goal), goal]:
-            remaining = Budgets(budgets.max_expansions - expansions,
-                                budgets.max_seconds - (time.perf_counter() - t_start), budgets.max_nodes)
+            remaining = Budgets(
+                budgets.max_expansions - expansions,
+                budgets.max_seconds - (time.perf_counter() - t_start),
+                budgets.max_nodes,
+            )
             if remaining.max_expansions <= 0 or remaining.max_seconds <= 0:
                 result = None
             else:
@@ -255,12 +294,17 @@ def _plan_once(problem: Problem, search, progress, t0) -> Plan:
                     state,
                     successors=lambda nodes, g=target: search.successors(g, nodes),
                     heuristic=lambda states, g=target: search.heuristic(
-                        g, np.stack([s.q for s in states]), np.stack([s.qd for s in states])),
+                        g, np.stack([s.q for s in states]), np.stack([s.qd for s in states])
+                    ),
                     is_goal=lambda s, g=target: search.is_goal(g, s),
-                    key=search.key, weight=problem.heuristic_weight, batch=problem.batch,
-                    max_expansions=remaining.max_expansions, max_seconds=remaining.max_seconds,
+                    key=search.key,
+                    weight=problem.heuristic_weight,
+                    batch=problem.batch,
+                    max_expansions=remaining.max_expansions,
+                    max_seconds=remaining.max_seconds,
                     max_nodes=remaining.max_nodes,
-                    progress=None if progress is None else (lambda n, best, k=index: progress(k, n, best)))
+                    progress=None if progress is None else (lambda n, best, k=index: progress(k, n, best)),
+                )
             if result is not None:
                 expansions += result.expansions
                 path_nodes.extend(result.path[1:])
@@ -283,14 +327,19 @@ def _assemble(problem, search, goals, path_nodes: list[SearchNode], reached_at, 
         schedule = np.stack([n.info[0] for n in path_nodes])[None]
         total_steps = steps * len(path_nodes)
         # replay on the search's own device: the plan is then bit-for-bit what the search saw
-        out = search.simulator.rollout(start.q[None], start.qd[None], start.a[None], schedule, total_steps,
-                                       record_every=1)
+        out = search.simulator.rollout(
+            start.q[None], start.qd[None], start.a[None], schedule, total_steps, record_every=1
+        )
         q = np.vstack([start.q[None], out.trajectory.q[0]])
         qd = np.vstack([start.qd[None], out.trajectory.qd[0]])
         act = np.vstack([schedule[0, 0][None], out.trajectory.activation[0]])
         flags, margin = int(out.flags[0]), float(out.cop_margin[0])
-        terms = dict(torque_work=float(out.torque_work[0]), segment_work=float(out.segment_work[0]),
-                     muscle_work=float(out.muscle_work[0]), effort=float(out.effort[0]))
+        terms = dict(
+            torque_work=float(out.torque_work[0]),
+            segment_work=float(out.segment_work[0]),
+            muscle_work=float(out.muscle_work[0]),
+            effort=float(out.effort[0]),
+        )
     else:
         q, qd, act = start.q[None], start.qd[None], start.a[None]
         flags, margin = 0, math.inf
@@ -299,8 +348,13 @@ def _assemble(problem, search, goals, path_nodes: list[SearchNode], reached_at, 
     t = np.arange(len(q)) * problem.dt
     terms["time"] = float(t[-1])
     w = problem.weights
-    cost = (w.torque * terms["torque_work"] + w.segment * terms["segment_work"] + w.muscle * terms["muscle_work"]
-            + w.effort * terms["effort"] + w.time * terms["time"])
+    cost = (
+        w.torque * terms["torque_work"]
+        + w.segment * terms["segment_work"]
+        + w.muscle * terms["muscle_work"]
+        + w.effort * terms["effort"]
+        + w.time * terms["time"]
+    )
     results = []
     padded = reached_at + [None] * (len(goals) - len(reached_at))
     for index, (kf, goal, at) in enumerate(zip(problem.keyframes, goals, padded)):
@@ -315,22 +369,45 @@ def _assemble(problem, search, goals, path_nodes: list[SearchNode], reached_at, 
             angle, com, _ = _errors(model, goal, q[begin:], qd[begin:])
             score = np.maximum(angle.max(1) / goal.angle_tol, com.max(1) / goal.com_tol)
             row = begin + int(np.argmin(score))
-        angle, com, vel = _errors(model, goal, q[row:row + 1], qd[row:row + 1])
-        results.append(KeyframeResult(kf.name, at is not None, float(t[row]), angle[0], com[0],
-                                      None if vel is None else vel[0]))
+        angle, com, vel = _errors(model, goal, q[row : row + 1], qd[row : row + 1])
+        results.append(
+            KeyframeResult(kf.name, at is not None, float(t[row]), angle[0], com[0], None if vel is None else vel[0])
+        )
     complete = all(r.reached for r in results)
     feasible_flags = flags if problem.balance else flags & ~sim.FLAG_BALANCE
     feasible = complete and feasible_flags == 0 and np.all((act >= 0) & (act <= 1))
     diagnosis = "" if complete else _diagnose(problem, search, results, act, status)
-    stats = dict(expansions=expansions, successors=search.successors_simulated,
-                 seconds=time.perf_counter() - t0, device=search.simulator.device, status=status,
-                 heuristic=problem.heuristic, heuristic_weight=problem.heuristic_weight,
-                 pruned=dict(search.pruned), min_cop_margin=margin)
-    return Plan(time=t, q=q, qd=qd, activation=act, muscle_force=dyn.muscle_force,
-                joint_torque=dyn.joint_torque, grf=dyn.grf, cop=dyn.cop, segment_com=dyn.body_pos,
-                keyframes=tuple(results), cost=float(cost), cost_terms=terms, feasible=bool(feasible),
-                complete=complete, diagnosis=diagnosis, stats=stats,
-                muscle_names=model.muscle_names, body_names=model.body_names)
+    stats = dict(
+        expansions=expansions,
+        successors=search.successors_simulated,
+        seconds=time.perf_counter() - t0,
+        device=search.simulator.device,
+        status=status,
+        heuristic=problem.heuristic,
+        heuristic_weight=problem.heuristic_weight,
+        pruned=dict(search.pruned),
+        min_cop_margin=margin,
+    )
+    return Plan(
+        time=t,
+        q=q,
+        qd=qd,
+        activation=act,
+        muscle_force=dyn.muscle_force,
+        joint_torque=dyn.joint_torque,
+        grf=dyn.grf,
+        cop=dyn.cop,
+        segment_com=dyn.body_pos,
+        keyframes=tuple(results),
+        cost=float(cost),
+        cost_terms=terms,
+        feasible=bool(feasible),
+        complete=complete,
+        diagnosis=diagnosis,
+        stats=stats,
+        muscle_names=model.muscle_names,
+        body_names=model.body_names,
+    )
 
 
 def _diagnose(problem, search, results, act, status) -> str:
@@ -344,19 +421,28 @@ def _diagnose(problem, search, results, act, status) -> str:
         f"t = {missed.time:.2f} s: worst joint {sim.JOINT_NAMES[worst_joint]} off by "
         f"{math.degrees(missed.angle_error[worst_joint]):.1f} deg, worst segment COM {model.body_names[worst_body]} "
         f"off by {100 * missed.com_error[worst_body]:.1f} cm"
-        + ("" if missed.velocity_error is None else
-           f", fastest joint {math.degrees(missed.velocity_error.max()):.0f} deg/s from the target velocity")]
+        + (
+            ""
+            if missed.velocity_error is None
+            else f", fastest joint {math.degrees(missed.velocity_error.max()):.0f} deg/s from the target velocity"
+        )
+    ]
     full = act >= 0.99
     if full.any():
         dt = problem.dt
-        parts = [f"{model.muscle_names[i]} {full[:, i].sum() * dt:.2f} s" for i in np.argsort(-full.sum(0))
-                 if full[:, i].any()]
+        parts = [
+            f"{model.muscle_names[i]} {full[:, i].sum() * dt:.2f} s"
+            for i in np.argsort(-full.sum(0))
+            if full[:, i].any()
+        ]
         lines.append("muscles at full activation: " + ", ".join(parts) + " (too weak for this motion?)")
     pruned = search.pruned
     total = max(search.successors_simulated, 1)
     if pruned["balance"] > 0.3 * total:
-        lines.append(f"balance was the limit: {100 * pruned['balance'] / total:.0f}% of candidates moved "
-                     "the centre of pressure out of the foot")
+        lines.append(
+            f"balance was the limit: {100 * pruned['balance'] / total:.0f}% of candidates moved "
+            "the centre of pressure out of the foot"
+        )
     if pruned["joint_limit"] > 0.3 * total:
         lines.append(f"joint ranges were the limit: {100 * pruned['joint_limit'] / total:.0f}% of candidates")
     return "; ".join(lines)

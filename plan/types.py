@@ -160,23 +160,30 @@ class Problem:
 
     def __post_init__(self):
         nm = self.model.nmuscle
-        for name, value, size in (("start.q", self.start.q, NJOINT), ("start.qd", self.start.qd, NJOINT),
-                                  ("start.a", self.start.a, nm)):
+        for name, value, size in (
+            ("start.q", self.start.q, NJOINT),
+            ("start.qd", self.start.qd, NJOINT),
+            ("start.a", self.start.a, nm),
+        ):
             _vector(name, value, size)
         if np.any(self.start.a < 0) or np.any(self.start.a > 1):
             raise ValueError(f"start.a = {self.start.a.tolist()}: activations must lie in [0, 1]")
         if np.any(self.start.q < self.model.joint_min) or np.any(self.start.q > self.model.joint_max):
-            raise ValueError(f"start.q = {np.degrees(self.start.q).round(2).tolist()} deg: outside the "
-                             f"model's joint ranges")
+            raise ValueError(
+                f"start.q = {np.degrees(self.start.q).round(2).tolist()} deg: outside the model's joint ranges"
+            )
         if not self.keyframes:
             raise ValueError("problem: at least one keyframe is needed")
         for kf in self.keyframes:
             if np.any(kf.q < self.model.joint_min) or np.any(kf.q > self.model.joint_max):
-                raise ValueError(f"keyframe {kf.name!r} q = {np.degrees(kf.q).round(2).tolist()} deg: "
-                                 "outside the model's joint ranges")
+                raise ValueError(
+                    f"keyframe {kf.name!r} q = {np.degrees(kf.q).round(2).tolist()} deg: "
+                    "outside the model's joint ranges"
+                )
             if kf.com is not None and np.shape(kf.com) != (self.model.nbody, 2):
-                raise ValueError(f"keyframe {kf.name!r} com has shape {np.shape(kf.com)}, expected "
-                                 f"({self.model.nbody}, 2)")
+                raise ValueError(
+                    f"keyframe {kf.name!r} com has shape {np.shape(kf.com)}, expected ({self.model.nbody}, 2)"
+                )
         if self.heuristic not in ("paper", "energy"):
             raise ValueError(f"heuristic = {self.heuristic!r}: expected 'paper' or 'energy'")
         if not (self.heuristic_weight >= 1 and math.isfinite(self.heuristic_weight)):

@@ -8,12 +8,26 @@ from retarget.adapt import adapt, retarget
 from retarget.anthropometry import body_segments
 from retarget.body import build_user_model, expert_profile, force_scale, segment_lengths_from_points
 from retarget.keyframes import identify_keyframes
-from sim import whole_body_com
 from retarget.profile import MUSCLE_GROUPS, UserProfile, load_profile, profile_from_dict, profile_to_dict
 from retarget.types import Change, Retargeted, Target
+from sim import whole_body_com
 
 __all__ = [
-    "MUSCLE_GROUPS", "Change", "Retargeted", "Target", "UserProfile", "adapt", "body_segments",
-    "build_user_model", "expert_profile", "force_scale", "identify_keyframes", "load_profile",
-    "profile_from_dict", "profile_to_dict", "retarget", "segment_lengths_from_points", "whole_body_com",
+    "MUSCLE_GROUPS",
+    "Change",
+    "Retargeted",
+    "Target",
+    "UserProfile",
+    "adapt",
+    "body_segments",
+    "build_user_model",
+    "expert_profile",
+    "force_scale",
+    "identify_keyframes",
+    "load_profile",
+    "profile_from_dict",
+    "profile_to_dict",
+    "retarget",
+    "segment_lengths_from_points",
+    "whole_body_com",
 ]

@@ -7,12 +7,18 @@ import math
 import numpy as np
 
 import sim
-from sim import whole_body_com
 from retarget.types import Change, Retargeted, Target
+from sim import whole_body_com
 
 
-def adapt(targets, user: sim.Model, *, balance_margin: float = 0.04, energy_ratio: bool = False,
-          expert: sim.Model | None = None) -> Retargeted:
+def adapt(
+    targets,
+    user: sim.Model,
+    *,
+    balance_margin: float = 0.04,
+    energy_ratio: bool = False,
+    expert: sim.Model | None = None,
+) -> Retargeted:
     """Carry the expert's joint angles over to ``user`` and repair what the body cannot do.
 
     1. Angles outside the user's ranges are set to the nearest limit (and held there).
@@ -36,9 +42,16 @@ def adapt(targets, user: sim.Model, *, balance_margin: float = 0.04, energy_rati
         for j, name in enumerate(sim.JOINT_NAMES):
             limited = min(max(q[j], user.joint_min[j]), user.joint_max[j])
             if limited != q[j]:
-                changes.append(Change(target.name, name, float(q[j]), float(limited),
-                                      f"outside the user's range {math.degrees(user.joint_min[j]):.0f}.."
-                                      f"{math.degrees(user.joint_max[j]):.0f} deg"))
+                changes.append(
+                    Change(
+                        target.name,
+                        name,
+                        float(q[j]),
+                        float(limited),
+                        f"outside the user's range {math.degrees(user.joint_min[j]):.0f}.."
+                        f"{math.degrees(user.joint_max[j]):.0f} deg",
+                    )
+                )
                 q[j], clamped[j] = limited, True
         if energy_ratio and clamped.any():
             before = q.copy()
@@ -46,9 +59,16 @@ def adapt(targets, user: sim.Model, *, balance_margin: float = 0.04, energy_rati
             ratio = _drop_ratio(expert, target.q)
             for j, name in enumerate(sim.JOINT_NAMES):
                 if abs(q[j] - before[j]) > 1e-9:
-                    changes.append(Change(target.name, name, float(before[j]), float(q[j]),
-                                          f"energy ratio: COM height drop matched to the expert's "
-                                          f"{100 * ratio:.1f}% of standing COM height"))
+                    changes.append(
+                        Change(
+                            target.name,
+                            name,
+                            float(before[j]),
+                            float(q[j]),
+                            f"energy ratio: COM height drop matched to the expert's "
+                            f"{100 * ratio:.1f}% of standing COM height",
+                        )
+                    )
         com_x = whole_body_com(user, q[None])[0, 0]
         if not lo_x <= com_x <= hi_x:
             fixed = q.copy()
@@ -56,9 +76,16 @@ def adapt(targets, user: sim.Model, *, balance_margin: float = 0.04, energy_rati
             new_x = whole_body_com(user, q[None])[0, 0]
             for j, name in enumerate(sim.JOINT_NAMES):
                 if abs(q[j] - fixed[j]) > 1e-9:
-                    changes.append(Change(target.name, name, float(fixed[j]), float(q[j]),
-                                          f"balance: whole-body COM at x = {com_x:+.3f} m was not over the foot "
-                                          f"({lo_x:+.3f}..{hi_x:+.3f} m); now {new_x:+.3f} m"))
+                    changes.append(
+                        Change(
+                            target.name,
+                            name,
+                            float(fixed[j]),
+                            float(q[j]),
+                            f"balance: whole-body COM at x = {com_x:+.3f} m was not over the foot "
+                            f"({lo_x:+.3f}..{hi_x:+.3f} m); now {new_x:+.3f} m",
+                        )
+                    )
         qd = target.qd.copy()
         qd[clamped] = 0.0
         com = sim.kinematics(user, q[None]).body_pos[0]
@@ -86,16 +113,25 @@ def _match_energy_ratio(user, expert, q_expert, q, free, lo_x, hi_x):
         out[idx] = x
         return out
 
-    constraints = [{"type": "eq", "fun": lambda x: _drop_ratio(user, full(x)) - goal},
-                   {"type": "ineq", "fun": lambda x: whole_body_com(user, full(x)[None])[0, 0] - lo_x},
-                   {"type": "ineq", "fun": lambda x: hi_x - whole_body_com(user, full(x)[None])[0, 0]}]
-    result = scipy.optimize.minimize(lambda x: np.sum((x - q[idx]) ** 2), q[idx], method="SLSQP",
-                                     bounds=list(zip(user.joint_min[idx], user.joint_max[idx])),
-                                     constraints=constraints, options={"ftol": 1e-12, "maxiter": 300})
+    constraints = [
+        {"type": "eq", "fun": lambda x: _drop_ratio(user, full(x)) - goal},
+        {"type": "ineq", "fun": lambda x: whole_body_com(user, full(x)[None])[0, 0] - lo_x},
+        {"type": "ineq", "fun": lambda x: hi_x - whole_body_com(user, full(x)[None])[0, 0]},
+    ]
+    result = scipy.optimize.minimize(
+        lambda x: np.sum((x - q[idx]) ** 2),
+        q[idx],
+        method="SLSQP",
+        bounds=list(zip(user.joint_min[idx], user.joint_max[idx])),
+        constraints=constraints,
+        options={"ftol": 1e-12, "maxiter": 300},
+    )
     candidate = full(result.x)
     if abs(_drop_ratio(user, candidate) - goal) > 1e-4:
-        raise ValueError(f"energy ratio: cannot drop the COM by {100 * goal:.1f}% of standing height within the "
-                         f"user's ranges from {np.degrees(q).round(1).tolist()} deg")
+        raise ValueError(
+            f"energy ratio: cannot drop the COM by {100 * goal:.1f}% of standing height within the "
+            f"user's ranges from {np.degrees(q).round(1).tolist()} deg"
+        )
     return candidate
 
 

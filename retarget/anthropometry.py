@@ -80,8 +80,9 @@ def body_segments(height: float, mass: float, sex: str) -> dict[str, Segment]:
     lower = table["lower_trunk"]
     pelvis_len = length("lower_trunk")
     pelvis_mass = lower["mass"] * mass
-    out["pelvis"] = Segment(pelvis_len, pelvis_mass, (1 - lower["com"]) * pelvis_len,
-                            pelvis_mass * (lower["gyration"] * pelvis_len) ** 2)
+    out["pelvis"] = Segment(
+        pelvis_len, pelvis_mass, (1 - lower["com"]) * pelvis_len, pelvis_mass * (lower["gyration"] * pelvis_len) ** 2
+    )
     up, mid, arms = table["upper_trunk"], table["middle_trunk"], table["arms"]
     chest_len = length("upper_trunk") + length("middle_trunk")
     m_up, m_mid, m_arms = up["mass"] * mass, mid["mass"] * mass, arms["mass"] * mass
@@ -91,13 +92,17 @@ def body_segments(height: float, mass: float, sex: str) -> dict[str, Segment]:
     c_arms = length("middle_trunk") + 0.5 * length("upper_trunk")  # arms hang beside the chest
     chest_mass = m_up + m_mid + m_arms
     chest_com = (m_up * c_up + m_mid * c_mid + m_arms * c_arms) / chest_mass
-    chest_inertia = (m_up * ((up["gyration"] * length("upper_trunk")) ** 2 + (c_up - chest_com) ** 2)
-                     + m_mid * ((mid["gyration"] * length("middle_trunk")) ** 2 + (c_mid - chest_com) ** 2)
-                     + m_arms * (c_arms - chest_com) ** 2)
+    chest_inertia = (
+        m_up * ((up["gyration"] * length("upper_trunk")) ** 2 + (c_up - chest_com) ** 2)
+        + m_mid * ((mid["gyration"] * length("middle_trunk")) ** 2 + (c_mid - chest_com) ** 2)
+        + m_arms * (c_arms - chest_com) ** 2
+    )
     out["chest"] = Segment(chest_len, chest_mass, chest_com, chest_inertia)
     head = table["head"]
     head_len, head_mass = length("head"), head["mass"] * mass
-    out["head"] = Segment(head_len, head_mass, (1 - head["com"]) * head_len, head_mass * (head["gyration"] * head_len) ** 2)
+    out["head"] = Segment(
+        head_len, head_mass, (1 - head["com"]) * head_len, head_mass * (head["gyration"] * head_len) ** 2
+    )
     foot = table["foot"]
     foot_len, foot_mass = length("foot"), 2 * foot["mass"] * mass
     out["foot"] = Segment(foot_len, foot_mass, foot["com"] * foot_len, foot_mass * (foot["gyration"] * foot_len) ** 2)

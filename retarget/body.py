@@ -58,8 +58,12 @@ def build_user_model(profile: UserProfile, base: sim.Model | None = None) -> sim
         segment_mass={k: v for k, v in masses.items() if k in names},
         segment_com={k: v for k, v in com.items() if k in names},
         segment_inertia={k: v for k, v in inertia.items() if k in names},
-        muscle_strength=dict(profile.strength), force_scale=force_scale(profile.mass, base),
-        foot_scale=scale["foot"], foot_mass=table["foot"].mass, name=profile.name)
+        muscle_strength=dict(profile.strength),
+        force_scale=force_scale(profile.mass, base),
+        foot_scale=scale["foot"],
+        foot_mass=table["foot"].mass,
+        name=profile.name,
+    )
     model = sim.build_model(spec, base)
     if profile.joint_ranges:
         lo, hi = model.joint_min.copy(), model.joint_max.copy()
@@ -86,7 +90,7 @@ def segment_lengths_from_points(points: dict[str, np.ndarray], *, trim: float = 
         if d.size == 0:
             raise ValueError(f"segment {name}: no frame has both {a} and {b}")
         cut = int(trim * d.size)
-        out[name] = float(d[cut:d.size - cut].mean() if d.size > 2 * cut else d.mean())
+        out[name] = float(d[cut : d.size - cut].mean() if d.size > 2 * cut else d.mean())
     return out
 
 

@@ -45,5 +45,7 @@ def identify_keyframes(time, q, model: sim.Model, *, times=None, extrema: bool =
         order = np.argsort(frames, kind="stable")
         frames, names = [frames[i] for i in order], [names[i] for i in order]
     com = sim.kinematics(model, q[frames]).body_pos
-    return [Target(name, float(time[f]), f, q[f].copy(), qd[f].copy(), com[i]) for i, (f, name) in
-            enumerate(zip(frames, names))]
+    return [
+        Target(name, float(time[f]), f, q[f].copy(), qd[f].copy(), com[i])
+        for i, (f, name) in enumerate(zip(frames, names))
+    ]

@@ -1,19 +1,19 @@
 """User profiles (TOML): height, mass, sex, measured segments, strength, joint ranges.
 
-    [user]
-    height_m = 1.75          # stature [m]
-    mass_kg = 70.0           # body mass [kg]
-    sex = "male"             # "male" or "female": selects de Leva's (1996) table
+[user]
+height_m = 1.75          # stature [m]
+mass_kg = 70.0           # body mass [kg]
+sex = "male"             # "male" or "female": selects de Leva's (1996) table
 
-    [segments_m]             # optional measured lengths [m]: shank, thigh, pelvis, chest, head, foot
-    thigh = 0.43
+[segments_m]             # optional measured lengths [m]: shank, thigh, pelvis, chest, head, foot
+thigh = 0.43
 
-    [strength]               # F_max factors vs. a reference adult of this size (1 = reference);
-    quadriceps = 0.6         # groups (see MUSCLE_GROUPS) first, then single muscles override them
-    vasti = 0.5
+[strength]               # F_max factors vs. a reference adult of this size (1 = reference);
+quadriceps = 0.6         # groups (see MUSCLE_GROUPS) first, then single muscles override them
+vasti = 0.5
 
-    [joint_range_deg]        # optional [min, max] per joint: ankle, knee, hip, lumbar [deg]
-    knee = [0.0, 90.0]
+[joint_range_deg]        # optional [min, max] per joint: ankle, knee, hip, lumbar [deg]
+knee = [0.0, 90.0]
 """
 
 from __future__ import annotations
@@ -35,8 +35,12 @@ MUSCLE_GROUPS = {
     "trunk_extensors": ("back_extensors",),
 }
 SEGMENTS = ("shank", "thigh", "pelvis", "chest", "head", "foot")
-_TABLES = {"user": {"height_m", "mass_kg", "sex", "name"}, "segments_m": set(SEGMENTS), "strength": None,
-           "joint_range_deg": set(sim.JOINT_NAMES)}
+_TABLES = {
+    "user": {"height_m", "mass_kg", "sex", "name"},
+    "segments_m": set(SEGMENTS),
+    "strength": None,
+    "joint_range_deg": set(sim.JOINT_NAMES),
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,8 +81,10 @@ def profile_from_dict(data: dict, *, origin: str = "<profile>", muscles=None) ->
         if allowed is not None:
             unknown = set(value) - allowed
             if unknown:
-                raise ValueError(f"{origin}: unknown key(s) {', '.join(f'{table}.{k}' for k in sorted(unknown))}; "
-                                 f"allowed: {', '.join(sorted(allowed))}")
+                raise ValueError(
+                    f"{origin}: unknown key(s) {', '.join(f'{table}.{k}' for k in sorted(unknown))}; "
+                    f"allowed: {', '.join(sorted(allowed))}"
+                )
     user = data.get("user")
     if not user:
         raise ValueError(f"{origin}: missing [user] table with height_m, mass_kg and sex")
@@ -100,8 +106,10 @@ def profile_from_dict(data: dict, *, origin: str = "<profile>", muscles=None) ->
     known = set(muscles)
     for key, value in table.items():
         if key not in MUSCLE_GROUPS and (known is None or key not in known):
-            raise ValueError(f"{origin}: strength.{key}: unknown muscle or group; groups: "
-                             f"{', '.join(MUSCLE_GROUPS)}; muscles: {', '.join(sorted(known))}")
+            raise ValueError(
+                f"{origin}: strength.{key}: unknown muscle or group; groups: "
+                f"{', '.join(MUSCLE_GROUPS)}; muscles: {', '.join(sorted(known))}"
+            )
         _number(origin, f"strength.{key}", value, 0.0, 5.0, "x reference")
     for key, value in table.items():  # groups first, single muscles override them
         if key in MUSCLE_GROUPS:
@@ -113,11 +121,16 @@ def profile_from_dict(data: dict, *, origin: str = "<profile>", muscles=None) ->
             strength[key] = float(value)
     ranges = {}
     for joint, value in data.get("joint_range_deg", {}).items():
-        ok = isinstance(value, list) and len(value) == 2 and all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value)
+        ok = (
+            isinstance(value, list)
+            and len(value) == 2
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value)
+        )
         if not ok or not -90 <= value[0] < value[1] <= 180:
-            raise ValueError(f"{origin}: joint_range_deg.{joint} = {value!r}: expected [min, max] degrees with "
-                             "-90 <= min < max <= 180")
+            raise ValueError(
+                f"{origin}: joint_range_deg.{joint} = {value!r}: expected [min, max] degrees with "
+                "-90 <= min < max <= 180"
+            )
         ranges[joint] = (math.radians(value[0]), math.radians(value[1]))
     return UserProfile(height, mass, sex, lengths, strength, ranges, str(user.get("name", "user")))
 

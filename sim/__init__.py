@@ -5,17 +5,51 @@ candidate futures at once with ``Simulator.rollout``. ``sim.reference`` is the f
 oracle of the same equations; ``evaluate`` gives every derived quantity at given states.
 """
 
-from sim.model_io import (PRESETS, BodySpec, build_model, load_model, model_from_dict, preset, read_toml,
-                          validate)
-from sim.reference import Dynamics, dynamics as evaluate, energy, kinematics, mass_matrix
+from sim.model_io import PRESETS, BodySpec, build_model, load_model, model_from_dict, preset, read_toml, validate
+from sim.reference import Dynamics, energy, kinematics, mass_matrix
+from sim.reference import dynamics as evaluate
 from sim.simulator import Simulator
 from sim.statics import gravity_torque, hold_activations, rebalance_pose, whole_body_com
-from sim.types import (FLAG_BALANCE, FLAG_JOINT_LIMIT, FLAG_NONFINITE, JOINT_NAMES, JOINT_SIGN,
-                       LINK_NAMES, NJOINT, Model, RolloutResult, Trajectory)
+from sim.types import (
+    FLAG_BALANCE,
+    FLAG_JOINT_LIMIT,
+    FLAG_NONFINITE,
+    JOINT_NAMES,
+    JOINT_SIGN,
+    LINK_NAMES,
+    NJOINT,
+    Model,
+    RolloutResult,
+    Trajectory,
+)
 
 __all__ = [
-    "FLAG_BALANCE", "FLAG_JOINT_LIMIT", "FLAG_NONFINITE", "JOINT_NAMES", "JOINT_SIGN",
-    "LINK_NAMES", "NJOINT", "PRESETS", "BodySpec", "Dynamics", "Model", "RolloutResult",
-    "Simulator", "Trajectory", "build_model", "energy", "evaluate", "gravity_torque",
-    "hold_activations", "kinematics", "rebalance_pose", "whole_body_com", "load_model", "mass_matrix", "model_from_dict", "preset", "read_toml", "validate",
+    "FLAG_BALANCE",
+    "FLAG_JOINT_LIMIT",
+    "FLAG_NONFINITE",
+    "JOINT_NAMES",
+    "JOINT_SIGN",
+    "LINK_NAMES",
+    "NJOINT",
+    "PRESETS",
+    "BodySpec",
+    "Dynamics",
+    "Model",
+    "RolloutResult",
+    "Simulator",
+    "Trajectory",
+    "build_model",
+    "energy",
+    "evaluate",
+    "gravity_torque",
+    "hold_activations",
+    "kinematics",
+    "rebalance_pose",
+    "whole_body_com",
+    "load_model",
+    "mass_matrix",
+    "model_from_dict",
+    "preset",
+    "read_toml",
+    "validate",
 ]

@@ -91,6 +91,7 @@ class ModelArrays:
 
 # --- muscle curves (method.md section 4) ---------------------------------------------------
 
+
 @wp.func
 def force_length(l_ce: float, l_opt: float, inv_width: float):
     """F_lce = exp(-((l_ce - l_ce0) / l_cesh)^2), given inv_width = 1 / l_cesh."""
@@ -137,6 +138,7 @@ def limit_torque(q: float, qd: float, lo: float, hi: float, k: float, s: float, 
 
 # --- rigid chain ---------------------------------------------------------------------------
 
+
 @wp.func
 def rotate(phi_cos: float, phi_sin: float, v: wp.vec2):
     """(forward, along) in a frame tilted by phi -> world (x, y)."""
@@ -165,8 +167,6 @@ def solve_spd4(m: wp.mat44, b: wp.vec4):
     x1 = (y1 - l21 * x2 - l31 * x3) / l11
     x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3) / l00
     return wp.vec4(x0, x1, x2, x3)
-
-
 
 
 @wp.func
@@ -325,9 +325,18 @@ def _make_rollout(nmuscle: int, nbody: int):
                 muscle_power += wp.abs(f * rate)
             passive = wp.vec4(0.0)
             for j in range(4):
-                passive[j] = limit_torque(q[j], qd[j], model.joint_min[j], model.joint_max[j],
-                                          model.limit_stiffness, model.limit_angle_scale,
-                                          model.limit_damping) - model.joint_damping[j] * qd[j]
+                passive[j] = (
+                    limit_torque(
+                        q[j],
+                        qd[j],
+                        model.joint_min[j],
+                        model.joint_max[j],
+                        model.limit_stiffness,
+                        model.limit_angle_scale,
+                        model.limit_damping,
+                    )
+                    - model.joint_damping[j] * qd[j]
+                )
             # 4. kinematics: link orientations, rotated link vectors w_k and moments u_k = R v_k
             phi = wp.vec4(q[0], q[0] - q[1], q[0] - q[1] + q[2], q[0] - q[1] + q[2] + q[3])
             phid = wp.vec4(qd[0], qd[0] - qd[1], qd[0] - qd[1] + qd[2], qd[0] - qd[1] + qd[2] + qd[3])
@@ -384,9 +393,15 @@ def _make_rollout(nmuscle: int, nbody: int):
                 inside = -1.0e30
             margin = wp.min(margin, inside)
             # 7. cost terms (method.md section 6), each as sum |.| dt
-            work += dt * wp.vec4(wp.abs(torque[0] * qd[0]) + wp.abs(torque[1] * qd[1])
-                                 + wp.abs(torque[2] * qd[2]) + wp.abs(torque[3] * qd[3]),
-                                 segment_power, muscle_power, effort)
+            work += dt * wp.vec4(
+                wp.abs(torque[0] * qd[0])
+                + wp.abs(torque[1] * qd[1])
+                + wp.abs(torque[2] * qd[2])
+                + wp.abs(torque[3] * qd[3]),
+                segment_power,
+                muscle_power,
+                effort,
+            )
             # 8. semi-implicit Euler
             qd_new = wp.cw_mul(qd + qdd * dt, free)
             q_new = q + qd_new * dt
@@ -430,6 +445,7 @@ def rollout_kernel(nmuscle: int, nbody: int, *, fast_math: bool = False, max_reg
     key = (nmuscle, nbody, fast_math, max_registers)
     if key not in _VARIANTS:
         options = {"enable_backward": False, "fast_math": fast_math}
-        _VARIANTS[key] = wp.kernel(_make_rollout(nmuscle, nbody), module="unique",
-                                   cuda_max_registers=max_registers, module_options=options)
+        _VARIANTS[key] = wp.kernel(
+            _make_rollout(nmuscle, nbody), module="unique", cuda_max_registers=max_registers, module_options=options
+        )
     return _VARIANTS[key]

@@ -21,30 +21,32 @@ def to_mjcf(model: Model, *, dt: float = 1e-3, actuators: bool = True) -> str:
     (semi-implicit) integration at ``dt``, so ``qacc`` equals our rigid-chain accelerations.
     """
     inertials: dict[int, list[str]] = {k: [] for k in range(NJOINT)}
-    for name, link, mass, com, inertia in zip(model.body_names, model.body_link, model.body_mass,
-                                              model.body_com, model.body_inertia):
+    for name, link, mass, com, inertia in zip(
+        model.body_names, model.body_link, model.body_mass, model.body_com, model.body_inertia
+    ):
         inertials[int(link)].append(
             f'<body name="{name}_body" pos="0 0 0"><inertial pos="{_vec(com[0], 0, com[1])}" '
-            f'mass="{mass:.17g}" diaginertia="{_vec(inertia, inertia, inertia)}"/></body>')
+            f'mass="{mass:.17g}" diaginertia="{_vec(inertia, inertia, inertia)}"/></body>'
+        )
     xml, close = [], []
     pos = (0.0, 0.0, model.ankle_height)
     for k in range(NJOINT):
         xml.append(f'<body name="{LINK_NAMES[k]}" pos="{_vec(*pos)}">')
         if not model.joint_locked[k]:
-            xml.append(f'<joint name="{JOINT_NAMES[k]}" type="hinge" '
-                       f'axis="{_vec(0, JOINT_SIGN[k], 0)}" limited="false"/>')
+            xml.append(
+                f'<joint name="{JOINT_NAMES[k]}" type="hinge" axis="{_vec(0, JOINT_SIGN[k], 0)}" limited="false"/>'
+            )
         xml.extend(inertials[k])
         close.append("</body>")
         nxt = model.link_next[k]
         pos = (nxt[0], 0.0, nxt[1])
-    motors = "".join(f'<motor joint="{JOINT_NAMES[k]}" gear="1"/>' for k in range(NJOINT)
-                     if not model.joint_locked[k])
+    motors = "".join(f'<motor joint="{JOINT_NAMES[k]}" gear="1"/>' for k in range(NJOINT) if not model.joint_locked[k])
     return (
         f'<mujoco model="{model.name}">'
         f'<compiler angle="radian" inertiafromgeom="false"/>'
         f'<option timestep="{dt:.17g}" gravity="0 0 {-model.gravity:.17g}" integrator="Euler">'
         f'<flag contact="disable"/></option>'
-        f'<worldbody>{"".join(xml)}{"".join(close)}</worldbody>'
+        f"<worldbody>{''.join(xml)}{''.join(close)}</worldbody>"
         + (f"<actuator>{motors}</actuator>" if actuators else "")
         + "</mujoco>"
     )

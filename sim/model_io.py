@@ -8,29 +8,50 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
+import tomllib
 
 from sim.types import JOINT_NAMES, LINK_NAMES, NJOINT, Model
 
 PRESET_DIR = Path(__file__).parent / "presets"
 PRESETS = {"paper": "paper.toml", "moco-squat": "moco_squat.toml"}
 
-_MUSCLE_CURVE_KEYS = ("v_sh", "v_shl", "v_ml", "v_vm_per_l_opt", "v_er", "pe_shape", "pe_strain",
-                      "fl_width_per_l_opt")
+_MUSCLE_CURVE_KEYS = ("v_sh", "v_shl", "v_ml", "v_vm_per_l_opt", "v_er", "pe_shape", "pe_strain", "fl_width_per_l_opt")
 _KEYS = {
     "model": {"name", "description", "gravity", "source"},
     "foot": {"ankle_height", "heel_x", "toe_x", "mass", "com", "source"},
     "joint": {"name", "range_deg", "locked", "damping", "source"},
     "limits": {"stiffness", "angle_scale", "damping", "source"},
     "activation": {"tau_activation", "tau_deactivation", "activation_min", "source"},
-    "segment": {"name", "joint", "attached_to", "next_joint", "mass", "com", "inertia", "shape",
-                "radius", "length", "source"},
+    "segment": {
+        "name",
+        "joint",
+        "attached_to",
+        "next_joint",
+        "mass",
+        "com",
+        "inertia",
+        "shape",
+        "radius",
+        "length",
+        "source",
+    },
     "muscle_defaults": set(_MUSCLE_CURVE_KEYS) | {"source"},
-    "muscle": {"name", "origin", "insertion", "f_max", "l_opt", "l_tendon", "l_rest",
-               "rest_angle_deg", "moment_arm", "source"} | set(_MUSCLE_CURVE_KEYS),
+    "muscle": {
+        "name",
+        "origin",
+        "insertion",
+        "f_max",
+        "l_opt",
+        "l_tendon",
+        "l_rest",
+        "rest_angle_deg",
+        "moment_arm",
+        "source",
+    }
+    | set(_MUSCLE_CURVE_KEYS),
 }
 _TOP = {"model", "foot", "joint", "limits", "activation", "segment", "muscle_defaults", "muscle"}
 
@@ -77,8 +98,11 @@ class _Reader:
                 raise ValueError(f"{self.origin}: {self.where}: missing required key {key!r}")
             return np.asarray(default, dtype=np.float64)
         value = self.table[key]
-        ok = isinstance(value, list) and len(value) == size and all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+        ok = (
+            isinstance(value, list)
+            and len(value) == size
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+        )
         if not ok:
             self.fail(key, value, f"expected a list of {size} numbers")
         if not all(math.isfinite(v) for v in value):
@@ -157,8 +181,10 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
     # Joints: exactly the chain's four, in order.
     joints = data.get("joint", [])
     if [j.get("name") for j in joints] != list(JOINT_NAMES):
-        raise ValueError(f"{origin}: joint: expected [[joint]] tables named {list(JOINT_NAMES)} in "
-                         f"that order, got {[j.get('name') for j in joints]}")
+        raise ValueError(
+            f"{origin}: joint: expected [[joint]] tables named {list(JOINT_NAMES)} in "
+            f"that order, got {[j.get('name') for j in joints]}"
+        )
     joint_min, joint_max = np.zeros(NJOINT), np.zeros(NJOINT)
     joint_locked, joint_damping = np.zeros(NJOINT, bool), np.zeros(NJOINT)
     for k, table in enumerate(joints):
@@ -193,8 +219,10 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
         if sname in segment_link or sname == "foot":
             seg.fail("name", sname, "duplicate segment name")
         if seg.has("joint") == seg.has("attached_to"):
-            raise ValueError(f"{origin}: segment.{sname}: give exactly one of 'joint' (a link) "
-                             "or 'attached_to' (rigidly fixed to another segment)")
+            raise ValueError(
+                f"{origin}: segment.{sname}: give exactly one of 'joint' (a link) "
+                "or 'attached_to' (rigidly fixed to another segment)"
+            )
         length = seg.number("length", positive=True) if seg.has("length") else None
         if seg.has("joint"):
             jname = seg.string("joint")
@@ -225,17 +253,35 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
         segment_link[sname] = link
         sources[f"segment.{sname}"] = seg.string("source")
     if len(seen_links) != NJOINT + 1:
-        raise ValueError(f"{origin}: segment: expected one link segment for each joint "
-                         f"{list(JOINT_NAMES)}, got links for {list(seen_links)[1:]}")
+        raise ValueError(
+            f"{origin}: segment: expected one link segment for each joint "
+            f"{list(JOINT_NAMES)}, got links for {list(seen_links)[1:]}"
+        )
     segment_link["foot"] = -1
 
     defaults = _Reader(origin, "muscle_defaults", data.get("muscle_defaults", {}), "muscle_defaults")
     muscles = data.get("muscle", [])
     if not muscles:
         raise ValueError(f"{origin}: muscle: a model needs at least one [[muscle]]")
-    cols: dict[str, list] = {k: [] for k in ("f_max", "l_opt", "fl_width", "l_tendon", "l_rest",
-                                             "rest_angle", "moment_arm", "v_sh", "v_shl", "v_ml",
-                                             "v_vm", "v_er", "pe_shape", "pe_strain")}
+    cols: dict[str, list] = {
+        k: []
+        for k in (
+            "f_max",
+            "l_opt",
+            "fl_width",
+            "l_tendon",
+            "l_rest",
+            "rest_angle",
+            "moment_arm",
+            "v_sh",
+            "v_shl",
+            "v_ml",
+            "v_vm",
+            "v_er",
+            "pe_shape",
+            "pe_strain",
+        )
+    }
     muscle_names: list[str] = []
     for table in muscles:
         mname = table.get("name", "?") if isinstance(table, dict) else "?"
@@ -250,10 +296,9 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
                 mus.fail(key, seg_name, f"unknown segment; expected one of {['foot', *body_names]}")
             ends.append(segment_link[seg_name])
         lo, hi = sorted(ends)
-        spanned = JOINT_NAMES[lo + 1:hi + 1]
+        spanned = JOINT_NAMES[lo + 1 : hi + 1]
         if not spanned:
-            mus.fail("insertion", table["insertion"], "origin and insertion are on one link; "
-                     "the muscle spans no joint")
+            mus.fail("insertion", table["insertion"], "origin and insertion are on one link; the muscle spans no joint")
         arms = table.get("moment_arm")
         if not isinstance(arms, dict):
             mus.fail("moment_arm", arms, "expected a table {joint = r [m]}")
@@ -262,8 +307,9 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
             if jname not in JOINT_NAMES:
                 mus.fail(f"moment_arm.{jname}", value, f"unknown joint; expected one of {list(JOINT_NAMES)}")
             if jname not in spanned:
-                mus.fail(f"moment_arm.{jname}", value,
-                         f"the muscle does not span this joint (it spans {list(spanned)})")
+                mus.fail(
+                    f"moment_arm.{jname}", value, f"the muscle does not span this joint (it spans {list(spanned)})"
+                )
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 mus.fail(f"moment_arm.{jname}", value, "expected a finite number [m]")
             if not 0.0 < abs(value) < 0.3:
@@ -271,8 +317,9 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
             r[JOINT_NAMES.index(jname)] = value
         for jname in spanned:
             if jname not in arms:
-                raise ValueError(f"{origin}: muscle.{mname}: missing moment_arm.{jname} "
-                                 f"(the muscle spans {list(spanned)})")
+                raise ValueError(
+                    f"{origin}: muscle.{mname}: missing moment_arm.{jname} (the muscle spans {list(spanned)})"
+                )
         rest = np.zeros(NJOINT)
         rest_table = table.get("rest_angle_deg", {})
         if not isinstance(rest_table, dict):
@@ -289,9 +336,10 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
         if l_rest <= l_tendon:
             mus.fail("l_rest", l_rest, f"expected l_rest > l_tendon = {l_tendon} (fibres need length)")
 
-        def curve(key):
-            return mus.number(key, defaults.number(key, None, positive=True) if defaults.has(key)
-                              else None, positive=True)
+        def curve(key, mus=mus):
+            return mus.number(
+                key, defaults.number(key, None, positive=True) if defaults.has(key) else None, positive=True
+            )
 
         cols["f_max"].append(mus.number("f_max", positive=True))
         cols["l_opt"].append(l_opt)
@@ -305,25 +353,35 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
         cols["v_vm"].append(curve("v_vm_per_l_opt") * l_opt)
         sources[f"muscle.{mname}"] = mus.string("source")
     if cols["v_er"] and max(cols["v_er"]) >= 1.0:
-        raise ValueError(f"{origin}: muscle v_er = {max(cols['v_er'])}: expected 0 < v_er < 1 "
-                         "(v_max must stay positive)")
+        raise ValueError(
+            f"{origin}: muscle v_er = {max(cols['v_er'])}: expected 0 < v_er < 1 (v_max must stay positive)"
+        )
     if min(cols["v_ml"]) <= 1.0:
-        raise ValueError(f"{origin}: muscle v_ml = {min(cols['v_ml'])}: expected v_ml > 1 "
-                         "(lengthening force exceeds isometric)")
+        raise ValueError(
+            f"{origin}: muscle v_ml = {min(cols['v_ml'])}: expected v_ml > 1 (lengthening force exceeds isometric)"
+        )
 
     model = Model(
-        name=name, gravity=gravity,
-        joint_min=joint_min, joint_max=joint_max, joint_locked=joint_locked,
+        name=name,
+        gravity=gravity,
+        joint_min=joint_min,
+        joint_max=joint_max,
+        joint_locked=joint_locked,
         joint_damping=joint_damping,
         limit_stiffness=lim.number("stiffness", positive=True),
         limit_angle_scale=lim.number("angle_scale", positive=True),
         limit_damping=lim.number("damping", nonnegative=True),
         link_next=link_next,
-        body_names=tuple(body_names), body_link=np.asarray(body_link, np.int32),
-        body_mass=np.asarray(body_mass), body_com=np.asarray(body_com),
+        body_names=tuple(body_names),
+        body_link=np.asarray(body_link, np.int32),
+        body_mass=np.asarray(body_mass),
+        body_com=np.asarray(body_com),
         body_inertia=np.asarray(body_inertia),
-        ankle_height=foot.number("ankle_height", positive=True), heel_x=heel_x, toe_x=toe_x,
-        foot_mass=foot.number("mass", positive=True), foot_com=foot.vector("com", 2),
+        ankle_height=foot.number("ankle_height", positive=True),
+        heel_x=heel_x,
+        toe_x=toe_x,
+        foot_mass=foot.number("mass", positive=True),
+        foot_com=foot.vector("com", 2),
         muscle_names=tuple(muscle_names),
         **{k: np.asarray(v, dtype=np.float64) for k, v in cols.items()},
         tau_activation=act.number("tau_activation", positive=True),
@@ -339,12 +397,30 @@ def validate(model: Model, *, origin: str = "<model>") -> Model:
     """Check a ``Model``'s arrays (shapes, finiteness, signs). Returns it; raises ``ValueError``."""
     nb, nm = model.nbody, model.nmuscle
     shapes = {
-        "joint_min": (NJOINT,), "joint_max": (NJOINT,), "joint_locked": (NJOINT,),
-        "joint_damping": (NJOINT,), "link_next": (NJOINT, 2), "body_link": (nb,),
-        "body_mass": (nb,), "body_com": (nb, 2), "body_inertia": (nb,), "foot_com": (2,),
-        "f_max": (nm,), "l_opt": (nm,), "fl_width": (nm,), "l_tendon": (nm,), "l_rest": (nm,),
-        "rest_angle": (nm, NJOINT), "moment_arm": (nm, NJOINT), "v_sh": (nm,), "v_shl": (nm,),
-        "v_ml": (nm,), "v_vm": (nm,), "v_er": (nm,), "pe_shape": (nm,), "pe_strain": (nm,),
+        "joint_min": (NJOINT,),
+        "joint_max": (NJOINT,),
+        "joint_locked": (NJOINT,),
+        "joint_damping": (NJOINT,),
+        "link_next": (NJOINT, 2),
+        "body_link": (nb,),
+        "body_mass": (nb,),
+        "body_com": (nb, 2),
+        "body_inertia": (nb,),
+        "foot_com": (2,),
+        "f_max": (nm,),
+        "l_opt": (nm,),
+        "fl_width": (nm,),
+        "l_tendon": (nm,),
+        "l_rest": (nm,),
+        "rest_angle": (nm, NJOINT),
+        "moment_arm": (nm, NJOINT),
+        "v_sh": (nm,),
+        "v_shl": (nm,),
+        "v_ml": (nm,),
+        "v_vm": (nm,),
+        "v_er": (nm,),
+        "pe_shape": (nm,),
+        "pe_strain": (nm,),
     }
     for field, shape in shapes.items():
         value = np.asarray(getattr(model, field))
@@ -352,22 +428,34 @@ def validate(model: Model, *, origin: str = "<model>") -> Model:
             raise ValueError(f"{origin}: model.{field} has shape {value.shape}, expected {shape}")
         if value.dtype.kind == "f" and not np.all(np.isfinite(value)):
             raise ValueError(f"{origin}: model.{field} = {value.tolist()}: contains NaN or inf")
-    positive = ("body_mass", "body_inertia", "f_max", "l_opt", "fl_width", "v_sh", "v_shl",
-                "v_vm", "v_er", "pe_shape", "pe_strain")
+    positive = (
+        "body_mass",
+        "body_inertia",
+        "f_max",
+        "l_opt",
+        "fl_width",
+        "v_sh",
+        "v_shl",
+        "v_vm",
+        "v_er",
+        "pe_shape",
+        "pe_strain",
+    )
     for field in positive:
         value = np.asarray(getattr(model, field))
         bad = np.flatnonzero(value <= 0)
         if bad.size:
             names = model.body_names if field.startswith("body") else model.muscle_names
-            raise ValueError(f"{origin}: {field} of {names[bad[0]]!r} = {value[bad[0]]}: "
-                             "expected a value > 0")
+            raise ValueError(f"{origin}: {field} of {names[bad[0]]!r} = {value[bad[0]]}: expected a value > 0")
     for field in ("gravity", "ankle_height", "foot_mass", "limit_stiffness", "limit_angle_scale"):
         value = getattr(model, field)
         if not (math.isfinite(value) and value > 0):
             raise ValueError(f"{origin}: model.{field} = {value}: expected a finite value > 0")
     if np.any(model.joint_min >= model.joint_max):
-        raise ValueError(f"{origin}: joint ranges {np.degrees(model.joint_min)}..."
-                         f"{np.degrees(model.joint_max)} deg: expected min < max")
+        raise ValueError(
+            f"{origin}: joint ranges {np.degrees(model.joint_min)}..."
+            f"{np.degrees(model.joint_max)} deg: expected min < max"
+        )
     if set(np.unique(model.body_link)) != set(range(NJOINT)):
         raise ValueError(f"{origin}: body_link = {model.body_link.tolist()}: every link needs a body")
     return model
@@ -436,15 +524,22 @@ def build_model(spec: BodySpec, base: Model) -> Model:
     strength = np.array([spec.muscle_strength.get(n, 1.0) for n in base.muscle_names])
     fs = spec.foot_scale
     model = dataclasses.replace(
-        base, name=spec.name,
+        base,
+        name=spec.name,
         link_next=base.link_next * link_scale[:, None],
-        body_mass=mass, body_com=base.body_com * scale[:, None], body_inertia=inertia,
-        ankle_height=base.ankle_height * fs, heel_x=base.heel_x * fs, toe_x=base.toe_x * fs,
+        body_mass=mass,
+        body_com=base.body_com * scale[:, None],
+        body_inertia=inertia,
+        ankle_height=base.ankle_height * fs,
+        heel_x=base.heel_x * fs,
+        toe_x=base.toe_x * fs,
         foot_com=base.foot_com * fs,
         foot_mass=base.foot_mass if spec.foot_mass is None else spec.foot_mass,
         f_max=base.f_max * spec.force_scale * strength,
-        l_opt=base.l_opt * muscle_scale, fl_width=base.fl_width * muscle_scale,
-        l_tendon=base.l_tendon * muscle_scale, l_rest=base.l_rest * muscle_scale,
+        l_opt=base.l_opt * muscle_scale,
+        fl_width=base.fl_width * muscle_scale,
+        l_tendon=base.l_tendon * muscle_scale,
+        l_rest=base.l_rest * muscle_scale,
         moment_arm=base.moment_arm * muscle_scale[:, None],
         v_vm=base.v_vm * muscle_scale,
         sources={**base.sources, "build": f"built from {base.name!r} by sim.build_model"},

@@ -11,8 +11,16 @@ import dataclasses
 
 import numpy as np
 
-from sim.types import (FLAG_BALANCE, FLAG_JOINT_LIMIT, FLAG_NONFINITE, JOINT_SIGN, NJOINT, Model,
-                       RolloutResult, Trajectory)
+from sim.types import (
+    FLAG_BALANCE,
+    FLAG_JOINT_LIMIT,
+    FLAG_NONFINITE,
+    JOINT_SIGN,
+    NJOINT,
+    Model,
+    RolloutResult,
+    Trajectory,
+)
 
 _SIGN = np.asarray(JOINT_SIGN)
 # S[k, j] = d phi_k / d q_j: a link turns with every joint at or below it.
@@ -20,6 +28,7 @@ _S = np.tril(np.ones((NJOINT, NJOINT))) * _SIGN[None, :]
 
 
 # --- muscle curves (method.md section 4) ---------------------------------------------------
+
 
 def force_length(l_ce, l_opt, width):
     """Active force-length Gaussian F_lce = exp(-((l_ce - l_ce0) / l_cesh)^2) [-]."""
@@ -48,8 +57,7 @@ def passive_force(l_ce, l_opt, pe_shape, pe_strain):
 
 def muscle_state(model: Model, q, qd):
     """Muscle-tendon length l [m] and lengthening rate dl [m/s], shapes (nbatch, nmuscle)."""
-    length = model.l_rest - np.einsum("mj,bmj->bm", model.moment_arm,
-                                      q[:, None, :] - model.rest_angle[None])
+    length = model.l_rest - np.einsum("mj,bmj->bm", model.moment_arm, q[:, None, :] - model.rest_angle[None])
     rate = -qd @ model.moment_arm.T
     return length, rate
 
@@ -77,6 +85,7 @@ def limit_torque(model: Model, q, qd):
 
 
 # --- rigid chain (method.md section 5) ------------------------------------------------------
+
 
 def _rotate(phi, vec):
     """Vectors given as (forward, along) in frames tilted by phi, in world (x, y)."""
@@ -214,8 +223,18 @@ def dynamics(model: Model, q, qd, a) -> Dynamics:
     return Dynamics(qdd, torque, passive, force, rate, kin.body_pos, vel, body_force, grf, cop)
 
 
-def rollout(model: Model, q, qd, a, control, steps: int, *, dt: float = 1e-3,
-            activation_dynamics: bool = False, record_every: int = 0) -> RolloutResult:
+def rollout(
+    model: Model,
+    q,
+    qd,
+    a,
+    control,
+    steps: int,
+    *,
+    dt: float = 1e-3,
+    activation_dynamics: bool = False,
+    record_every: int = 0,
+) -> RolloutResult:
     """Semi-implicit Euler rollout of a batch; same contract as ``sim.Simulator.rollout``."""
     q, qd, a = (np.array(x, dtype=np.float64) for x in (q, qd, a))
     control = np.asarray(control, dtype=np.float64)
@@ -264,8 +283,20 @@ def rollout(model: Model, q, qd, a, control, steps: int, *, dt: float = 1e-3,
     trajectory = None
     if record_every:
         trajectory = Trajectory(
-            step=np.array([r[0] for r in record]), q=np.stack([r[1] for r in record], 1),
-            qd=np.stack([r[2] for r in record], 1), activation=np.stack([r[3] for r in record], 1))
-    return RolloutResult(q=q, qd=qd, activation=a, torque_work=works[0], segment_work=works[1],
-                         muscle_work=works[2], effort=works[3], cop_margin=margin, flags=flags,
-                         trajectory=trajectory)
+            step=np.array([r[0] for r in record]),
+            q=np.stack([r[1] for r in record], 1),
+            qd=np.stack([r[2] for r in record], 1),
+            activation=np.stack([r[3] for r in record], 1),
+        )
+    return RolloutResult(
+        q=q,
+        qd=qd,
+        activation=a,
+        torque_work=works[0],
+        segment_work=works[1],
+        muscle_work=works[2],
+        effort=works[3],
+        cop_margin=margin,
+        flags=flags,
+        trajectory=trajectory,
+    )

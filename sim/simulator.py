@@ -36,8 +36,11 @@ def composite_links(model: Model):
         own = model.body_link == k
         above = model.body_mass[model.body_link > k].sum()
         moment[k] = model.body_mass[own] @ model.body_com[own] + above * nxt[k]
-        diag[k] = (model.body_mass[own] @ (model.body_com[own] ** 2).sum(1)
-                   + model.body_inertia[own].sum() + above * nxt[k] @ nxt[k])
+        diag[k] = (
+            model.body_mass[own] @ (model.body_com[own] ** 2).sum(1)
+            + model.body_inertia[own].sum()
+            + above * nxt[k] @ nxt[k]
+        )
     return nxt, moment, diag
 
 
@@ -49,9 +52,18 @@ class Simulator:
     ``threads`` chunks launched from a thread pool (the launch releases the GIL).
     """
 
-    def __init__(self, model: Model, *, device: str = "cpu", dt: float = 1e-3,
-                 activation_dynamics: bool = False, threads: int | None = None, block_dim: int = 128,
-                 fast_math: bool | None = None, max_registers: int | None = None):
+    def __init__(
+        self,
+        model: Model,
+        *,
+        device: str = "cpu",
+        dt: float = 1e-3,
+        activation_dynamics: bool = False,
+        threads: int | None = None,
+        block_dim: int = 128,
+        fast_math: bool | None = None,
+        max_registers: int | None = None,
+    ):
         if not (np.isfinite(dt) and 0.0 < dt <= 0.01):
             raise ValueError(f"dt = {dt}: expected 0 < dt <= 0.01 s")
         wp = _warp()
@@ -63,8 +75,9 @@ class Simulator:
             names = ", ".join(str(d) for d in wp.get_devices())
             raise ValueError(f"device {device!r} is not available ({exc}); available: {names}") from None
         if model.nmuscle > kernels.MAX_MUSCLES:
-            raise ValueError(f"model {model.name!r} has {model.nmuscle} muscles; the kernel holds at most "
-                             f"{kernels.MAX_MUSCLES}")
+            raise ValueError(
+                f"model {model.name!r} has {model.nmuscle} muscles; the kernel holds at most {kernels.MAX_MUSCLES}"
+            )
         self._wp, self._kernels = wp, kernels
         self.block_dim = int(block_dim)
         # fast math by default on CUDA (measured faster, results within float32 tolerance of the
@@ -72,8 +85,9 @@ class Simulator:
         self.fast_math = self._device.is_cuda if fast_math is None else bool(fast_math)
         if self.fast_math and not self._device.is_cuda:
             raise ValueError("fast_math is for CUDA devices only (on the CPU it would drop NaN checks)")
-        self._kernel = kernels.rollout_kernel(model.nmuscle, model.nbody, fast_math=self.fast_math,
-                                              max_registers=max_registers)
+        self._kernel = kernels.rollout_kernel(
+            model.nmuscle, model.nbody, fast_math=self.fast_math, max_registers=max_registers
+        )
         self.model, self.dt, self.activation_dynamics = model, float(dt), bool(activation_dynamics)
         self.device = str(self._device)
         cores = os.cpu_count() or 1
@@ -110,8 +124,7 @@ class Simulator:
             body.com, body.inertia = wp.vec2(*model.body_com[b]), float(model.body_inertia[b])
             bodies.append(body)
         arr.bodies = wp.array(bodies, dtype=self._kernels.Body, device=dev)
-        length_offset = (model.l_rest + np.einsum("ij,ij->i", model.moment_arm, model.rest_angle)
-                         - model.l_tendon)
+        length_offset = model.l_rest + np.einsum("ij,ij->i", model.moment_arm, model.rest_angle) - model.l_tendon
         muscles = []
         for i in range(model.nmuscle):
             mus = self._kernels.Muscle()
@@ -157,13 +170,30 @@ class Simulator:
         wp, kernel = self._wp, self._kernel
         nbatch = buffers["q_start"].shape[0]
         ins = [buffers[k] for k in ("q_start", "qd_start", "act_start", "control")]
-        outs = [buffers[k] for k in ("q_out", "qd_out", "act_out", "work_out", "margin_out",
-                                     "flags_out", "traj_q", "traj_qd", "traj_act")]
+        outs = [
+            buffers[k]
+            for k in (
+                "q_out",
+                "qd_out",
+                "act_out",
+                "work_out",
+                "margin_out",
+                "flags_out",
+                "traj_q",
+                "traj_qd",
+                "traj_act",
+            )
+        ]
 
         def run(start, count):
-            wp.launch(kernel, dim=count, device=self._device, block_dim=self.block_dim,
-                      inputs=[self._arrays, *ins, steps, self.dt, int(self.activation_dynamics),
-                              record_every, start], outputs=outs)
+            wp.launch(
+                kernel,
+                dim=count,
+                device=self._device,
+                block_dim=self.block_dim,
+                inputs=[self._arrays, *ins, steps, self.dt, int(self.activation_dynamics), record_every, start],
+                outputs=outs,
+            )
 
         if self._pool is None or nbatch < 2 * self.threads:
             run(0, nbatch)
@@ -173,8 +203,7 @@ class Simulator:
             for job in jobs:
                 job.result()
 
-    def rollout(self, q, qd, activation, control, steps: int, *,
-                record_every: int = 0) -> RolloutResult:
+    def rollout(self, q, qd, activation, control, steps: int, *, record_every: int = 0) -> RolloutResult:
         """Simulate B candidates for ``steps`` steps from their start states.
 
         q, qd: start joint angles [rad] and velocities [rad/s], shape (B, 4).
@@ -198,38 +227,50 @@ class Simulator:
                 step=np.arange(1, nrecord + 1) * record_every,
                 q=buf["traj_q"].numpy().astype(np.float64),
                 qd=buf["traj_qd"].numpy().astype(np.float64),
-                activation=buf["traj_act"].numpy().astype(np.float64))
+                activation=buf["traj_act"].numpy().astype(np.float64),
+            )
         return RolloutResult(
-            q=buf["q_out"].numpy().astype(np.float64), qd=buf["qd_out"].numpy().astype(np.float64),
+            q=buf["q_out"].numpy().astype(np.float64),
+            qd=buf["qd_out"].numpy().astype(np.float64),
             activation=buf["act_out"].numpy().astype(np.float64),
-            torque_work=work[:, 0], segment_work=work[:, 1], muscle_work=work[:, 2],
-            effort=work[:, 3], cop_margin=buf["margin_out"].numpy().astype(np.float64),
-            flags=buf["flags_out"].numpy(), trajectory=trajectory)
+            torque_work=work[:, 0],
+            segment_work=work[:, 1],
+            muscle_work=work[:, 2],
+            effort=work[:, 3],
+            cop_margin=buf["margin_out"].numpy().astype(np.float64),
+            flags=buf["flags_out"].numpy(),
+            trajectory=trajectory,
+        )
 
     def _check(self, q, qd, activation, control, steps, record_every):
         nm = self.model.nmuscle
         q = np.asarray(q, dtype=_F32)
         nbatch = q.shape[0] if q.ndim == 2 else -1
-        expected = {"q": (q, (nbatch, NJOINT)), "qd": (np.asarray(qd, dtype=_F32), (nbatch, NJOINT)),
-                    "activation": (np.asarray(activation, dtype=_F32), (nbatch, nm))}
+        expected = {
+            "q": (q, (nbatch, NJOINT)),
+            "qd": (np.asarray(qd, dtype=_F32), (nbatch, NJOINT)),
+            "activation": (np.asarray(activation, dtype=_F32), (nbatch, nm)),
+        }
         for name, (value, shape) in expected.items():
             if nbatch < 1 or value.shape != shape:
-                raise ValueError(f"rollout: {name} has shape {value.shape}, expected {shape} "
-                                 f"(B, {shape[1]}) with B >= 1")
+                raise ValueError(
+                    f"rollout: {name} has shape {value.shape}, expected {shape} (B, {shape[1]}) with B >= 1"
+                )
             if not np.all(np.isfinite(value)):
                 raise ValueError(f"rollout: {name} contains NaN or inf")
         ctrl = np.asarray(control, dtype=_F32)
         if ctrl.ndim == 2:
             ctrl = ctrl[:, None, :]
         if ctrl.ndim != 3 or ctrl.shape[0] != nbatch or ctrl.shape[2] != nm:
-            raise ValueError(f"rollout: control has shape {np.shape(control)}, expected "
-                             f"({nbatch}, {nm}) or ({nbatch}, S, {nm})")
+            raise ValueError(
+                f"rollout: control has shape {np.shape(control)}, expected ({nbatch}, {nm}) or ({nbatch}, S, {nm})"
+            )
         if not isinstance(steps, (int, np.integer)) or steps < 1 or steps % ctrl.shape[1]:
-            raise ValueError(f"rollout: steps = {steps}: expected a positive multiple of the "
-                             f"{ctrl.shape[1]} control segments")
+            raise ValueError(
+                f"rollout: steps = {steps}: expected a positive multiple of the {ctrl.shape[1]} control segments"
+            )
         if record_every < 0 or (record_every and steps % record_every):
-            raise ValueError(f"rollout: record_every = {record_every}: expected 0 or a divisor of "
-                             f"steps = {steps}")
+            raise ValueError(f"rollout: record_every = {record_every}: expected 0 or a divisor of steps = {steps}")
         if not np.all(np.isfinite(ctrl)):
             raise ValueError("rollout: control contains NaN or inf")
         return q, expected["qd"][0], expected["activation"][0], np.ascontiguousarray(ctrl)

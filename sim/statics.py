@@ -71,13 +71,23 @@ def rebalance_pose(model: Model, q, free, lo_x: float, hi_x: float) -> np.ndarra
 
     if lo_x <= com_x(q0[idx]) <= hi_x or idx.size == 0:
         return q0.copy()
-    constraints = [{"type": "ineq", "fun": lambda x: com_x(x) - lo_x},
-                   {"type": "ineq", "fun": lambda x: hi_x - com_x(x)}]
+    constraints = [
+        {"type": "ineq", "fun": lambda x: com_x(x) - lo_x},
+        {"type": "ineq", "fun": lambda x: hi_x - com_x(x)},
+    ]
     bounds = list(zip(model.joint_min[idx], model.joint_max[idx]))
-    result = scipy.optimize.minimize(lambda x: np.sum((x - q0[idx]) ** 2), q0[idx], method="SLSQP",
-                                     bounds=bounds, constraints=constraints, options={"ftol": 1e-12, "maxiter": 200})
+    result = scipy.optimize.minimize(
+        lambda x: np.sum((x - q0[idx]) ** 2),
+        q0[idx],
+        method="SLSQP",
+        bounds=bounds,
+        constraints=constraints,
+        options={"ftol": 1e-12, "maxiter": 200},
+    )
     if not lo_x - 1e-6 <= com_x(result.x) <= hi_x + 1e-6:
-        raise ValueError(f"cannot bring the whole-body COM over the foot (x in {lo_x:+.3f}..{hi_x:+.3f} m) "
-                         f"from pose {np.degrees(q0).round(1).tolist()} deg within the joint ranges "
-                         f"(closest: x = {com_x(result.x):+.3f} m)")
+        raise ValueError(
+            f"cannot bring the whole-body COM over the foot (x in {lo_x:+.3f}..{hi_x:+.3f} m) "
+            f"from pose {np.degrees(q0).round(1).tolist()} deg within the joint ranges "
+            f"(closest: x = {com_x(result.x):+.3f} m)"
+        )
     return full(result.x)

@@ -23,8 +23,15 @@ def solve(n, edges, start, goal, *, h=None, weight=1.0, **kw):
     for (u, v), w in edges.items():
         out.setdefault(u, []).append((v, w))
     h = h or (lambda states: [0.0] * len(states))
-    return astar(start, successors=lambda nodes: [[(v, w, None) for v, w in out.get(nd.state, [])] for nd in nodes],
-                 heuristic=h, is_goal=lambda s: s == goal, key=lambda s: s, weight=weight, **kw)
+    return astar(
+        start,
+        successors=lambda nodes: [[(v, w, None) for v, w in out.get(nd.state, [])] for nd in nodes],
+        heuristic=h,
+        is_goal=lambda s: s == goal,
+        key=lambda s: s,
+        weight=weight,
+        **kw,
+    )
 
 
 def dijkstra(n, edges, start):
@@ -47,8 +54,10 @@ def test_optimal_cost_matches_dijkstra(seed):
         path_cost = sum(edges[(a.state, b.state)] for a, b in zip(result.path, result.path[1:]))
         assert path_cost == pytest.approx(result.cost)
     # the informed search expands no more nodes than uniform cost search
-    assert solve(n, edges, 0, goal, h=lambda s: [0.7 * to_goal[x] for x in s]).expansions <= solve(
-        n, edges, 0, goal).expansions
+    assert (
+        solve(n, edges, 0, goal, h=lambda s: [0.7 * to_goal[x] for x in s]).expansions
+        <= solve(n, edges, 0, goal).expansions
+    )
 
 
 def test_weighted_astar_bounded_suboptimal():

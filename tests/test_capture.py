@@ -14,9 +14,15 @@ def marker_table(model, q, *, facing=1.0, scale=1.0):
     joints = kin.joint_pos
     chest = model.body_link == 3
     shoulder = joints[:, 3] + 2.0 * (kin.body_pos[:, np.flatnonzero(chest)[0]] - joints[:, 3])
-    points = {"ankle": joints[:, 0], "knee": joints[:, 1], "hip": joints[:, 2], "lumbar": joints[:, 3],
-              "shoulder": shoulder,
-              "heel": np.tile([model.heel_x, 0.0], (len(q), 1)), "toe": np.tile([model.toe_x, 0.0], (len(q), 1))}
+    points = {
+        "ankle": joints[:, 0],
+        "knee": joints[:, 1],
+        "hip": joints[:, 2],
+        "lumbar": joints[:, 3],
+        "shoulder": shoulder,
+        "heel": np.tile([model.heel_x, 0.0], (len(q), 1)),
+        "toe": np.tile([model.toe_x, 0.0], (len(q), 1)),
+    }
     return {k: (v * np.array([facing, 1.0]) + np.array([0.37, 0.0])) * scale for k, v in points.items()}
 
 
@@ -76,27 +82,36 @@ def test_trc_and_mot_readers(tmp_path, paper, squat):
     t, q = squat
     pts = marker_table(paper, q, scale=1000.0)
     names = list(pts)
-    lines = ["PathFileType\t4\t(X/Y/Z)\tsquat.trc",
-             "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
-             f"100\t100\t{len(t)}\t{len(names)}\tmm\t100\t1\t{len(t)}",
-             "Frame#\tTime\t" + "\t\t\t".join(f"R.{n}" for n in names),
-             "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(len(names)))]
+    lines = [
+        "PathFileType\t4\t(X/Y/Z)\tsquat.trc",
+        "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+        f"100\t100\t{len(t)}\t{len(names)}\tmm\t100\t1\t{len(t)}",
+        "Frame#\tTime\t" + "\t\t\t".join(f"R.{n}" for n in names),
+        "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(len(names))),
+    ]
     for i, ti in enumerate(t):
-        lines.append(f"{i + 1}\t{ti:.5f}\t" + "\t".join(f"{pts[n][i, 0]:.6f}\t{pts[n][i, 1]:.6f}\t0.000000" for n in names))
+        lines.append(
+            f"{i + 1}\t{ti:.5f}\t" + "\t".join(f"{pts[n][i, 0]:.6f}\t{pts[n][i, 1]:.6f}\t0.000000" for n in names)
+        )
     (tmp_path / "m.trc").write_text("\n".join(lines) + "\n")
     kin = capture.read_kinematics(tmp_path / "m.trc", cutoff_hz=None)
     np.testing.assert_allclose(kin.q, q, atol=1e-6)
     # OpenSim angles: Rajagopal names in degrees, lumbar_extension negative = flexion
     deg = np.degrees(q)
     rows = "\n".join(f"{ti:.4f}\t{a:.8f}\t{k:.8f}\t{h:.8f}\t{-lu:.8f}" for ti, (a, k, h, lu) in zip(t, deg))
-    header = "squat\nversion=1\nnRows={}\nnColumns=5\ninDegrees=yes\nendheader\n".format(len(t))
-    (tmp_path / "a.mot").write_text(header + "time\tankle_angle_r\tknee_angle_r\thip_flexion_r\tlumbar_extension\n" + rows)
+    header = f"squat\nversion=1\nnRows={len(t)}\nnColumns=5\ninDegrees=yes\nendheader\n"
+    (tmp_path / "a.mot").write_text(
+        header + "time\tankle_angle_r\tknee_angle_r\thip_flexion_r\tlumbar_extension\n" + rows
+    )
     mot = capture.read_kinematics(tmp_path / "a.mot")
     np.testing.assert_allclose(mot.q, q, atol=1e-9)
     # Moco's squatToStand stores flexion negative (chain from the foot)
     rows = "\n".join(f"{ti:.4f}\t{-k:.8f}\t{-h:.8f}\t{-a:.8f}" for ti, (a, k, h, _) in zip(t, np.radians(deg)))
-    (tmp_path / "moco.sto").write_text(header.replace("inDegrees=yes", "inDegrees=no").replace("nColumns=5", "nColumns=4")
-                                       + "time\tknee_angle_r\thip_flexion_r\tankle_angle_r\n" + rows)
+    (tmp_path / "moco.sto").write_text(
+        header.replace("inDegrees=yes", "inDegrees=no").replace("nColumns=5", "nColumns=4")
+        + "time\tknee_angle_r\thip_flexion_r\tankle_angle_r\n"
+        + rows
+    )
     moco = capture.read_kinematics(tmp_path / "moco.sto")
     np.testing.assert_allclose(moco.q[:, :3], q[:, :3], atol=1e-7)
     assert any("negated" in n for n in moco.notes)
@@ -112,18 +127,30 @@ BAD = {
     "empty file": ("", r"empty marker file"),
     "no data": ("time,ankle_x,ankle_y\n", r"no data rows"),
     "no time": ("t0,ankle_x\n1,2\n", r"no 'time' column"),
-    "time goes back": ("time,ankle_x,ankle_y,knee_x,knee_y,hip_x,hip_y,shoulder_x,shoulder_y\n"
-                       "0,0,0.1,0,0.5,0,0.9,0,1.4\n0.02,0,0.1,0,0.5,0,0.9,0,1.4\n0.01,0,0.1,0,0.5,0,0.9,0,1.4\n",
-                       r"column 'time' is not strictly increasing: row 3 has 0.01"),
+    "time goes back": (
+        "time,ankle_x,ankle_y,knee_x,knee_y,hip_x,hip_y,shoulder_x,shoulder_y\n"
+        "0,0,0.1,0,0.5,0,0.9,0,1.4\n0.02,0,0.1,0,0.5,0,0.9,0,1.4\n0.01,0,0.1,0,0.5,0,0.9,0,1.4\n",
+        r"column 'time' is not strictly increasing: row 3 has 0.01",
+    ),
     "duplicated column": ("time,ankle_x,ankle_x\n0,1,2\n", r"column 'ankle_x' appears twice"),
-    "all-NaN marker": ("time,ankle_x,ankle_y,knee_x,knee_y,hip_x,hip_y,shoulder_x,shoulder_y\n"
-                       "0,,,0,0.5,0,0.9,0,1.4\n0.01,,,0,0.5,0,0.9,0,1.4\n", r"marker 'ankle': every sample is missing"),
-    "missing marker": ("time,ankle_x,ankle_y,knee_x,knee_y\n0,0,0.1,0,0.5\n0.01,0,0.1,0,0.5\n",
-                       r"missing marker\(s\) \['hip', 'shoulder'\]"),
-    "unknown units": ("# units: furlong\ntime,ankle_x,ankle_y,knee_x,knee_y,hip_x,hip_y,shoulder_x,shoulder_y\n"
-                      "0,0,0.1,0,0.5,0,0.9,0,1.4\n", r"units 'furlong'"),
-    "not a number": ("time,ankle_x,ankle_y,knee_x,knee_y,hip_x,hip_y,shoulder_x,shoulder_y\n"
-                     "0,0,abc,0,0.5,0,0.9,0,1.4\n", r"row 2, column 'ankle_y': 'abc' is not a number"),
+    "all-NaN marker": (
+        "time,ankle_x,ankle_y,knee_x,knee_y,hip_x,hip_y,shoulder_x,shoulder_y\n"
+        "0,,,0,0.5,0,0.9,0,1.4\n0.01,,,0,0.5,0,0.9,0,1.4\n",
+        r"marker 'ankle': every sample is missing",
+    ),
+    "missing marker": (
+        "time,ankle_x,ankle_y,knee_x,knee_y\n0,0,0.1,0,0.5\n0.01,0,0.1,0,0.5\n",
+        r"missing marker\(s\) \['hip', 'shoulder'\]",
+    ),
+    "unknown units": (
+        "# units: furlong\ntime,ankle_x,ankle_y,knee_x,knee_y,hip_x,hip_y,shoulder_x,shoulder_y\n"
+        "0,0,0.1,0,0.5,0,0.9,0,1.4\n",
+        r"units 'furlong'",
+    ),
+    "not a number": (
+        "time,ankle_x,ankle_y,knee_x,knee_y,hip_x,hip_y,shoulder_x,shoulder_y\n0,0,abc,0,0.5,0,0.9,0,1.4\n",
+        r"row 2, column 'ankle_y': 'abc' is not a number",
+    ),
 }
 
 

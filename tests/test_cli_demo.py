@@ -8,9 +8,22 @@ import pytest
 
 from cli.main import main
 
-FILES = ["plan.json", "motion.csv", "activations.csv", "muscle_forces.csv", "torques.csv", "grf.csv",
-         "plan.mot", "activations.sto", "activations.png", "angles.png", "filmstrip.png", "balance.png",
-         "motion.mp4", "targets.json"]
+FILES = [
+    "plan.json",
+    "motion.csv",
+    "activations.csv",
+    "muscle_forces.csv",
+    "torques.csv",
+    "grf.csv",
+    "plan.mot",
+    "activations.sto",
+    "activations.png",
+    "angles.png",
+    "filmstrip.png",
+    "balance.png",
+    "motion.mp4",
+    "targets.json",
+]
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +75,8 @@ def test_demo_plan_json_agrees_with_csvs(demo_out):
     row = min(motion, key=lambda r: abs(float(r["time_s"]) - squat["time_s"]))
     target = summary["inputs"]["keyframes"][0]["angles_deg"]
     assert abs(float(row["knee_flexion_deg"]) - target["knee"]) == pytest.approx(
-        squat["angle_error_deg"]["knee"], abs=1e-3)
+        squat["angle_error_deg"]["knee"], abs=1e-3
+    )
     # units: degrees in the CSV (a 100 deg squat), newtons in the forces
     assert 95 < max(float(r["knee_flexion_deg"]) for r in motion) < 106
     assert 400 < float(grf[0]["grf_y_N"]) < 900  # ~ body weight 66 kg x g
@@ -78,7 +92,7 @@ def test_demo_opensim_files(demo_out):
     assert len(lines) - lines.index("endheader") - 2 == n_rows
     sto = (out / "activations.sto").read_text().splitlines()
     assert "inDegrees=no" in sto and "vasti/activation" in sto[sto.index("endheader") + 1]
-    values = np.array([line.split("\t") for line in sto[sto.index("endheader") + 2:]], float)
+    values = np.array([line.split("\t") for line in sto[sto.index("endheader") + 2 :]], float)
     assert values[:, 1:].min() >= 0 and values[:, 1:].max() <= 1
 
 

@@ -33,8 +33,10 @@ def test_run_on_mot_with_keyframe_times(tmp_path):
     t, q, _ = demo.expert_squat()
     rows = "\n".join(f"{ti:.4f}\t" + "\t".join(f"{v:.6f}" for v in np.degrees(qi)) for ti, qi in zip(t, q))
     mot = tmp_path / "expert.mot"
-    mot.write_text(f"squat\nversion=1\nnRows={len(t)}\nnColumns=5\ninDegrees=yes\nendheader\n"
-                   "time\tankle_dorsiflexion\tknee_flexion\thip_flexion\tlumbar_flexion\n" + rows + "\n")
+    mot.write_text(
+        f"squat\nversion=1\nnRows={len(t)}\nnColumns=5\ninDegrees=yes\nendheader\n"
+        "time\tankle_dorsiflexion\tknee_flexion\thip_flexion\tlumbar_flexion\n" + rows + "\n"
+    )
     out = tmp_path / "plan"
     assert main(["run", str(mot), "--out", str(out), "--keyframes", "0,1.5,3.0", "--quiet"]) == 0
     summary = json.loads((out / "plan.json").read_text())
@@ -51,12 +53,14 @@ def test_run_bad_inputs_exit_2(tmp_path, marker_csv, capsys):
     profile = tmp_path / "me.toml"
     profile.write_text('[user]\nheight_m = 1.8\nmass_kg = -3\nsex = "male"\n')
     out = tmp_path / "never"
-    cases = [([str(tmp_path / "missing.csv")], "no such file"),
-             ([str(video)], "video input is not available yet"),
-             ([str(legs_only)], "missing marker(s) ['hip', 'shoulder']"),
-             ([str(marker_csv), "--user", str(profile)], "user.mass_kg = -3"),
-             ([str(marker_csv), "--device", "tpu"], "'tpu'"),
-             ([str(marker_csv), "--keyframes", "soon"], "--keyframes 'soon'")]
+    cases = [
+        ([str(tmp_path / "missing.csv")], "no such file"),
+        ([str(video)], "video input is not available yet"),
+        ([str(legs_only)], "missing marker(s) ['hip', 'shoulder']"),
+        ([str(marker_csv), "--user", str(profile)], "user.mass_kg = -3"),
+        ([str(marker_csv), "--device", "tpu"], "'tpu'"),
+        ([str(marker_csv), "--keyframes", "soon"], "--keyframes 'soon'"),
+    ]
     for argv, message in cases:
         assert main(["run", *argv, "--out", str(out), "--quiet"]) == 2, argv
         assert not out.exists(), argv

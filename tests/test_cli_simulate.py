@@ -12,8 +12,23 @@ def test_simulate_writes_outputs(tmp_path):
     out = tmp_path / "sim"
     schedule = tmp_path / "act.csv"
     schedule.write_text("time_s,vasti,soleus\n0.0,0.3,0.2\n0.05,0.5,0.2\n")
-    assert main(["simulate", "--seconds", "0.1", "--pose-deg", "2,10,10,0", "--activations", str(schedule),
-                 "--out", str(out), "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--seconds",
+                "0.1",
+                "--pose-deg",
+                "2,10,10,0",
+                "--activations",
+                str(schedule),
+                "--out",
+                str(out),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     rows = list(csv.DictReader(open(out / "motion.csv")))
     assert len(rows) == 100 and "knee_deg" in rows[0] and "cop_x_m" in rows[0]
     acts = list(csv.DictReader(open(out / "activations.csv")))
@@ -27,9 +42,14 @@ def test_simulate_bad_input_exit_2(tmp_path, capsys):
     out = tmp_path / "never"
     bad = tmp_path / "bad.csv"
     bad.write_text("time_s,deltoid\n0,0.1\n")
-    cases = [["--pose-deg", "1,2"], ["--model", "nope.txt"], ["--activations", str(bad)],
-             ["--activations", str(tmp_path / "missing.csv")], ["--pose-deg", "0,170,0,0"],
-             ["--device", "tpu"]]
+    cases = [
+        ["--pose-deg", "1,2"],
+        ["--model", "nope.txt"],
+        ["--activations", str(bad)],
+        ["--activations", str(tmp_path / "missing.csv")],
+        ["--pose-deg", "0,170,0,0"],
+        ["--device", "tpu"],
+    ]
     for extra in cases:
         assert main(["simulate", "--seconds", "0.05", "--out", str(out), *extra]) == 2, extra
         assert not out.exists()

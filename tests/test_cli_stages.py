@@ -15,7 +15,11 @@ def test_stages_chain(marker_csv, tmp_path):  # noqa: F811
     assert {"time_s", "knee_flexion_deg", "hip_x_m", "thigh_com_y_m", "confidence"} <= set(header)
     assert main(["retarget", str(kin), "--out", str(targets), "--quiet"]) == 0
     doc = json.loads(targets.read_text())
-    assert doc["format"] == "muscleplan-targets/1" and [k["name"] for k in doc["keyframes"]] == ["start", "deepest", "end"]
+    assert doc["format"] == "muscleplan-targets/1" and [k["name"] for k in doc["keyframes"]] == [
+        "start",
+        "deepest",
+        "end",
+    ]
     assert doc["expert_profile"]["segments_m"]["thigh"] == pytest.approx(0.40, abs=0.01)  # measured from markers
     assert main(["plan", str(targets), "--out", str(folder), "--quiet"]) == 0
     summary = json.loads((folder / "plan.json").read_text())

@@ -30,8 +30,9 @@ def test_cuda_equals_cpu(name, activation_dynamics, fast_math, rng):
     np.testing.assert_allclose(g.cost, c.cost, rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(g.trajectory.q, c.trajectory.q, atol=2e-6)
     assert (g.flags == c.flags).mean() > 0.999  # a COP exactly on the heel may round either way
-    ref = reference.rollout(model, q[:256], qd[:256], a[:256], control[:256], 20,
-                            activation_dynamics=activation_dynamics)
+    ref = reference.rollout(
+        model, q[:256], qd[:256], a[:256], control[:256], 20, activation_dynamics=activation_dynamics
+    )
     np.testing.assert_allclose(g.q[:256], ref.q, atol=1e-5)
 
 
@@ -51,8 +52,7 @@ def test_cuda_fast_math_keeps_flags(paper):
     """Fast math must not drop the non-finite, joint-limit and balance checks."""
     gpu = sim.Simulator(paper, device="cuda")
     assert gpu.fast_math
-    q = np.array([[0.0, paper.joint_max[1] - 1e-3, 0.1, 0.0], [0.1, 0.2, 0.2, 0.1],
-                  [0.3, 0.05, 0.5, 0.1]])
+    q = np.array([[0.0, paper.joint_max[1] - 1e-3, 0.1, 0.0], [0.1, 0.2, 0.2, 0.1], [0.3, 0.05, 0.5, 0.1]])
     qd = np.array([[0.0, 5.0, 0.0, 0.0], [0.0, 1e30, -1e30, 0.0], [0.0, 0.0, 0.0, 0.0]])
     a = np.zeros((3, paper.nmuscle))
     out = gpu.rollout(q, qd, a, a, 20)

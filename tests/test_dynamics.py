@@ -46,7 +46,7 @@ def test_forward_dynamics_matches_mujoco(name, rng):
         np.testing.assert_allclose(ours[i, free], data.qacc, rtol=1e-8, atol=1e-8)
         full = np.zeros((mj.nv, mj.nv))
         mujoco.mj_fullM(mj, data, full)
-        ours_m = sim.mass_matrix(model, q[i:i + 1])[0][np.ix_(free, free)]
+        ours_m = sim.mass_matrix(model, q[i : i + 1])[0][np.ix_(free, free)]
         if model.joint_locked.any():
             continue  # a locked joint welds links: compare accelerations only
         np.testing.assert_allclose(ours_m, full, rtol=1e-8, atol=1e-10)
@@ -64,8 +64,15 @@ def test_warp_accelerations_match_reference(paper, paper_sim, rng):
 def _passive_chain(model, **changes):
     """Muscles off (F_max ~ 0), no damping, joint limits far away: a free 4-link pendulum."""
     far = np.full(4, 100.0)
-    return dataclasses.replace(model, f_max=model.f_max * 1e-12, joint_min=-far, joint_max=far,
-                               limit_damping=0.0, joint_damping=np.zeros(4), **changes)
+    return dataclasses.replace(
+        model,
+        f_max=model.f_max * 1e-12,
+        joint_min=-far,
+        joint_max=far,
+        limit_damping=0.0,
+        joint_damping=np.zeros(4),
+        **changes,
+    )
 
 
 def test_energy_drift_first_order(paper):
@@ -101,8 +108,9 @@ def test_pendulum_period_warp_locked_joints(paper):
     sim_cpu = sim.Simulator(model, threads=1)
     q0 = np.array([[0.02, 0.0, 0.0, 0.0]])
     steps = 4000
-    out = sim_cpu.rollout(q0, np.zeros((1, 4)), np.zeros((1, model.nmuscle)),
-                          np.zeros((1, model.nmuscle)), steps, record_every=1)
+    out = sim_cpu.rollout(
+        q0, np.zeros((1, 4)), np.zeros((1, model.nmuscle)), np.zeros((1, model.nmuscle)), steps, record_every=1
+    )
     angle = out.trajectory.q[0, :, 0]
     np.testing.assert_allclose(out.trajectory.q[0, :, 1:], 0.0, atol=1e-7)  # locked stay put
     t = out.trajectory.step * sim_cpu.dt
@@ -122,6 +130,7 @@ def test_pendulum_period_warp_locked_joints(paper):
 def test_sign_conventions(paper):
     """Dorsiflexion tips the knee forward; knee flexion puts the hip behind the knee; hip and
     lumbar flexion bring the head forward; flexors have positive moment arms."""
+
     def joint(q):
         return sim.kinematics(paper, np.array([q]))
 

@@ -2,10 +2,10 @@
 
 import copy
 import math
-import tomllib
 
 import numpy as np
 import pytest
+import tomllib
 
 import sim
 from sim.model_io import PRESET_DIR
@@ -44,14 +44,20 @@ def _segment(data, name):
 
 BAD = {
     "negative mass": (lambda d: _segment(d, "thigh").update(mass=-13.0), r"segment\.thigh\.mass = -13\.0"),
-    "moment arm on unspanned joint": (lambda d: _muscle(d, "vasti")["moment_arm"].update(hip=0.02),
-                                      r"muscle\.vasti\.moment_arm\.hip = 0\.02.*does not span"),
-    "unknown joint name": (lambda d: _muscle(d, "soleus")["moment_arm"].update(wrist=0.02),
-                           r"moment_arm\.wrist.*unknown joint"),
+    "moment arm on unspanned joint": (
+        lambda d: _muscle(d, "vasti")["moment_arm"].update(hip=0.02),
+        r"muscle\.vasti\.moment_arm\.hip = 0\.02.*does not span",
+    ),
+    "unknown joint name": (
+        lambda d: _muscle(d, "soleus")["moment_arm"].update(wrist=0.02),
+        r"moment_arm\.wrist.*unknown joint",
+    ),
     "missing parameter": (lambda d: _muscle(d, "soleus").pop("f_max"), r"muscle\.soleus: missing required key 'f_max'"),
     "NaN": (lambda d: _muscle(d, "soleus").update(l_opt=math.nan), r"muscle\.soleus\.l_opt = nan"),
-    "missing moment arm": (lambda d: _muscle(d, "hamstrings")["moment_arm"].pop("knee"),
-                           r"muscle\.hamstrings: missing moment_arm\.knee"),
+    "missing moment arm": (
+        lambda d: _muscle(d, "hamstrings")["moment_arm"].pop("knee"),
+        r"muscle\.hamstrings: missing moment_arm\.knee",
+    ),
     "unknown key": (lambda d: _segment(d, "shank").update(colour="red"), r"segment\.shank: unknown key\(s\) colour"),
     "bad range": (lambda d: d["joint"][1].update(range_deg=[90.0, 10.0]), r"joint\.knee\.range_deg"),
     "unknown origin": (lambda d: _muscle(d, "vasti").update(origin="arm"), r"muscle\.vasti\.origin = 'arm'"),
@@ -87,8 +93,16 @@ def test_build_model_identity_and_scaling():
     for field in ("link_next", "body_mass", "body_com", "body_inertia", "moment_arm", "f_max", "l_rest"):
         np.testing.assert_allclose(getattr(same, field), getattr(base, field), err_msg=field)
     names = ["shank", "thigh", "pelvis", "chest", "head"]
-    tall = sim.build_model(sim.BodySpec(segment_scale={n: 1.2 for n in names}, segment_mass={},
-                                        foot_scale=1.2, muscle_strength={"vasti": 0.5}, force_scale=1.1), base)
+    tall = sim.build_model(
+        sim.BodySpec(
+            segment_scale={n: 1.2 for n in names},
+            segment_mass={},
+            foot_scale=1.2,
+            muscle_strength={"vasti": 0.5},
+            force_scale=1.1,
+        ),
+        base,
+    )
     np.testing.assert_allclose(tall.link_next, 1.2 * base.link_next)
     np.testing.assert_allclose(tall.moment_arm, 1.2 * base.moment_arm)
     np.testing.assert_allclose(tall.body_inertia, 1.44 * base.body_inertia)

@@ -22,11 +22,56 @@ def _curves(inputs: wp.array2d(dtype=float), out: wp.array2d(dtype=float)):
 
 def run_curves(rows):
     """rows: dicts of the curve inputs; returns (nrows, 5) float64."""
-    keys = ["l_ce", "l_opt", "width", "a", "f_lce", "v_vm", "v_er", "v", "v_max", "v_sh", "v_shl",
-            "v_ml", "l_pe", "l_opt_pe", "k_pe", "eps0", "q", "qd", "lo", "hi", "k", "s", "c"]
-    defaults = dict(l_ce=0.1, l_opt=0.1, width=0.05, a=1.0, f_lce=1.0, v_vm=1.0, v_er=0.5, v=0.0,
-                    v_max=1.0, v_sh=0.25, v_shl=0.3, v_ml=1.5, l_pe=0.1, l_opt_pe=0.1, k_pe=4.0,
-                    eps0=0.6, q=0.0, qd=0.0, lo=-1.0, hi=1.0, k=10.0, s=0.05, c=2.0)
+    keys = [
+        "l_ce",
+        "l_opt",
+        "width",
+        "a",
+        "f_lce",
+        "v_vm",
+        "v_er",
+        "v",
+        "v_max",
+        "v_sh",
+        "v_shl",
+        "v_ml",
+        "l_pe",
+        "l_opt_pe",
+        "k_pe",
+        "eps0",
+        "q",
+        "qd",
+        "lo",
+        "hi",
+        "k",
+        "s",
+        "c",
+    ]
+    defaults = dict(
+        l_ce=0.1,
+        l_opt=0.1,
+        width=0.05,
+        a=1.0,
+        f_lce=1.0,
+        v_vm=1.0,
+        v_er=0.5,
+        v=0.0,
+        v_max=1.0,
+        v_sh=0.25,
+        v_shl=0.3,
+        v_ml=1.5,
+        l_pe=0.1,
+        l_opt_pe=0.1,
+        k_pe=4.0,
+        eps0=0.6,
+        q=0.0,
+        qd=0.0,
+        lo=-1.0,
+        hi=1.0,
+        k=10.0,
+        s=0.05,
+        c=2.0,
+    )
     table = np.array([[{**defaults, **r}[k] for k in keys] for r in rows], dtype=np.float32)
     inputs = wp.array(table, dtype=float, device="cpu")
     out = wp.full((len(rows), 5), float("nan"), dtype=float, device="cpu")  # poisoned
@@ -77,17 +122,22 @@ def test_curves_match_reference(seed):
     """The NumPy reference (used as the oracle elsewhere) agrees with the Warp curves."""
     rng = np.random.default_rng(seed)
     n = 64
-    rows = [dict(l_ce=x, v=v, a=a, f_lce=f, l_pe=p) for x, v, a, f, p in zip(
-        rng.uniform(0.03, 0.17, n), rng.uniform(-1.2, 1.2, n), rng.uniform(0, 1, n),
-        rng.uniform(0, 1, n), rng.uniform(0.05, 0.16, n))]
+    rows = [
+        dict(l_ce=x, v=v, a=a, f_lce=f, l_pe=p)
+        for x, v, a, f, p in zip(
+            rng.uniform(0.03, 0.17, n),
+            rng.uniform(-1.2, 1.2, n),
+            rng.uniform(0, 1, n),
+            rng.uniform(0, 1, n),
+            rng.uniform(0.05, 0.16, n),
+        )
+    ]
     got = run_curves(rows)
     col = lambda k: np.array([r[k] for r in rows])  # noqa: E731
     np.testing.assert_allclose(got[:, 0], reference.force_length(col("l_ce"), 0.1, 0.05), rtol=2e-6, atol=1e-7)
     np.testing.assert_allclose(got[:, 1], reference.max_velocity(col("a"), col("f_lce"), 1.0, 0.5), rtol=2e-6)
-    np.testing.assert_allclose(got[:, 2], reference.force_velocity(col("v"), 1.0, 0.25, 0.3, 1.5),
-                               rtol=2e-5, atol=1e-6)
-    np.testing.assert_allclose(got[:, 3], reference.passive_force(col("l_pe"), 0.1, 4.0, 0.6),
-                               rtol=2e-5, atol=1e-7)
+    np.testing.assert_allclose(got[:, 2], reference.force_velocity(col("v"), 1.0, 0.25, 0.3, 1.5), rtol=2e-5, atol=1e-6)
+    np.testing.assert_allclose(got[:, 3], reference.passive_force(col("l_pe"), 0.1, 4.0, 0.6), rtol=2e-5, atol=1e-7)
 
 
 @wp.kernel
@@ -101,6 +151,14 @@ def test_solve_spd4_matches_numpy(rng):
     m = a @ a.transpose(0, 2, 1) + 0.5 * np.eye(4)
     b = rng.normal(size=(16, 4))
     x = wp.full(16, wp.vec4(float("inf")), dtype=wp.vec4, device="cpu")
-    wp.launch(_solve, dim=16, device="cpu", inputs=[wp.array(m.astype(np.float32), dtype=wp.mat44, device="cpu"),
-                                                    wp.array(b.astype(np.float32), dtype=wp.vec4, device="cpu"), x])
+    wp.launch(
+        _solve,
+        dim=16,
+        device="cpu",
+        inputs=[
+            wp.array(m.astype(np.float32), dtype=wp.mat44, device="cpu"),
+            wp.array(b.astype(np.float32), dtype=wp.vec4, device="cpu"),
+            x,
+        ],
+    )
     np.testing.assert_allclose(x.numpy(), np.linalg.solve(m, b[..., None])[..., 0], rtol=1e-3, atol=1e-4)

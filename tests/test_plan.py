@@ -11,14 +11,22 @@ import sim
 from cli import demo
 from plan import heuristics
 
+
 def squat_keyframes():
     return demo.squat_keyframes(*demo.expert_squat())
 
 
 def squat_problem(model, **changes):
-    base = dict(model=model, start=plan.standing_start(model), keyframes=squat_keyframes(),
-                actions=plan.ActionSet(steps=(0.02, 0.05), sample=256), heuristic_weight=10.0, batch=4,
-                children_per_expansion=32, budgets=plan.Budgets(max_expansions=6000, max_seconds=90))
+    base = dict(
+        model=model,
+        start=plan.standing_start(model),
+        keyframes=squat_keyframes(),
+        actions=plan.ActionSet(steps=(0.02, 0.05), sample=256),
+        heuristic_weight=10.0,
+        batch=4,
+        children_per_expansion=32,
+        budgets=plan.Budgets(max_expansions=6000, max_seconds=90),
+    )
     base.update(changes)
     return plan.Problem(**base)
 
@@ -44,8 +52,9 @@ def test_squat_reaches_keyframes(squat_plans, paper):
     # bookkeeping: the plan's series line up, and the keyframe times are in order
     assert result.q.shape == (len(result.time), 4) and result.muscle_force.shape[1] == paper.nmuscle
     assert result.keyframes[0].time < result.keyframes[1].time
-    assert result.cost == pytest.approx(sum(result.cost_terms[k] for k in ("torque_work", "segment_work",
-                                                                           "muscle_work")), rel=1e-9)
+    assert result.cost == pytest.approx(
+        sum(result.cost_terms[k] for k in ("torque_work", "segment_work", "muscle_work")), rel=1e-9
+    )
 
 
 def test_same_problem_same_plan(squat_plans):
@@ -59,8 +68,7 @@ def test_weak_vasti_changes_the_plan(squat_plans, paper):
     """Vasti at half strength: the plan is still feasible and the body moves differently,
     or the diagnosis names the vasti."""
     _, strong, _ = squat_plans
-    weak_model = sim.build_model(sim.BodySpec(segment_scale={}, segment_mass={},
-                                              muscle_strength={"vasti": 0.5}), paper)
+    weak_model = sim.build_model(sim.BodySpec(segment_scale={}, segment_mass={}, muscle_strength={"vasti": 0.5}), paper)
     weak = plan.plan(squat_problem(weak_model))
     if not weak.complete:
         assert "vasti" in weak.diagnosis
@@ -93,11 +101,16 @@ def _sampled_short_plans(model, rng, count=40, intervals=4, steps=20):
     """Random activation sequences from quiet standing, kept where the passive joint torques
     do no work (joints inside their ranges), as (start state, end state, true cost)."""
     start = plan.standing_start(model, np.radians([3.0, 10.0, 10.0, 3.0]))
-    schedule = np.clip(start.a + np.cumsum(rng.choice([-0.05, 0.0, 0.05], (count, intervals, model.nmuscle)), 1),
-                       0, 1)
+    schedule = np.clip(start.a + np.cumsum(rng.choice([-0.05, 0.0, 0.05], (count, intervals, model.nmuscle)), 1), 0, 1)
     simulator = sim.Simulator(model)
-    out = simulator.rollout(np.repeat(start.q[None], count, 0), np.zeros((count, 4)),
-                            np.repeat(start.a[None], count, 0), schedule, intervals * steps, record_every=1)
+    out = simulator.rollout(
+        np.repeat(start.q[None], count, 0),
+        np.zeros((count, 4)),
+        np.repeat(start.a[None], count, 0),
+        schedule,
+        intervals * steps,
+        record_every=1,
+    )
     inside = ((out.trajectory.q > model.joint_min) & (out.trajectory.q < model.joint_max)).all((1, 2))
     keep = inside & ((out.flags & ~sim.FLAG_BALANCE) == 0)
     return start, out, keep
@@ -111,8 +124,17 @@ def test_energy_heuristic_is_admissible_on_sampled_plans(paper, rng):
     for i in np.flatnonzero(keep):
         q_end, qd_end = out.q[i], out.qd[i]
         energy, trans = heuristics.mechanical_energy(paper, q_end[None], qd_end[None])
-        goal = heuristics.Goal(q_end, qd_end, sim.kinematics(paper, q_end[None]).body_pos[0], 0.01, 0.01, 0.01,
-                               np.zeros(4), float(energy[0]), float(trans[0]))
+        goal = heuristics.Goal(
+            q_end,
+            qd_end,
+            sim.kinematics(paper, q_end[None]).body_pos[0],
+            0.01,
+            0.01,
+            0.01,
+            np.zeros(4),
+            float(energy[0]),
+            float(trans[0]),
+        )
         bounds.append(heuristics.energy_bound(paper, weights, goal, start.q[None], start.qd[None])[0])
         costs.append(out.torque_work[i] + out.segment_work[i] + out.muscle_work[i])
     bounds, costs = np.array(bounds), np.array(costs)
@@ -125,8 +147,9 @@ def test_paper_heuristic_can_overestimate(paper, rng):
     start, out, keep = _sampled_short_plans(paper, rng)
     ratios = []
     for i in np.flatnonzero(keep):
-        goal = plan.planner._resolve(dataclasses.replace(
-            squat_problem(paper), start=start, keyframes=(plan.Keyframe(q=out.q[i], qd=out.qd[i]),)))[0]
+        goal = plan.planner._resolve(
+            dataclasses.replace(squat_problem(paper), start=start, keyframes=(plan.Keyframe(q=out.q[i], qd=out.qd[i]),))
+        )[0]
         estimate = heuristics.paper_estimate(paper, plan.CostWeights(), goal, start.q[None], start.qd[None])[0]
         ratios.append(estimate / (out.torque_work[i] + out.segment_work[i] + out.muscle_work[i]))
     assert max(ratios) > 1.0

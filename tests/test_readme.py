@@ -12,12 +12,13 @@ README = Path(__file__).resolve().parents[1] / "README.md"
 
 def test_library_example_runs(tmp_path, monkeypatch):
     text = README.read_text()
-    section = text[text.index("### As a library, stage by stage"):]
+    section = text[text.index("### As a library, stage by stage") :]
     code = re.search(r"```python\n(.*?)```", section, flags=re.DOTALL).group(1)
     t, q, _ = demo.expert_squat()
     write_csv(tmp_path / "expert_squat.csv", t, marker_table(sim.preset("paper"), q))
-    (tmp_path / "me.toml").write_text('[user]\nheight_m = 1.80\nmass_kg = 78.0\nsex = "male"\n'
-                                      '[strength]\nquadriceps = 0.8\n')
+    (tmp_path / "me.toml").write_text(
+        '[user]\nheight_m = 1.80\nmass_kg = 78.0\nsex = "male"\n[strength]\nquadriceps = 0.8\n'
+    )
     monkeypatch.chdir(tmp_path)
     scope: dict = {}
     exec(compile(code, str(README), "exec"), scope)  # noqa: S102 - the README's own example

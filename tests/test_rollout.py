@@ -17,8 +17,13 @@ def _compare(got, ref, *, q_tol=1e-5):
     np.testing.assert_allclose(got.qd, ref.qd, atol=2e-3)
     np.testing.assert_allclose(got.activation, ref.activation, atol=1e-6)
     for name in ("torque_work", "segment_work", "muscle_work", "effort"):
-        np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=1e-4,
-                                   atol=1e-6 * np.abs(getattr(ref, name)).max(), err_msg=name)
+        np.testing.assert_allclose(
+            getattr(got, name),
+            getattr(ref, name),
+            rtol=1e-4,
+            atol=1e-6 * np.abs(getattr(ref, name)).max(),
+            err_msg=name,
+        )
     np.testing.assert_array_equal(got.flags, ref.flags)
     ok = ref.flags == 0
     np.testing.assert_allclose(got.cop_margin[ok], ref.cop_margin[ok], atol=1e-4)
@@ -89,8 +94,9 @@ def _balancing_activations(model, q):
     data = mujoco.MjData(mj)
     data.qpos[:] = np.ravel(q)[~model.joint_locked]
     mujoco.mj_forward(mj, data)
-    np.testing.assert_allclose(sim.gravity_torque(model, q)[0][~model.joint_locked], data.qfrc_bias, rtol=1e-8,
-                               atol=1e-8)
+    np.testing.assert_allclose(
+        sim.gravity_torque(model, q)[0][~model.joint_locked], data.qfrc_bias, rtol=1e-8, atol=1e-8
+    )
     return act
 
 
