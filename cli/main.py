@@ -401,6 +401,26 @@ def _plan_options(parser, default_out: str) -> None:
     parser.add_argument("--verbose", action="store_true", help="print capture notes and search progress")
 
 
+def _input_options(parser) -> None:
+    """Options of every command that reads an expert recording."""
+    parser.add_argument("--units", choices=["m", "mm", "cm"], help="marker units (default: from the file or detected)")
+    parser.add_argument("--cutoff-hz", type=float, default=6.0, help="low-pass cutoff for markers [Hz] [6]")
+
+
+def _retarget_options(parser) -> None:
+    """Options of every command that identifies and adapts keyframes."""
+    parser.add_argument(
+        "--keyframes", default="auto", help="'auto' (start, lowest whole-body COM, end) or times 'T1,T2,...' [s] [auto]"
+    )
+    parser.add_argument(
+        "--energy-ratio",
+        action="store_true",
+        help="where a keyframe exceeds the user's range, match the expert's relative COM drop "
+        "(the paper's adaptation step)",
+    )
+    parser.add_argument("--expert-mass", type=float, default=70.0, help="expert body mass for marker input [kg] [70]")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="muscleplan",
@@ -450,18 +470,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("input", help="expert recording: .csv, .trc, .mot or .sto")
     _plan_options(run, "out/run")
-    run.add_argument(
-        "--keyframes", default="auto", help="'auto' (start, lowest whole-body COM, end) or times 'T1,T2,...' [s] [auto]"
-    )
-    run.add_argument("--units", choices=["m", "mm", "cm"], help="marker units (default: from the file or detected)")
-    run.add_argument("--cutoff-hz", type=float, default=6.0, help="low-pass cutoff for markers [Hz] [6]")
-    run.add_argument("--expert-mass", type=float, default=70.0, help="expert body mass for marker input [kg] [70]")
-    run.add_argument(
-        "--energy-ratio",
-        action="store_true",
-        help="where a keyframe exceeds the user's range, match the expert's relative COM drop "
-        "(the paper's adaptation step)",
-    )
+    _input_options(run)
+    _retarget_options(run)
     run.set_defaults(func=cmd_run)
 
     cap = sub.add_parser(
@@ -472,10 +482,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     cap.add_argument("input", help="expert recording: .csv, .trc, .mot or .sto")
     cap.add_argument("--out", default="out/kinematics.csv", help="kinematics CSV to write [out/kinematics.csv]")
-    cap.add_argument("--units", choices=["m", "mm", "cm"], help="marker units (default: from the file or detected)")
-    cap.add_argument("--cutoff-hz", type=float, default=6.0, help="low-pass cutoff for markers [Hz] [6]")
     cap.add_argument("--quiet", action="store_true", help="print nothing on success")
     cap.add_argument("--verbose", action="store_true", help="print what the reader decided")
+    _input_options(cap)
     cap.set_defaults(func=cmd_capture)
 
     ret = sub.add_parser(
@@ -486,13 +495,10 @@ def build_parser() -> argparse.ArgumentParser:
     ret.add_argument("input", help="kinematics CSV from 'muscleplan capture' (or any input 'capture' reads)")
     ret.add_argument("--out", default="out/targets.json", help="targets file to write [out/targets.json]")
     ret.add_argument("--user", help="user profile .toml; default: the expert's own body")
-    ret.add_argument("--keyframes", default="auto", help="'auto' or times 'T1,T2,...' [s] [auto]")
-    ret.add_argument("--energy-ratio", action="store_true", help="the paper's energy-ratio adaptation")
-    ret.add_argument("--expert-mass", type=float, default=70.0, help="expert body mass for marker input [kg] [70]")
-    ret.add_argument("--units", choices=["m", "mm", "cm"], help="marker units when reading raw markers")
-    ret.add_argument("--cutoff-hz", type=float, default=6.0, help="low-pass cutoff for raw markers [Hz] [6]")
     ret.add_argument("--quiet", action="store_true", help="print nothing on success")
     ret.add_argument("--verbose", action="store_true", help="print capture notes")
+    _input_options(ret)
+    _retarget_options(ret)
     ret.set_defaults(func=cmd_retarget)
 
     pla = sub.add_parser(

@@ -15,6 +15,20 @@ import numpy as np
 FORMAT = "muscleplan-targets/1"
 
 
+def change_dicts(changes) -> list[dict]:
+    """retarget.Change records as JSON-ready dicts (degrees)."""
+    return [
+        {
+            "keyframe": c.target,
+            "joint": c.joint,
+            "before_deg": float(np.degrees(c.before)),
+            "after_deg": float(np.degrees(c.after)),
+            "reason": c.reason,
+        }
+        for c in changes
+    ]
+
+
 def _model(base_name: str, profile: dict | None):
     import retarget
     import sim
@@ -73,16 +87,7 @@ def retarget_document(
             }
             for t in adapted.targets
         ],
-        "changes": [
-            {
-                "keyframe": c.target,
-                "joint": c.joint,
-                "before_deg": float(np.degrees(c.before)),
-                "after_deg": float(np.degrees(c.after)),
-                "reason": c.reason,
-            }
-            for c in adapted.changes
-        ],
+        "changes": change_dicts(adapted.changes),
         "expert_motion": {"time_s": kin.time.tolist(), "angles_deg": np.degrees(kin.q).tolist()},
         "capture_notes": list(kin.notes),
     }
@@ -176,16 +181,7 @@ def document_from_problem(problem, expert, changes, *, source, user_profile=None
         "user_profile": None if user_profile is None else retarget.profile_to_dict(user_profile),
         "user_profile_path": None,
         "keyframes": keyframes,
-        "changes": [
-            {
-                "keyframe": c.target,
-                "joint": c.joint,
-                "before_deg": float(np.degrees(c.before)),
-                "after_deg": float(np.degrees(c.after)),
-                "reason": c.reason,
-            }
-            for c in changes
-        ],
+        "changes": change_dicts(changes),
         "expert_motion": {
             "time_s": np.asarray(expert[0]).tolist(),
             "angles_deg": np.degrees(np.asarray(expert[1])).tolist(),

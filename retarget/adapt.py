@@ -57,40 +57,38 @@ def adapt(
             before = q.copy()
             q = _match_energy_ratio(user, expert, target.q, q, ~clamped & ~user.joint_locked, lo_x, hi_x)
             ratio = _drop_ratio(expert, target.q)
-            for j, name in enumerate(sim.JOINT_NAMES):
-                if abs(q[j] - before[j]) > 1e-9:
-                    changes.append(
-                        Change(
-                            target.name,
-                            name,
-                            float(before[j]),
-                            float(q[j]),
-                            f"energy ratio: COM height drop matched to the expert's "
-                            f"{100 * ratio:.1f}% of standing COM height",
-                        )
-                    )
+            _record(
+                changes,
+                target.name,
+                before,
+                q,
+                f"energy ratio: COM height drop matched to the expert's {100 * ratio:.1f}% of standing COM height",
+            )
         com_x = whole_body_com(user, q[None])[0, 0]
         if not lo_x <= com_x <= hi_x:
             fixed = q.copy()
             q = sim.rebalance_pose(user, q, ~clamped & ~user.joint_locked, lo_x, hi_x)
             new_x = whole_body_com(user, q[None])[0, 0]
-            for j, name in enumerate(sim.JOINT_NAMES):
-                if abs(q[j] - fixed[j]) > 1e-9:
-                    changes.append(
-                        Change(
-                            target.name,
-                            name,
-                            float(fixed[j]),
-                            float(q[j]),
-                            f"balance: whole-body COM at x = {com_x:+.3f} m was not over the foot "
-                            f"({lo_x:+.3f}..{hi_x:+.3f} m); now {new_x:+.3f} m",
-                        )
-                    )
+            _record(
+                changes,
+                target.name,
+                fixed,
+                q,
+                f"balance: whole-body COM at x = {com_x:+.3f} m was not over the foot "
+                f"({lo_x:+.3f}..{hi_x:+.3f} m); now {new_x:+.3f} m",
+            )
         qd = target.qd.copy()
         qd[clamped] = 0.0
         com = sim.kinematics(user, q[None]).body_pos[0]
         out.append(Target(target.name, target.time, target.frame, q, qd, com))
     return Retargeted(tuple(out), tuple(changes))
+
+
+def _record(changes, name, before, after, reason):
+    """One Change per joint that moved between ``before`` and ``after``."""
+    for j, joint in enumerate(sim.JOINT_NAMES):
+        if abs(after[j] - before[j]) > 1e-9:
+            changes.append(Change(name, joint, float(before[j]), float(after[j]), reason))
 
 
 def _drop_ratio(model: sim.Model, q) -> float:
