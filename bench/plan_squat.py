@@ -32,21 +32,27 @@ SETTINGS = {  # per device: candidates per expansion, nodes per call, children k
 }
 
 
-def squat_problem(device, settings):
-    model = sim.preset("paper")
-    squat = plan.Keyframe(q=np.radians([25.0, 100.0, 90.0, 10.0]), qd=np.zeros(4), velocity_tol=0.3, name="squat")
-    stand = plan.Keyframe(q=np.zeros(4), qd=np.zeros(4), velocity_tol=0.1, name="stand")
+def _problem(model, start, keyframes, device, settings, **options):
+    """The benchmark's search settings, the same for both cases."""
     return plan.Problem(
         model=model,
-        start=plan.standing_start(model),
-        keyframes=(squat, stand),
+        start=start,
+        keyframes=keyframes,
         actions=plan.ActionSet(steps=(0.02, 0.05), sample=settings["sample"]),
         heuristic_weight=10.0,
         batch=settings["batch"],
         children_per_expansion=settings["keep"],
         device=device,
         budgets=plan.Budgets(max_expansions=8000, max_seconds=120),
+        **options,
     )
+
+
+def squat_problem(device, settings):
+    model = sim.preset("paper")
+    squat = plan.Keyframe(q=np.radians([25.0, 100.0, 90.0, 10.0]), qd=np.zeros(4), velocity_tol=0.3, name="squat")
+    stand = plan.Keyframe(q=np.zeros(4), qd=np.zeros(4), velocity_tol=0.1, name="stand")
+    return _problem(model, plan.standing_start(model), (squat, stand), device, settings)
 
 
 def moco_rise_problem(device, settings):
@@ -55,19 +61,7 @@ def moco_rise_problem(device, settings):
     stand = plan.Keyframe(q=np.zeros(4), qd=np.zeros(4), velocity_tol=0.1, name="stand")
     # one search to standing (no via-goals): on this model the joint-space line from Moco's
     # squat is a poor guide, the rise must first bring the trunk over the knees
-    return plan.Problem(
-        model=model,
-        start=start,
-        keyframes=(stand,),
-        balance=False,
-        via_spacing=None,
-        actions=plan.ActionSet(steps=(0.02, 0.05), sample=settings["sample"]),
-        heuristic_weight=10.0,
-        batch=settings["batch"],
-        children_per_expansion=settings["keep"],
-        device=device,
-        budgets=plan.Budgets(max_expansions=8000, max_seconds=120),
-    )
+    return _problem(model, start, (stand,), device, settings, balance=False, via_spacing=None)
 
 
 def run_case(name, build, device):

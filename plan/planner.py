@@ -82,7 +82,7 @@ def _resolve(problem: Problem) -> list[heuristics.Goal]:
     return goals
 
 
-def _via_goals(problem: Problem, origin: np.ndarray, goal: heuristics.Goal) -> list[heuristics.Goal]:
+def _via_goals(problem: Problem, origin: np.ndarray, goal: heuristics.Goal, search) -> list[heuristics.Goal]:
     """Intermediate goals on the joint-space line from ``origin`` to ``goal`` (not including it)."""
     if problem.via_spacing is None:
         return []
@@ -98,7 +98,9 @@ def _via_goals(problem: Problem, origin: np.ndarray, goal: heuristics.Goal) -> l
             try:
                 q = sim.rebalance_pose(model, q, ~model.joint_locked, model.heel_x + margin, model.toe_x - margin)
             except ValueError:
-                pass  # keep the straight-line via-goal; the search may still find a way
+                # No pose within the joint ranges has the COM over the foot here. Keep the
+                # straight-line via-goal (the search may still pass near it) and report it.
+                search.via_off_balance += 1
         energy, trans = heuristics.mechanical_energy(model, q[None], np.zeros((1, 4)))
         # zero target velocity keeps the braking term (no runaway speed into a via-goal) while an
         # infinite velocity tolerance lets the plan pass through it at any speed
@@ -140,6 +142,7 @@ class _Search:
         """Start an attempt: its settings, a fresh action stream and pruning counts."""
         self.problem = problem
         self.pruned = {"balance": 0, "joint_limit": 0, "non_finite": 0}
+        self.via_off_balance = 0
         self.rng = np.random.default_rng(problem.actions.seed)
         actions = problem.actions
         self.fixed_actions = None
@@ -206,9 +209,8 @@ class _Search:
                 rows = rows[np.lexsort((rows, f[rows]))[:keep]]
             kids = []
             for r in rows:
-                terms = (out.torque_work[r], out.segment_work[r], out.muscle_work[r], out.effort[r])
                 state = PlanState(out.q[r], out.qd[r], out.activation[r])
-                kids.append((state, float(cost[r]), (control[r], terms), float(h[r])))
+                kids.append((state, float(cost[r]), control[r], float(h[r])))
             children.append(kids)
         return children
 
@@ -281,7 +283,7 @@ def _plan_once(problem: Problem, search, progress, t0) -> Plan:
             reached_at.append(len(path_nodes))
             origin = goal.q
             continue
-        for target in [*_via_goals(problem, origin, goal), goal]:
+        for target in [*_via_goals(problem, origin, goal, search), goal]:
             remaining = Budgets(
                 budgets.max_expansions - expansions,
                 budgets.max_seconds - (time.perf_counter() - t_start),
@@ -324,7 +326,7 @@ def _assemble(problem, search, goals, path_nodes: list[SearchNode], reached_at, 
     model, steps = problem.model, problem.control_steps
     start = problem.start
     if path_nodes:
-        schedule = np.stack([n.info[0] for n in path_nodes])[None]
+        schedule = np.stack([n.info for n in path_nodes])[None]
         total_steps = steps * len(path_nodes)
         # replay on the search's own device: the plan is then bit-for-bit what the search saw
         out = search.simulator.rollout(
@@ -386,6 +388,7 @@ def _assemble(problem, search, goals, path_nodes: list[SearchNode], reached_at, 
         heuristic=problem.heuristic,
         heuristic_weight=problem.heuristic_weight,
         pruned=dict(search.pruned),
+        via_goals_off_balance=search.via_off_balance,
         min_cop_margin=margin,
     )
     return Plan(
@@ -445,4 +448,9 @@ def _diagnose(problem, search, results, act, status) -> str:
         )
     if pruned["joint_limit"] > 0.3 * total:
         lines.append(f"joint ranges were the limit: {100 * pruned['joint_limit'] / total:.0f}% of candidates")
+    if search.via_off_balance:
+        lines.append(
+            f"{search.via_off_balance} intermediate pose(s) on the way could not be balanced over the foot "
+            "within the joint ranges"
+        )
     return "; ".join(lines)

@@ -57,10 +57,9 @@ class Body:
 
 @wp.struct
 class ModelArrays:
-    """The model on the device (float32), see ``sim.types.Model`` for units."""
+    """The model on the device (float32), see ``sim.types.Model`` for units. Muscle and body
+    counts are not here: they are compile-time constants of the kernel (``rollout_kernel``)."""
 
-    nbody: int
-    nmuscle: int
     gravity: float
     ankle_height: float
     heel_x: float

@@ -102,7 +102,6 @@ class Simulator:
         wp, dev = self._wp, self._device
         arr = self._kernels.ModelArrays()
 
-        arr.nbody, arr.nmuscle = model.nbody, model.nmuscle
         arr.gravity, arr.ankle_height = model.gravity, model.ankle_height
         arr.heel_x, arr.toe_x, arr.foot_mass = model.heel_x, model.toe_x, model.foot_mass
         arr.foot_com = wp.vec2(*model.foot_com)
