@@ -1,33 +1,44 @@
-"""capture: the expert's kinematics from what a user has (markers or joint angles).
+"""capture: the expert's kinematics from what a user has (video, markers or joint angles).
 
-Public face: ``read_kinematics(path)`` dispatches on the file type; ``read_markers_csv``,
-``read_trc``, ``read_mot`` are the readers; ``kinematics_from_points`` turns markers into
-angles and COMs. Video pose estimation is not available yet (an open issue).
+Public face: ``read_kinematics(path)`` dispatches on the file type; ``read_video`` (pose
+estimation with BlazePose on onnxruntime), ``read_markers_csv``, ``read_trc``, ``read_mot``
+are the readers; ``kinematics_from_points`` turns points into angles and COMs;
+``fetch_pose_models`` prepares the pose model once (``muscleplan models fetch``).
 """
 
 from pathlib import Path
 
 from capture.kinematics import facing_sign, fill_gaps, kinematics_from_angles, kinematics_from_points, lowpass
+from capture.models import fetch_pose_models
 from capture.readers import read_markers_csv, read_mot, read_trc
-from capture.types import JOINT_COLUMNS, Kinematics
+from capture.types import JOINT_COLUMNS, Kinematics, video_sidecar
+from capture.video import kinematics_from_keypoints, read_video
 
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".webm")
 
 
-def read_kinematics(path, *, units=None, cutoff_hz=6.0, model=None) -> Kinematics:
-    """Kinematics from a .csv / .trc marker file or a .mot / .sto joint-angle file.
+def read_kinematics(
+    path, *, units=None, cutoff_hz=6.0, model=None, height_m=None, metres_per_pixel=None, side="auto",
+    progress=None, log=None,
+) -> Kinematics:  # fmt: skip
+    """Kinematics from a video, a .csv / .trc marker file or a .mot / .sto joint-angle file.
 
     ``model`` (a ``sim.Model``, default the ``paper`` preset) places the points of angle files.
+    Video only: ``height_m`` (the subject's height, for the scale) or ``metres_per_pixel``,
+    ``side`` (auto, left, right), ``progress(done, total)`` per frame, ``log`` for set-up steps.
     """
     path = Path(path)
     suffix = path.suffix.lower()
     if not path.exists():
         raise ValueError(f"{path}: no such file")
     if suffix in VIDEO_SUFFIXES:
-        raise ValueError(
-            f"{path}: video input is not available yet (the ONNX pose model is an open issue); "
-            "give markers (.csv, .trc) or joint angles (.mot, .sto)"
-        )
+        from capture.video import read_video
+
+        kin, _, _ = read_video(
+            path, height_m=height_m, metres_per_pixel=metres_per_pixel, side=side, cutoff_hz=cutoff_hz,
+            progress=progress, log=log,
+        )  # fmt: skip
+        return kin
     if suffix == ".csv" and _is_kinematics_csv(path):
         return read_kinematics_csv(path)
     if suffix == ".csv":
@@ -67,9 +78,19 @@ def read_kinematics_csv(path) -> Kinematics:
             target = coms if name.endswith("_com") else points
             target[name[:-4] if name.endswith("_com") else name] = frame[[column, name + "_y_m"]].to_numpy(float)
     body = frame[["body_com_x_m", "body_com_y_m"]].to_numpy(float)
+    video = None
+    sidecar = video_sidecar(path)
+    if sidecar.exists():
+        import json
+
+        try:
+            video = json.loads(sidecar.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{sidecar}: not valid JSON: {exc}") from None
     return Kinematics(
-        time, q, points, coms, body, frame["confidence"].to_numpy(float), str(path), (f"read back from {path}",)
-    )
+        time, q, points, coms, body, frame["confidence"].to_numpy(float), str(path), (f"read back from {path}",),
+        video=video,
+    )  # fmt: skip
 
 
 __all__ = [
@@ -78,7 +99,9 @@ __all__ = [
     "VIDEO_SUFFIXES",
     "Kinematics",
     "facing_sign",
+    "fetch_pose_models",
     "fill_gaps",
+    "kinematics_from_keypoints",
     "kinematics_from_angles",
     "kinematics_from_points",
     "lowpass",
@@ -86,4 +109,6 @@ __all__ = [
     "read_markers_csv",
     "read_mot",
     "read_trc",
+    "read_video",
+    "video_sidecar",
 ]

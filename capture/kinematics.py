@@ -116,6 +116,12 @@ def kinematics_from_points(
         floor = np.min(filled["ankle"][:, 1]) - (ankle_height if ankle_height is not None else 0.08)
         notes.append("no heel/toe markers: floor placed below the lowest ankle position")
     origin = np.array([np.mean(filled["ankle"][:, 0]), floor])
+    travel = float(np.ptp(filled["ankle"][:, 0]))
+    if travel > 0.3:
+        notes.append(
+            f"the ankle travels {travel:.2f} m along the floor: muscleplan plans movements done in place "
+            "(the foot stays on the floor), so keyframes far from the mean foot position will be adapted"
+        )
     pts = {k: v - origin for k, v in filled.items()}
     shank = _tilt(pts["ankle"], pts["knee"])
     thigh = _tilt(pts["knee"], pts["hip"])
@@ -126,7 +132,7 @@ def kinematics_from_points(
         notes.append("no lumbar marker: trunk taken as one segment, lumbar flexion 0")
     ankle = shank.copy()
     if "toe" in pts and "heel" in pts:
-        pitch = np.arctan2(pts["toe"][:, 1] - pts["heel"][:, 1], pts["toe"][:, 0] - pts["heel"][:, 0])
+        pitch = np.unwrap(np.arctan2(pts["toe"][:, 1] - pts["heel"][:, 1], pts["toe"][:, 0] - pts["heel"][:, 0]))
         ankle = shank + (pitch - pitch[0])  # toes up (foot pitch above the first frame's) dorsiflexes
     q = np.column_stack([ankle, shank - thigh, pelvis - thigh, chest - pelvis])
     coms, masses = {}, []
@@ -134,7 +140,9 @@ def kinematics_from_points(
         coms[name] = pts[proximal] + frac * (pts[distal] - pts[proximal])
         masses.append(mass)
     body = sum(m * coms[n] for n, m in zip(_COM, masses)) / sum(masses)
-    return Kinematics(time, q, pts, coms, body, confidence, source, tuple(notes))
+    return Kinematics(
+        time, q, pts, coms, body, confidence, source, tuple(notes), sign, (float(origin[0]), float(origin[1]))
+    )
 
 
 def kinematics_from_angles(time, q, model, *, source: str = "", notes=()) -> Kinematics:

@@ -28,6 +28,13 @@ class Kinematics:
     source: str = ""
     notes: tuple[str, ...] = ()
     """What the reader decided (units detected, sides flipped, gaps filled)."""
+    facing: float = 1.0
+    """Sign applied to the input's x so that x points forward (-1: the input faced -x)."""
+    origin: tuple[float, float] = (0.0, 0.0)
+    """Where our origin lies in the input's coordinates after the x sign: input point
+    = (facing * (x + origin[0]), y + origin[1])."""
+    video: dict | None = None
+    """For video input: how to draw on it (``capture.video.VideoFrame`` as a dict)."""
 
     def to_dataframe(self):
         """A pandas DataFrame: time_s, angles in degrees, points and COMs in metres, confidence."""
@@ -46,5 +53,20 @@ class Kinematics:
         return pd.DataFrame(columns)
 
     def to_csv(self, path) -> None:
-        """Write every column (``read_kinematics`` reads the file back)."""
+        """Write every column (``read_kinematics`` reads the file back). For video input the
+        mapping onto the video goes beside it, in ``<stem>.video.json``."""
+        import json
+        from pathlib import Path
+
         self.to_dataframe().to_csv(path, index=False, float_format="%.10g")
+        if self.video is not None:
+            Path(video_sidecar(path)).write_text(json.dumps(self.video, indent=1) + "\n")
+
+
+def video_sidecar(csv_path):
+    """``out/kinematics.csv`` -> ``out/kinematics.video.json``."""
+    from pathlib import Path
+
+    path = Path(csv_path)
+    stem = path.name[: -len(".csv")] if path.name.endswith(".csv") else path.name
+    return path.with_name(stem + ".video.json")

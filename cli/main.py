@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -228,7 +230,7 @@ def _plan_and_write(args, problem, expert, changes, inputs, document) -> int:
         "adaptations": list(changes),
     }
     with atomic_directory(Path(args.out)) as tmp:
-        summary = report.write_plan(tmp, result, problem, expert=expert, inputs=inputs)
+        summary = report.write_plan(tmp, result, problem, expert=expert, inputs=inputs, video=document.get("video"))
         (tmp / "targets.json").write_text(json.dumps(document, indent=1))
     if not args.quiet:
         for c in changes:
@@ -261,11 +263,46 @@ def _keyframe_times(text: str):
         raise InputError(f"--keyframes {text!r}: expected 'auto' or times in seconds 'T1,T2,...'") from None
 
 
+def _frame_progress(args):
+    """A per-frame progress line on a terminal (or every 100 frames with --verbose)."""
+    live = sys.stderr.isatty() and not args.quiet
+    if not (live or args.verbose):
+        return None
+    start = time.perf_counter()
+
+    def progress(done, total):
+        if not live and done % 100 and done != total:
+            return
+        rate = done / max(time.perf_counter() - start, 1e-9)
+        line = f"  pose: frame {done}/{total} ({rate:.0f} frames/s)"
+        print(("\r" + line.ljust(60)) if live else line, end="" if live else "\n", file=sys.stderr, flush=True)
+        if live and done == total:
+            print(file=sys.stderr)
+
+    return progress
+
+
 def _read_input(args):
     import capture
 
     path = Path(args.input)
-    kin = capture.read_kinematics(path, units=getattr(args, "units", None), cutoff_hz=args.cutoff_hz)
+    if args.expert_height is not None and not (0.5 <= args.expert_height <= 2.5):
+        raise InputError(f"--expert-height {args.expert_height}: expected 0.5..2.5 m")
+
+    def log(message):
+        if not args.quiet:
+            print(f"  {message}", file=sys.stderr, flush=True)
+
+    kin = capture.read_kinematics(
+        path,
+        units=getattr(args, "units", None),
+        cutoff_hz=args.cutoff_hz,
+        height_m=args.expert_height,
+        metres_per_pixel=args.metres_per_pixel,
+        side=args.side,
+        progress=_frame_progress(args),
+        log=log,
+    )
     if args.verbose:
         for note in kin.notes:
             print(f"  capture: {note}", file=sys.stderr)
@@ -335,7 +372,14 @@ def _write_atomic(path: Path, write) -> None:
 def cmd_capture(args) -> int:
     kin = _read_input(args)
     out = Path(args.out)
-    _write_atomic(out, kin.to_csv)
+    if kin.video is not None:
+        import capture
+
+        sidecar = capture.video_sidecar(out)
+        _write_atomic(sidecar, lambda p: p.write_text(json.dumps(kin.video, indent=1) + "\n"))
+        _write_atomic(out, lambda p: dataclasses.replace(kin, video=None).to_csv(p))
+    else:
+        _write_atomic(out, kin.to_csv)
     if not args.quiet:
         print(
             f"{len(kin.time)} frames, {kin.time[-1] - kin.time[0]:.2f} s; knee flexion "
@@ -366,6 +410,23 @@ def cmd_retarget(args) -> int:
     return EXIT_OK
 
 
+def cmd_models_fetch(args) -> int:
+    import capture.models
+
+    def log(message):
+        if not args.quiet:
+            print(f"  {message}", file=sys.stderr, flush=True)
+
+    cache = Path(args.cache) if args.cache else None
+    if args.wheel and not Path(args.wheel).exists():
+        raise InputError(f"--wheel {args.wheel}: no such file or folder")
+    paths = capture.models.fetch_pose_models(source=args.wheel, cache=cache, force=args.force, log=log)
+    if not args.quiet:
+        for name, path in paths.items():
+            print(f"{name}: {path} ({path.stat().st_size / 1e6:.1f} MB)")
+    return EXIT_OK
+
+
 def cmd_plan(args) -> int:
     from cli import pipeline
 
@@ -381,7 +442,7 @@ def cmd_report(args) -> int:
             f"{folder}: not a plan folder (needs plan.json and targets.json, "
             "written by 'muscleplan plan', 'run' or 'demo')"
         )
-    written = report.redraw(folder)
+    written = report.redraw(folder, log=lambda m: print(f"  {m}", file=sys.stderr))
     if not args.quiet:
         print(f"redrew {', '.join(written)} in {folder}")
     return EXIT_OK
@@ -404,7 +465,19 @@ def _plan_options(parser, default_out: str) -> None:
 def _input_options(parser) -> None:
     """Options of every command that reads an expert recording."""
     parser.add_argument("--units", choices=["m", "mm", "cm"], help="marker units (default: from the file or detected)")
-    parser.add_argument("--cutoff-hz", type=float, default=6.0, help="low-pass cutoff for markers [Hz] [6]")
+    parser.add_argument(
+        "--cutoff-hz", type=float, default=6.0, help="low-pass cutoff for markers and keypoints [Hz] [6]"
+    )
+    parser.add_argument(
+        "--expert-height",
+        type=float,
+        help="video: the filmed person's height, sets the pixel-to-metre scale [m] [1.70 assumed]",
+    )
+    parser.add_argument("--metres-per-pixel", type=float, help="video: a known scale instead of the height [m/px]")
+    parser.add_argument(
+        "--side", choices=["auto", "left", "right"], default="auto",
+        help="video: body side to use [auto: the more visible one]",
+    )  # fmt: skip
 
 
 def _retarget_options(parser) -> None:
@@ -465,10 +538,11 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser(
         "run",
         help="from an expert recording to a plan for this user (capture, retarget, plan, report)",
-        description="INPUT: CSV or TRC markers (sagittal; see capture.readers for the CSV "
-        "columns), or OpenSim .mot/.sto joint angles. Video input is not available yet.",
+        description="INPUT: a side-view video (.mp4, .mov, .avi, .mkv, .webm; pose by BlazePose, "
+        "prepared on first use, see 'models fetch'), CSV or TRC markers (sagittal; see "
+        "capture.readers for the CSV columns), or OpenSim .mot/.sto joint angles.",
     )
-    run.add_argument("input", help="expert recording: .csv, .trc, .mot or .sto")
+    run.add_argument("input", help="expert recording: video, .csv, .trc, .mot or .sto")
     _plan_options(run, "out/run")
     _input_options(run)
     _retarget_options(run)
@@ -477,10 +551,11 @@ def build_parser() -> argparse.ArgumentParser:
     cap = sub.add_parser(
         "capture",
         help="stage 1: expert recording -> kinematics CSV",
-        description="Read markers (.csv, .trc) or joint angles (.mot, .sto) and write the expert's "
-        "kinematics (angles in degrees, points and COMs in metres) as CSV.",
+        description="Read a side-view video (pose estimation), markers (.csv, .trc) or joint angles "
+        "(.mot, .sto) and write the expert's kinematics (angles in degrees, points and COMs in "
+        "metres) as CSV; for a video, the mapping onto it goes beside, in <name>.video.json.",
     )
-    cap.add_argument("input", help="expert recording: .csv, .trc, .mot or .sto")
+    cap.add_argument("input", help="expert recording: video, .csv, .trc, .mot or .sto")
     cap.add_argument("--out", default="out/kinematics.csv", help="kinematics CSV to write [out/kinematics.csv]")
     cap.add_argument("--quiet", action="store_true", help="print nothing on success")
     cap.add_argument("--verbose", action="store_true", help="print what the reader decided")
@@ -513,6 +588,21 @@ def build_parser() -> argparse.ArgumentParser:
     pla.add_argument("--quiet", action="store_true", help="print nothing on success")
     pla.add_argument("--verbose", action="store_true", help="print search progress")
     pla.set_defaults(func=cmd_plan, user=None)
+
+    models = sub.add_parser(
+        "models",
+        help="prepare the pose model for video input (once; offline afterwards)",
+        description="Pose models for video input. 'fetch' downloads the mediapipe==0.10.21 wheel "
+        "with pip (not installed), extracts BlazePose's two .tflite files, checks them, converts "
+        "them to ONNX and caches them ($MUSCLEPLAN_CACHE, else ~/.cache/muscleplan).",
+    )
+    models_sub = models.add_subparsers(dest="models_command", required=True)
+    fetch = models_sub.add_parser("fetch", help="download, convert and cache the BlazePose models")
+    fetch.add_argument("--wheel", help="use this mediapipe wheel (or a folder with the two .tflite files); no download")
+    fetch.add_argument("--cache", help="cache folder [$MUSCLEPLAN_CACHE or ~/.cache/muscleplan]")
+    fetch.add_argument("--force", action="store_true", help="convert again even if the cache is complete")
+    fetch.add_argument("--quiet", action="store_true", help="print nothing on success")
+    fetch.set_defaults(func=cmd_models_fetch)
 
     rep = sub.add_parser(
         "report",

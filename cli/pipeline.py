@@ -90,6 +90,18 @@ def retarget_document(
         "changes": change_dicts(adapted.changes),
         "expert_motion": {"time_s": kin.time.tolist(), "angles_deg": np.degrees(kin.q).tolist()},
         "capture_notes": list(kin.notes),
+        "video": None if kin.video is None else video_block(kin, adapted.targets[0].time),
+    }
+
+
+def video_block(kin, start_time: float) -> dict:
+    """What motion.mp4 needs to draw over the input video: the mapping, the expert's points."""
+    names = [k for k in ("toe", "heel", "ankle", "knee", "hip", "shoulder", "ear") if k in kin.points]
+    return {
+        **kin.video,
+        "start_time_s": float(start_time),
+        "time_s": kin.time.tolist(),
+        "points": {k: np.round(kin.points[k], 5).tolist() for k in names},
     }
 
 

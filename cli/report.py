@@ -41,8 +41,11 @@ def _storage(path: Path, name: str, header, table, *, degrees: bool):
     path.write_text("\n".join(lines) + "\n")
 
 
-def write_plan(folder: Path, result, problem, *, expert=None, inputs: dict | None = None):
-    """Write every output file of a plan into ``folder`` (which must exist and be empty)."""
+def write_plan(folder: Path, result, problem, *, expert=None, inputs: dict | None = None, video: dict | None = None):
+    """Write every output file of a plan into ``folder`` (which must exist and be empty).
+
+    ``video``: the targets document's ``video`` block (input was a video): motion.mp4 is then
+    drawn over the input video."""
     t = result.time
     deg = np.degrees(result.q)
     joints = [JOINT_COLUMNS[j] for j in sim.JOINT_NAMES]
@@ -87,8 +90,19 @@ def write_plan(folder: Path, result, problem, *, expert=None, inputs: dict | Non
     summary = plan_summary(result, problem, inputs or {})
     (folder / "plan.json").write_text(json.dumps(summary, indent=2))
     write_figures(folder, result, problem, expert=expert)
-    write_video(folder / "motion.mp4", result, problem, expert=expert)
+    write_motion(folder / "motion.mp4", result, problem, expert=expert, video=video)
     return summary
+
+
+def write_motion(path: Path, result, problem, *, expert=None, video: dict | None = None, log=None) -> int:
+    """motion.mp4 over the input video when there is one and it can be read, else the stick
+    figures on white. Returns the number of frames."""
+    if video is not None:
+        if Path(video.get("path", "")).exists():
+            return write_video_overlay(path, result, problem, video)
+        if log:
+            log(f"input video {video.get('path')} not found: motion.mp4 drawn without it")
+    return write_video(path, result, problem, expert=expert)
 
 
 def plan_summary(result, problem, inputs: dict) -> dict:
@@ -261,7 +275,7 @@ def write_figures(folder: Path, result, problem, *, expert=None):
     plt.close(fig)
 
 
-def redraw(folder: Path) -> list[str]:
+def redraw(folder: Path, log=None) -> list[str]:
     """Redraw the figures of a plan folder from motion.csv, activations.csv, grf.csv,
     plan.json and targets.json. Each figure is written to a temporary name and renamed."""
     import os
@@ -298,7 +312,7 @@ def redraw(folder: Path) -> list[str]:
     tmp = Path(tempfile.mkdtemp(prefix=".report.", dir=folder))
     try:
         write_figures(tmp, result, problem, expert=expert)
-        write_video(tmp / "motion.mp4", result, problem, expert=expert)
+        write_motion(tmp / "motion.mp4", result, problem, expert=expert, video=document.get("video"), log=log)
         names = sorted(p.name for p in tmp.iterdir())
         for name in names:
             os.replace(tmp / name, folder / name)
@@ -367,4 +381,71 @@ def write_video(path: Path, result, problem, *, expert=None, fps: float = 30.0, 
         )
         writer.write(image)
     writer.release()
+    return frames
+
+
+def write_video_overlay(path: Path, result, problem, video: dict, *, max_width: int = 960) -> int:
+    """motion.mp4 over the input video: the expert as tracked (orange), the plan's stick figure
+    for the user's body (blue) standing where the expert stands, the centre of pressure (red).
+
+    ``video``: the targets document's ``video`` block (``capture.video.VideoFrame`` fields plus
+    ``time_s`` and ``points`` of the expert in metres). Both start at the first keyframe; the
+    last input frame is held if the plan runs longer than the recording."""
+    import cv2
+
+    from capture.video import VideoFrame
+
+    mapping = VideoFrame.from_dict(video)
+    cap = cv2.VideoCapture(mapping.path)
+    if not cap.isOpened():
+        raise ValueError(f"{mapping.path}: cannot open the input video to draw on")
+    width, height = mapping.size
+    shrink = min(1.0, max_width / width)
+    size = (int(round(width * shrink)) // 2 * 2, int(round(height * shrink)) // 2 * 2)
+    fps = mapping.fps
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+    if not writer.isOpened():
+        cap.release()
+        raise RuntimeError(f"{path}: OpenCV cannot open an mp4 writer here")
+    expert_time = np.asarray(video["time_s"], float)
+    points = {k: np.asarray(v, float) for k, v in video["points"].items()}
+    chain = [k for k in ("toe", "heel", "ankle", "knee", "hip", "shoulder", "ear") if k in points]
+    start = float(video.get("start_time_s", 0.0))
+    cap.set(cv2.CAP_PROP_POS_FRAMES, mapping.first_frame + int(round(start * fps)))
+    model = problem.model
+    duration = max(result.time[-1], expert_time[-1] - start)
+    frames = int(duration * fps) + 1
+    last = None
+    thick = max(2, int(round(4 * shrink / 0.54)))
+
+    def px(xy):
+        p = mapping.to_pixels(np.asarray(xy)) * shrink
+        return int(round(p[0])), int(round(p[1]))
+
+    for f in range(frames):
+        now = f / fps
+        ok, image = cap.read()
+        if ok:
+            last = image
+        elif last is None:
+            break
+        image = cv2.resize(last, size, interpolation=cv2.INTER_AREA)
+        row = min(int(np.searchsorted(expert_time, start + now)), len(expert_time) - 1)
+        for a, b in zip(chain[:-1], chain[1:]):
+            cv2.line(image, px(points[a][row]), px(points[b][row]), (30, 130, 240), thick, cv2.LINE_AA)
+        prow = min(int(np.searchsorted(result.time, now)), len(result.time) - 1)
+        stick, head = _stick(model, result.q[prow])
+        foot = [px((model.heel_x, 0)), px((0, model.ankle_height)), px((model.toe_x, 0))]
+        cv2.polylines(image, [np.array(foot)], True, (200, 110, 30), thick, cv2.LINE_AA)
+        for a, b in zip(stick[:-1], stick[1:]):
+            cv2.line(image, px(a), px(b), (200, 110, 30), thick + 2, cv2.LINE_AA)
+        radius = int(0.1 / mapping.metres_per_pixel * shrink)
+        cv2.circle(image, px(head), radius, (200, 110, 30), thick, cv2.LINE_AA)
+        cv2.circle(image, px((result.cop[prow], 0)), thick + 4, (40, 40, 220), -1, cv2.LINE_AA)
+        label = f"plan {min(now, result.time[-1]):.2f} s (blue), expert (orange), centre of pressure (red)"
+        cv2.rectangle(image, (0, 0), (size[0], 34), (255, 255, 255), -1)
+        cv2.putText(image, label, (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (20, 20, 20), 1, cv2.LINE_AA)
+        writer.write(image)
+    writer.release()
+    cap.release()
     return frames

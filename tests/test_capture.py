@@ -166,7 +166,7 @@ def test_bad_marker_csv_is_a_clear_error(tmp_path, case):
 def test_other_bad_inputs(tmp_path):
     with pytest.raises(ValueError, match="no such file"):
         capture.read_kinematics(tmp_path / "nothing.csv")
-    with pytest.raises(ValueError, match="video input is not available yet"):
+    with pytest.raises(ValueError, match="clip.mp4: cannot open the video"):
         capture.read_kinematics(_csv(tmp_path, "x", "clip.mp4"))
     with pytest.raises(ValueError, match="unknown input type '.xyz'"):
         capture.read_kinematics(_csv(tmp_path, "x", "data.xyz"))

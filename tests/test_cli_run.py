@@ -55,7 +55,8 @@ def test_run_bad_inputs_exit_2(tmp_path, marker_csv, capsys):
     out = tmp_path / "never"
     cases = [
         ([str(tmp_path / "missing.csv")], "no such file"),
-        ([str(video)], "video input is not available yet"),
+        ([str(video)], "clip.mp4: cannot open the video"),
+        ([str(marker_csv), "--expert-height", "17"], "--expert-height 17.0: expected 0.5..2.5 m"),
         ([str(legs_only)], "missing marker(s) ['hip', 'shoulder']"),
         ([str(marker_csv), "--user", str(profile)], "user.mass_kg = -3"),
         ([str(marker_csv), "--device", "tpu"], "'tpu'"),
