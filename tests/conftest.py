@@ -1,9 +1,22 @@
-"""Shared fixtures. Warp runs on its CPU device here (CI has no GPU)."""
+"""Shared fixtures. Warp runs on its CPU device here (CI has no GPU).
+
+Video tests use the BlazePose models and Sports2D's demo video from PyPI wheels fetched with
+``pip download --no-deps`` (mediapipe==0.10.21, sports2d==0.8.34): set
+MUSCLEPLAN_TEST_DOWNLOADS to a folder to keep them between runs.
+"""
+
+import hashlib
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 import sim
+from capture import models
 
 
 @pytest.fixture(scope="session")
@@ -36,3 +49,45 @@ def random_states(model, rng, nbatch, *, spread=0.2, speed=0.5, act=(0.02, 0.4))
     qd[:, model.joint_locked] = 0.0
     a = rng.uniform(*act, (nbatch, model.nmuscle))
     return q, qd, a
+
+
+SPORTS2D = "sports2d==0.8.34"
+DEMO_MEMBER = "Sports2D/Demo/demo.mp4"
+DEMO_SHA256 = "d9a66417185647b112304b57093f0c180f37a768e6a14daca75ca541f3b78039"
+
+
+@pytest.fixture(scope="session")
+def downloads(tmp_path_factory):
+    folder = os.environ.get("MUSCLEPLAN_TEST_DOWNLOADS")
+    if folder:
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        return Path(folder)
+    return tmp_path_factory.mktemp("downloads")
+
+
+@pytest.fixture(scope="session")
+def mediapipe_wheel(downloads):
+    found = sorted(downloads.glob("mediapipe-0.10.21-*.whl"))
+    return found[0] if found else models.download_mediapipe_wheel(downloads)
+
+
+@pytest.fixture(scope="session")
+def pose_cache(tmp_path_factory, mediapipe_wheel):
+    cache = tmp_path_factory.mktemp("cache")
+    models.fetch_pose_models(source=mediapipe_wheel, cache=cache)
+    return cache
+
+
+@pytest.fixture(scope="session")
+def demo_video(downloads):
+    wheels = sorted(downloads.glob("sports2d-0.8.34-*.whl"))
+    if not wheels:
+        cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "--quiet", SPORTS2D, "-d", str(downloads)]
+        subprocess.run(cmd, check=True)
+        wheels = sorted(downloads.glob("sports2d-0.8.34-*.whl"))
+    video = downloads / "demo.mp4"
+    if not video.exists():
+        with zipfile.ZipFile(wheels[0]) as wheel:
+            video.write_bytes(wheel.read(DEMO_MEMBER))
+    assert hashlib.sha256(video.read_bytes()).hexdigest() == DEMO_SHA256
+    return video

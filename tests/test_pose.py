@@ -1,18 +1,11 @@
 """Video capture: the TFLite -> ONNX converter, BlazePose's pre/post-processing, keypoints ->
 kinematics, and the whole stage on real footage nobody here made (Sports2D's demo video).
 
-The models and the video come from PyPI wheels fetched with ``pip download --no-deps``
-(mediapipe==0.10.21, sports2d==0.8.34): set MUSCLEPLAN_TEST_DOWNLOADS to a folder to keep
-them between runs.
+The models and the video come from PyPI wheels (fixtures in conftest.py).
 """
 
-import hashlib
 import math
-import os
-import subprocess
-import sys
 import zipfile
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,52 +15,11 @@ from capture import models, pose
 from capture.video import kinematics_from_keypoints
 from tests.test_capture import marker_table
 
-SPORTS2D = "sports2d==0.8.34"
-DEMO_MEMBER = "Sports2D/Demo/demo.mp4"
-DEMO_SHA256 = "d9a66417185647b112304b57093f0c180f37a768e6a14daca75ca541f3b78039"
-
-
-@pytest.fixture(scope="session")
-def downloads(tmp_path_factory):
-    folder = os.environ.get("MUSCLEPLAN_TEST_DOWNLOADS")
-    if folder:
-        Path(folder).mkdir(parents=True, exist_ok=True)
-        return Path(folder)
-    return tmp_path_factory.mktemp("downloads")
-
-
-@pytest.fixture(scope="session")
-def mediapipe_wheel(downloads):
-    found = sorted(downloads.glob("mediapipe-0.10.21-*.whl"))
-    return found[0] if found else models.download_mediapipe_wheel(downloads)
-
-
-@pytest.fixture(scope="session")
-def pose_cache(tmp_path_factory, mediapipe_wheel):
-    cache = tmp_path_factory.mktemp("cache")
-    models.fetch_pose_models(source=mediapipe_wheel, cache=cache)
-    return cache
-
 
 @pytest.fixture(scope="session")
 def blazepose(pose_cache):
     paths = models.pose_model_paths(pose_cache)
     return pose.BlazePose(paths["pose_detection"], paths["pose_landmark_full"])
-
-
-@pytest.fixture(scope="session")
-def demo_video(downloads):
-    wheels = sorted(downloads.glob("sports2d-0.8.34-*.whl"))
-    if not wheels:
-        cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "--quiet", SPORTS2D, "-d", str(downloads)]
-        subprocess.run(cmd, check=True)
-        wheels = sorted(downloads.glob("sports2d-0.8.34-*.whl"))
-    video = downloads / "demo.mp4"
-    if not video.exists():
-        with zipfile.ZipFile(wheels[0]) as wheel:
-            video.write_bytes(wheel.read(DEMO_MEMBER))
-    assert hashlib.sha256(video.read_bytes()).hexdigest() == DEMO_SHA256
-    return video
 
 
 @pytest.fixture(scope="session")
@@ -271,7 +223,8 @@ def test_keypoints_scale_from_height(paper):
     vk, _ = _synthetic(paper, q)
     kin, frame = kinematics_from_keypoints(vk, height_m=1.80, cutoff_hz=None)
     chain = sum(
-        np.linalg.norm(kin.points[b][0] - kin.points[a][0]) for a, b in (("ankle", "knee"), ("knee", "hip"), ("hip", "shoulder"))
+        np.linalg.norm(kin.points[b][0] - kin.points[a][0])
+        for a, b in (("ankle", "knee"), ("knee", "hip"), ("hip", "shoulder"))
     )
     assert chain == pytest.approx(0.779 * 1.80, rel=1e-3)  # q[0] is standing; chain length is pose-free
     np.testing.assert_allclose(kin.q, q, atol=1e-6)

@@ -1,0 +1,155 @@
+"""Video-stage benchmark: frames per second of pose estimation on a video, with a per-step
+breakdown, side by side with the baseline that runs the detector on every frame.
+
+    python bench/capture_fps.py --json results.json [--video PATH] [--repeat 2]
+
+Default video: Sports2D's demo.mp4 (1768x994, 230 frames, from the sports2d==0.8.34 wheel,
+downloaded once into the muscleplan cache). Modes, in one run on the same decoded video:
+
+- ``tracking``: what ``muscleplan capture`` does: landmarks for every tracked person, the
+  detector every 5th frame (and whenever nobody is tracked);
+- ``detect-every-frame``: the baseline, the detector on every frame before the landmarks.
+
+Times per step are sums over the video [s]: decode runs in its own thread, overlapping the
+rest, so the steps add up to more than the wall time. Also timed: one landmark-model call on
+onnxruntime vs the original .tflite on LiteRT (when ``ai-edge-litert`` is installed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from capture import models, pose  # noqa: E402
+
+SPORTS2D = "sports2d==0.8.34"
+
+
+def demo_video() -> Path:
+    folder = models.cache_dir() / "bench"
+    video = folder / "demo.mp4"
+    if video.exists():
+        return video
+    folder.mkdir(parents=True, exist_ok=True)
+    cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "--quiet", SPORTS2D, "-d", str(folder)]
+    subprocess.run(cmd, check=True)
+    wheel = sorted(folder.glob("sports2d-*.whl"))[0]
+    with zipfile.ZipFile(wheel) as archive:
+        video.write_bytes(archive.read("Sports2D/Demo/demo.mp4"))
+    return video
+
+
+def run_mode(video, paths, detect_every: int) -> dict:
+    model = pose.BlazePose(paths["pose_detection"], paths["pose_landmark_full"], detect_every=detect_every)
+    vk = pose.video_keypoints(video, model)
+    t = vk.timings
+    return {
+        "frames": vk.frames,
+        "fps": vk.frames / t["total"],
+        "wall_s": t["total"],
+        "decode_s": t["decode"],
+        "detect_s": t["detect"],
+        "landmarks_s": t["landmarks"],
+        "post_s": t["post"],
+        "detector_runs": model.detector_runs,
+        "people": len(vk.people),
+        "found_fraction": float(vk.found.mean()),
+    }
+
+
+def model_call_times(paths, repeats: int = 30) -> dict:
+    """Mean seconds of one landmark-model call: onnxruntime (ours) and LiteRT (original)."""
+    import onnxruntime as ort
+
+    x = np.random.default_rng(0).random((1, 256, 256, 3), dtype=np.float32)
+    out = {}
+    session = ort.InferenceSession(str(paths["pose_landmark_full"]), providers=["CPUExecutionProvider"])
+    for _ in range(3):
+        session.run(None, {"input_1": x})
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        session.run(None, {"input_1": x})
+    out["onnxruntime_s"] = (time.perf_counter() - t0) / repeats
+    try:
+        from ai_edge_litert.interpreter import Interpreter
+    except ImportError:
+        return out
+    wheel = None
+    for candidate in (models.cache_dir() / "bench").glob("mediapipe-*.whl"):
+        wheel = candidate
+    if wheel is None:
+        wheel = models.download_mediapipe_wheel(models.cache_dir() / "bench")
+    tflite = models.cache_dir() / "bench" / "pose_landmark_full.tflite"
+    with zipfile.ZipFile(wheel) as archive:
+        tflite.write_bytes(archive.read(models.POSE_MODELS["pose_landmark_full"][0]))
+    interpreter = Interpreter(model_path=str(tflite), num_threads=os.cpu_count())
+    interpreter.allocate_tensors()
+    index = interpreter.get_input_details()[0]["index"]
+    for _ in range(3):
+        interpreter.set_tensor(index, x)
+        interpreter.invoke()
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        interpreter.set_tensor(index, x)
+        interpreter.invoke()
+    out["litert_s"] = (time.perf_counter() - t0) / repeats
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--video", help="video to run on [Sports2D demo.mp4]")
+    parser.add_argument("--json", help="write the results here")
+    parser.add_argument("--repeat", type=int, default=2, help="runs per mode; the fastest is reported [2]")
+    args = parser.parse_args()
+    paths = models.ensure_pose_models(log=lambda m: print(f"  {m}", file=sys.stderr))
+    video = Path(args.video) if args.video else demo_video()
+    _, fps, size, count = pose.open_video(video)
+    print(f"{video.name}: {size[0]}x{size[1]}, {count} frames at {fps:g} fps; {os.cpu_count()} CPU cores")
+    modes = {"tracking": 5, "detect-every-frame": 1}
+    results = {}
+    for name, every in modes.items():
+        runs = [run_mode(video, paths, every) for _ in range(max(1, args.repeat))]
+        results[name] = max(runs, key=lambda r: r["fps"])
+    columns = ("fps", "wall s", "decode", "detect", "landm.", "post", "det runs")
+    print(f"{'mode':20s} " + " ".join(f"{c:>7s}" for c in columns))
+    for name, r in results.items():
+        print(
+            f"{name:20s} {r['fps']:7.1f} {r['wall_s']:7.2f} {r['decode_s']:7.2f} {r['detect_s']:7.2f} "
+            f"{r['landmarks_s']:7.2f} {r['post_s']:7.2f} {r['detector_runs']:7d}"
+        )
+    ratio = results["tracking"]["fps"] / results["detect-every-frame"]["fps"]
+    print(f"tracking / detect-every-frame: {ratio:.2f}x")
+    calls = model_call_times(paths)
+    line = f"landmark model, one call: onnxruntime {1e3 * calls['onnxruntime_s']:.1f} ms"
+    if "litert_s" in calls:
+        line += f", LiteRT {1e3 * calls['litert_s']:.1f} ms (ratio {calls['litert_s'] / calls['onnxruntime_s']:.2f})"
+    print(line)
+    if args.json:
+        document = {
+            "video": str(video),
+            "size": list(size),
+            "frames": count,
+            "machine": {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine()},
+            "modes": results,
+            "tracking_over_detect_every_frame": ratio,
+            "landmark_call": calls,
+        }
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(document, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
