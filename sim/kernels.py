@@ -25,34 +25,25 @@ so the step loop reads no strided global memory (``Simulator`` checks the limit)
 vec_muscles = wp.types.vector(length=MAX_MUSCLES, dtype=wp.float32)
 
 
-@wp.struct
-class Muscle:
-    """One muscle's parameters, packed so a step loads them together (units: sim.types.Model)."""
+MAX_BODIES = 8
+"""Bodies per model the kernel holds (``Simulator`` checks the limit)."""
 
-    moment_arm: wp.vec4
-    length_offset: float
-    """l_rest + r . theta_rest - l_tendon: then l_ce = length_offset - r . q [m]."""
-    l_opt: float
-    inv_width: float
-    """1 / l_cesh [1/m]."""
-    f_max: float
-    v_sh: float
-    v_shl: float
-    v_ml: float
-    v_vm: float
-    v_er: float
-    pe_rate: float
-    """k_pe / (eps0 l_opt) [1/m]."""
-    pe_norm: float
-    """1 / (exp(k_pe) - 1)."""
-
-
-@wp.struct
-class Body:
-    link: int
-    mass: float
-    com: wp.vec2
-    inertia: float
+# Columns of ModelArrays.muscle_par: one row per muscle (units: sim.types.Model).
+M_ARM = wp.constant(0)  # moment arms r_i0..r_i3 [m], columns 0..3
+M_OFFSET = wp.constant(4)  # l_rest + r . theta_rest - l_tendon: then l_ce = offset - r . q [m]
+M_LOPT = wp.constant(5)
+M_INV_WIDTH = wp.constant(6)  # 1 / l_cesh [1/m]
+M_FMAX = wp.constant(7)
+M_VSH = wp.constant(8)
+M_VSHL = wp.constant(9)
+M_VML = wp.constant(10)
+M_VVM = wp.constant(11)
+M_VER = wp.constant(12)
+M_PE_RATE = wp.constant(13)  # k_pe / (eps0 l_opt) [1/m]
+M_PE_NORM = wp.constant(14)  # 1 / (exp(k_pe) - 1)
+mat_muscles = wp.types.matrix(shape=(MAX_MUSCLES, 16), dtype=wp.float32)
+# Columns of ModelArrays.body_par: link index (as a float), mass [kg], COM x, y in the link frame [m].
+mat_bodies = wp.types.matrix(shape=(MAX_BODIES, 4), dtype=wp.float32)
 
 
 @wp.struct
@@ -81,8 +72,10 @@ class ModelArrays:
     """M_phi[k, k] = sum_{b on k} (m_b |com_b|^2 + I_b) + (mass above k) |n_k|^2 [kg·m^2]."""
     total_mass: float
     """Mass of all moving bodies [kg]."""
-    bodies: wp.array(dtype=Body)
-    muscles: wp.array(dtype=Muscle)
+    muscle_par: mat_muscles
+    """One row per muscle, columns M_*: held by value in the kernel's parameters (constant
+    memory on the GPU), so the step loop reads no global memory for them."""
+    body_par: mat_bodies
     tau_activation: float
     tau_deactivation: float
     activation_min: float
@@ -146,25 +139,28 @@ def rotate(phi_cos: float, phi_sin: float, v: wp.vec2):
 
 @wp.func
 def solve_spd4(m: wp.mat44, b: wp.vec4):
-    """Solve m x = b for a symmetric positive-definite 4x4 m by Cholesky (m = L L^T)."""
-    l00 = wp.sqrt(m[0, 0])
-    l10 = m[1, 0] / l00
-    l20 = m[2, 0] / l00
-    l30 = m[3, 0] / l00
-    l11 = wp.sqrt(m[1, 1] - l10 * l10)
-    l21 = (m[2, 1] - l20 * l10) / l11
-    l31 = (m[3, 1] - l30 * l10) / l11
-    l22 = wp.sqrt(m[2, 2] - l20 * l20 - l21 * l21)
-    l32 = (m[3, 2] - l30 * l20 - l31 * l21) / l22
-    l33 = wp.sqrt(m[3, 3] - l30 * l30 - l31 * l31 - l32 * l32)
-    y0 = b[0] / l00
-    y1 = (b[1] - l10 * y0) / l11
-    y2 = (b[2] - l20 * y0 - l21 * y1) / l22
-    y3 = (b[3] - l30 * y0 - l31 * y1 - l32 * y2) / l33
-    x3 = y3 / l33
-    x2 = (y2 - l32 * x3) / l22
-    x1 = (y1 - l21 * x2 - l31 * x3) / l11
-    x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3) / l00
+    """Solve m x = b for a symmetric positive-definite 4x4 m by Cholesky (m = L L^T).
+
+    Works with the reciprocal diagonal d_k = 1 / L_kk (one reciprocal square root each), so
+    the serial chain has no divisions: it is the kernel's critical path on the GPU."""
+    d0 = 1.0 / wp.sqrt(m[0, 0])
+    l10 = m[1, 0] * d0
+    l20 = m[2, 0] * d0
+    l30 = m[3, 0] * d0
+    d1 = 1.0 / wp.sqrt(m[1, 1] - l10 * l10)
+    l21 = (m[2, 1] - l20 * l10) * d1
+    l31 = (m[3, 1] - l30 * l10) * d1
+    d2 = 1.0 / wp.sqrt(m[2, 2] - l20 * l20 - l21 * l21)
+    l32 = (m[3, 2] - l30 * l20 - l31 * l21) * d2
+    d3 = 1.0 / wp.sqrt(m[3, 3] - l30 * l30 - l31 * l31 - l32 * l32)
+    y0 = b[0] * d0
+    y1 = (b[1] - l10 * y0) * d1
+    y2 = (b[2] - l20 * y0 - l21 * y1) * d2
+    y3 = (b[3] - l30 * y0 - l31 * y1 - l32 * y2) * d3
+    x3 = y3 * d3
+    x2 = (y2 - l32 * x3) * d2
+    x1 = (y1 - l21 * x2 - l31 * x3) * d1
+    x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3) * d0
     return wp.vec4(x0, x1, x2, x3)
 
 
@@ -311,15 +307,22 @@ def _make_rollout(nmuscle: int, nbody: int):
                 else:
                     act[i] = a
                 effort += a * a
-                mus = model.muscles[i]
-                r = mus.moment_arm
-                l_ce = mus.length_offset - wp.dot(r, q)
+                r = wp.vec4(
+                    model.muscle_par[i, M_ARM],
+                    model.muscle_par[i, M_ARM + 1],
+                    model.muscle_par[i, M_ARM + 2],
+                    model.muscle_par[i, M_ARM + 3],
+                )
+                l_ce = model.muscle_par[i, M_OFFSET] - wp.dot(r, q)
                 rate = -wp.dot(r, qd)
-                f_lce = force_length(l_ce, mus.l_opt, mus.inv_width)
-                v_max = max_velocity(a, f_lce, mus.v_vm, mus.v_er)
-                f_vce = force_velocity(rate, v_max, mus.v_sh, mus.v_shl, mus.v_ml)
-                f_pe = passive_force(l_ce, mus.l_opt, mus.pe_rate, mus.pe_norm)
-                f = mus.f_max * (a * f_lce * f_vce + f_pe)
+                l_opt = model.muscle_par[i, M_LOPT]
+                f_lce = force_length(l_ce, l_opt, model.muscle_par[i, M_INV_WIDTH])
+                v_max = max_velocity(a, f_lce, model.muscle_par[i, M_VVM], model.muscle_par[i, M_VER])
+                f_vce = force_velocity(
+                    rate, v_max, model.muscle_par[i, M_VSH], model.muscle_par[i, M_VSHL], model.muscle_par[i, M_VML]
+                )
+                f_pe = passive_force(l_ce, l_opt, model.muscle_par[i, M_PE_RATE], model.muscle_par[i, M_PE_NORM])
+                f = model.muscle_par[i, M_FMAX] * (a * f_lce * f_vce + f_pe)
                 torque += r * f
                 muscle_power += wp.abs(f * rate)
             passive = wp.vec4(0.0)
@@ -378,12 +381,11 @@ def _make_rollout(nmuscle: int, nbody: int):
                 joint_acc[1, k + 1] = acc[1]
             segment_power = float(0.0)
             for b in range(nbody):
-                body = model.bodies[b]
-                k = body.link
-                c = rotate(cosp[k], sinp[k], body.com)
+                k = int(model.body_par[b, 0])
+                c = rotate(cosp[k], sinp[k], wp.vec2(model.body_par[b, 2], model.body_par[b, 3]))
                 vel = wp.vec2(joint_vel[0, k], joint_vel[1, k]) + perp(c) * phid[k]
                 acc = wp.vec2(joint_acc[0, k], joint_acc[1, k]) + perp(c) * phidd[k] - c * (phid[k] * phid[k])
-                segment_power += wp.abs(body.mass * wp.dot(acc - gravity, vel))
+                segment_power += wp.abs(model.body_par[b, 1] * wp.dot(acc - gravity, vel))
             cop = moment / grf[1]
             inside = wp.min(cop - model.heel_x, model.toe_x - cop)
             if not (inside >= 0.0 and grf[1] >= 0.0):

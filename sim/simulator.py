@@ -78,6 +78,10 @@ class Simulator:
             raise ValueError(
                 f"model {model.name!r} has {model.nmuscle} muscles; the kernel holds at most {kernels.MAX_MUSCLES}"
             )
+        if model.nbody > kernels.MAX_BODIES:
+            raise ValueError(
+                f"model {model.name!r} has {model.nbody} bodies; the kernel holds at most {kernels.MAX_BODIES}"
+            )
         self._wp, self._kernels = wp, kernels
         self.block_dim = int(block_dim)
         # fast math by default on CUDA (measured faster, results within float32 tolerance of the
@@ -96,11 +100,12 @@ class Simulator:
         # Compile/load once here: concurrent first launches from the pool would race.
         wp.load_module(self._kernel.module, device=self._device, block_dim=self.block_dim)
         self._buffers: dict[tuple, dict] = {}
+        self._commands: dict[tuple, object] = {}
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
 
     def _put_model(self, model: Model):
-        wp, dev = self._wp, self._device
-        arr = self._kernels.ModelArrays()
+        wp, kernels = self._wp, self._kernels
+        arr = kernels.ModelArrays()
 
         arr.gravity, arr.ankle_height = model.gravity, model.ankle_height
         arr.heel_x, arr.toe_x, arr.foot_mass = model.heel_x, model.toe_x, model.foot_mass
@@ -116,27 +121,24 @@ class Simulator:
         arr.link_moment = self._kernels.mat24(*moment.T.ravel())
         arr.link_diag = wp.vec4(*diag)
         arr.total_mass = float(model.body_mass.sum())
-        bodies = []
-        for b in range(model.nbody):
-            body = self._kernels.Body()
-            body.link, body.mass = int(model.body_link[b]), float(model.body_mass[b])
-            body.com, body.inertia = wp.vec2(*model.body_com[b]), float(model.body_inertia[b])
-            bodies.append(body)
-        arr.bodies = wp.array(bodies, dtype=self._kernels.Body, device=dev)
+        bodies = np.zeros((kernels.MAX_BODIES, 4))
+        bodies[: model.nbody, 0] = model.body_link
+        bodies[: model.nbody, 1] = model.body_mass
+        bodies[: model.nbody, 2:4] = model.body_com
+        arr.body_par = kernels.mat_bodies(*bodies.astype(np.float32).ravel())
         length_offset = model.l_rest + np.einsum("ij,ij->i", model.moment_arm, model.rest_angle) - model.l_tendon
-        muscles = []
-        for i in range(model.nmuscle):
-            mus = self._kernels.Muscle()
-            mus.moment_arm = wp.vec4(*model.moment_arm[i])
-            mus.length_offset = float(length_offset[i])
-            mus.l_opt, mus.inv_width = float(model.l_opt[i]), float(1.0 / model.fl_width[i])
-            mus.f_max = float(model.f_max[i])
-            mus.v_sh, mus.v_shl, mus.v_ml = float(model.v_sh[i]), float(model.v_shl[i]), float(model.v_ml[i])
-            mus.v_vm, mus.v_er = float(model.v_vm[i]), float(model.v_er[i])
-            mus.pe_rate = float(model.pe_shape[i] / (model.pe_strain[i] * model.l_opt[i]))
-            mus.pe_norm = float(1.0 / np.expm1(model.pe_shape[i]))
-            muscles.append(mus)
-        arr.muscles = wp.array(muscles, dtype=self._kernels.Muscle, device=dev)
+        par = np.zeros((kernels.MAX_MUSCLES, 16))
+        n = model.nmuscle
+        par[:n, kernels.M_ARM : kernels.M_ARM + 4] = model.moment_arm
+        par[:n, kernels.M_OFFSET] = length_offset
+        par[:n, kernels.M_LOPT] = model.l_opt
+        par[:n, kernels.M_INV_WIDTH] = 1.0 / model.fl_width
+        par[:n, kernels.M_FMAX] = model.f_max
+        par[:n, kernels.M_VSH], par[:n, kernels.M_VSHL], par[:n, kernels.M_VML] = model.v_sh, model.v_shl, model.v_ml
+        par[:n, kernels.M_VVM], par[:n, kernels.M_VER] = model.v_vm, model.v_er
+        par[:n, kernels.M_PE_RATE] = model.pe_shape / (model.pe_strain * model.l_opt)
+        par[:n, kernels.M_PE_NORM] = 1.0 / np.expm1(model.pe_shape)
+        arr.muscle_par = kernels.mat_muscles(*par.astype(np.float32).ravel())
         arr.tau_activation, arr.tau_deactivation = model.tau_activation, model.tau_deactivation
         arr.activation_min = model.activation_min
         return arr
@@ -185,14 +187,25 @@ class Simulator:
         ]
 
         def run(start, count):
-            wp.launch(
-                kernel,
-                dim=count,
-                device=self._device,
-                block_dim=self.block_dim,
-                inputs=[self._arrays, *ins, steps, self.dt, int(self.activation_dynamics), record_every, start],
-                outputs=outs,
-            )
+            # Recorded launches (one per buffers, slice and step count) skip re-packing the
+            # arguments, which costs more than a short CUDA rollout itself.
+            key = (id(buffers), start, count, steps, record_every)
+            cached = self._commands.get(key)
+            command = cached[1] if cached is not None and cached[0] is buffers else None
+            if command is None:
+                command = wp.launch(
+                    kernel,
+                    dim=count,
+                    device=self._device,
+                    block_dim=self.block_dim,
+                    inputs=[self._arrays, *ins, steps, self.dt, int(self.activation_dynamics), record_every, start],
+                    outputs=outs,
+                    record_cmd=True,
+                )
+                if len(self._commands) > 256:
+                    self._commands.clear()
+                self._commands[key] = (buffers, command)  # holding buffers keeps its id unique
+            command.launch()
 
         if self._pool is None or nbatch < 2 * self.threads:
             run(0, nbatch)
