@@ -41,8 +41,9 @@ M_VVM = wp.constant(11)
 M_VER = wp.constant(12)
 M_PE_RATE = wp.constant(13)  # k_pe / (eps0 l_opt) [1/m]
 M_PE_NORM = wp.constant(14)  # 1 / (exp(k_pe) - 1)
+vec_muscle_row = wp.types.vector(length=16, dtype=wp.float32)
 mat_muscles = wp.types.matrix(shape=(MAX_MUSCLES, 16), dtype=wp.float32)
-# Columns of ModelArrays.body_par: link index (as a float), mass [kg], COM x, y in the link frame [m].
+# Columns of a body row: link index (as a float), mass [kg], COM x, y in the link frame [m].
 mat_bodies = wp.types.matrix(shape=(MAX_BODIES, 4), dtype=wp.float32)
 
 
@@ -73,9 +74,13 @@ class ModelArrays:
     total_mass: float
     """Mass of all moving bodies [kg]."""
     muscle_par: mat_muscles
-    """One row per muscle, columns M_*: held by value in the kernel's parameters (constant
-    memory on the GPU), so the step loop reads no global memory for them."""
+    """One row per muscle, columns M_*, by value: on the GPU the kernel's parameters sit in
+    constant memory, so the step loop reads no global memory for them (1.2x measured)."""
     body_par: mat_bodies
+    muscle_rows: wp.array(dtype=vec_muscle_row)
+    """The same rows in an array, for the CPU: reading a row of a by-value matrix copies the
+    whole matrix in Warp's C++, which clang takes minutes to optimise away."""
+    body_rows: wp.array(dtype=wp.vec4)
     tau_activation: float
     tau_deactivation: float
     activation_min: float
@@ -244,8 +249,9 @@ def fold_locked(mass: wp.mat44, rhs: wp.vec4, free: wp.vec4):
     return mass, rhs
 
 
-def _make_rollout(nmuscle: int, nbody: int):
-    """The rollout kernel function for a model with ``nmuscle`` muscles and ``nbody`` bodies.
+def _make_rollout(nmuscle: int, nbody: int, by_value: bool):
+    """The rollout kernel function for a model with ``nmuscle`` muscles and ``nbody`` bodies;
+    ``by_value``: read muscle and body rows from the by-value matrices (CUDA) or the arrays (CPU).
 
     The counts are compile-time constants (closure values), so the muscle and body loops are
     unrolled: the independent per-muscle chains then overlap, and per-thread activations live
@@ -307,22 +313,18 @@ def _make_rollout(nmuscle: int, nbody: int):
                 else:
                     act[i] = a
                 effort += a * a
-                r = wp.vec4(
-                    model.muscle_par[i, M_ARM],
-                    model.muscle_par[i, M_ARM + 1],
-                    model.muscle_par[i, M_ARM + 2],
-                    model.muscle_par[i, M_ARM + 3],
-                )
-                l_ce = model.muscle_par[i, M_OFFSET] - wp.dot(r, q)
+                if wp.static(by_value):
+                    prm = model.muscle_par[i]
+                else:
+                    prm = model.muscle_rows[i]
+                r = wp.vec4(prm[M_ARM], prm[M_ARM + 1], prm[M_ARM + 2], prm[M_ARM + 3])
+                l_ce = prm[M_OFFSET] - wp.dot(r, q)
                 rate = -wp.dot(r, qd)
-                l_opt = model.muscle_par[i, M_LOPT]
-                f_lce = force_length(l_ce, l_opt, model.muscle_par[i, M_INV_WIDTH])
-                v_max = max_velocity(a, f_lce, model.muscle_par[i, M_VVM], model.muscle_par[i, M_VER])
-                f_vce = force_velocity(
-                    rate, v_max, model.muscle_par[i, M_VSH], model.muscle_par[i, M_VSHL], model.muscle_par[i, M_VML]
-                )
-                f_pe = passive_force(l_ce, l_opt, model.muscle_par[i, M_PE_RATE], model.muscle_par[i, M_PE_NORM])
-                f = model.muscle_par[i, M_FMAX] * (a * f_lce * f_vce + f_pe)
+                f_lce = force_length(l_ce, prm[M_LOPT], prm[M_INV_WIDTH])
+                v_max = max_velocity(a, f_lce, prm[M_VVM], prm[M_VER])
+                f_vce = force_velocity(rate, v_max, prm[M_VSH], prm[M_VSHL], prm[M_VML])
+                f_pe = passive_force(l_ce, prm[M_LOPT], prm[M_PE_RATE], prm[M_PE_NORM])
+                f = prm[M_FMAX] * (a * f_lce * f_vce + f_pe)
                 torque += r * f
                 muscle_power += wp.abs(f * rate)
             passive = wp.vec4(0.0)
@@ -381,11 +383,15 @@ def _make_rollout(nmuscle: int, nbody: int):
                 joint_acc[1, k + 1] = acc[1]
             segment_power = float(0.0)
             for b in range(nbody):
-                k = int(model.body_par[b, 0])
-                c = rotate(cosp[k], sinp[k], wp.vec2(model.body_par[b, 2], model.body_par[b, 3]))
+                if wp.static(by_value):
+                    body = model.body_par[b]
+                else:
+                    body = model.body_rows[b]
+                k = int(body[0])
+                c = rotate(cosp[k], sinp[k], wp.vec2(body[2], body[3]))
                 vel = wp.vec2(joint_vel[0, k], joint_vel[1, k]) + perp(c) * phid[k]
                 acc = wp.vec2(joint_acc[0, k], joint_acc[1, k]) + perp(c) * phidd[k] - c * (phid[k] * phid[k])
-                segment_power += wp.abs(model.body_par[b, 1] * wp.dot(acc - gravity, vel))
+                segment_power += wp.abs(body[1] * wp.dot(acc - gravity, vel))
             cop = moment / grf[1]
             inside = wp.min(cop - model.heel_x, model.toe_x - cop)
             if not (inside >= 0.0 and grf[1] >= 0.0):
@@ -436,17 +442,23 @@ def _make_rollout(nmuscle: int, nbody: int):
 _VARIANTS: dict = {}
 
 
-def rollout_kernel(nmuscle: int, nbody: int, *, fast_math: bool = False, max_registers: int | None = None):
+def rollout_kernel(
+    nmuscle: int, nbody: int, *, fast_math: bool = False, max_registers: int | None = None, by_value: bool = False
+):
     """The rollout kernel specialised to a model's muscle and body counts (cached).
 
     ``fast_math`` (CUDA only): approximate exp/sin/cos and division. On the CPU, clang's fast
     math assumes finite values and would drop the checks that raise FLAG_NONFINITE.
-    ``max_registers`` caps registers per thread on CUDA.
+    ``max_registers`` caps registers per thread on CUDA. ``by_value``: see ``_make_rollout``
+    (the simulator sets it on CUDA).
     """
-    key = (nmuscle, nbody, fast_math, max_registers)
+    key = (nmuscle, nbody, fast_math, max_registers, by_value)
     if key not in _VARIANTS:
         options = {"enable_backward": False, "fast_math": fast_math}
         _VARIANTS[key] = wp.kernel(
-            _make_rollout(nmuscle, nbody), module="unique", cuda_max_registers=max_registers, module_options=options
+            _make_rollout(nmuscle, nbody, by_value),
+            module="unique",
+            cuda_max_registers=max_registers,
+            module_options=options,
         )
     return _VARIANTS[key]

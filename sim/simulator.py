@@ -50,6 +50,12 @@ class Simulator:
     Semi-implicit Euler at ``dt`` [s]. Device arrays are allocated once per batch size and
     reused. On the CPU, where Warp runs one launch on one thread, a batch is split into
     ``threads`` chunks launched from a thread pool (the launch releases the GIL).
+
+    Options for measurement and tests: ``block_dim`` (CUDA threads per block), ``fast_math``
+    (default on CUDA only), ``max_registers`` (CUDA), ``by_value`` (default on CUDA: the kernel
+    reads muscle and body parameters from by-value matrices in its arguments, i.e. constant
+    memory, instead of device arrays; on the CPU the arrays compile faster and run as fast).
+    On CUDA each (buffers, steps) pair's launch is recorded once and replayed.
     """
 
     def __init__(
@@ -63,6 +69,7 @@ class Simulator:
         block_dim: int = 128,
         fast_math: bool | None = None,
         max_registers: int | None = None,
+        by_value: bool | None = None,
     ):
         if not (np.isfinite(dt) and 0.0 < dt <= 0.01):
             raise ValueError(f"dt = {dt}: expected 0 < dt <= 0.01 s")
@@ -90,8 +97,9 @@ class Simulator:
         if self.fast_math and not self._device.is_cuda:
             raise ValueError("fast_math is for CUDA devices only (on the CPU it would drop NaN checks)")
         self._kernel = kernels.rollout_kernel(
-            model.nmuscle, model.nbody, fast_math=self.fast_math, max_registers=max_registers
-        )
+            model.nmuscle, model.nbody, fast_math=self.fast_math, max_registers=max_registers,
+            by_value=self._device.is_cuda if by_value is None else bool(by_value),
+        )  # fmt: skip
         self.model, self.dt, self.activation_dynamics = model, float(dt), bool(activation_dynamics)
         self.device = str(self._device)
         cores = os.cpu_count() or 1
@@ -126,6 +134,7 @@ class Simulator:
         bodies[: model.nbody, 1] = model.body_mass
         bodies[: model.nbody, 2:4] = model.body_com
         arr.body_par = kernels.mat_bodies(*bodies.astype(np.float32).ravel())
+        arr.body_rows = wp.array(bodies[: model.nbody].astype(np.float32), dtype=wp.vec4, device=self._device)
         length_offset = model.l_rest + np.einsum("ij,ij->i", model.moment_arm, model.rest_angle) - model.l_tendon
         par = np.zeros((kernels.MAX_MUSCLES, 16))
         n = model.nmuscle
@@ -139,6 +148,7 @@ class Simulator:
         par[:n, kernels.M_PE_RATE] = model.pe_shape / (model.pe_strain * model.l_opt)
         par[:n, kernels.M_PE_NORM] = 1.0 / np.expm1(model.pe_shape)
         arr.muscle_par = kernels.mat_muscles(*par.astype(np.float32).ravel())
+        arr.muscle_rows = wp.array(par[:n].astype(np.float32), dtype=kernels.vec_muscle_row, device=self._device)
         arr.tau_activation, arr.tau_deactivation = model.tau_activation, model.tau_deactivation
         arr.activation_min = model.activation_min
         return arr
@@ -189,6 +199,10 @@ class Simulator:
         def run(start, count):
             # Recorded launches (one per buffers, slice and step count) skip re-packing the
             # arguments, which costs more than a short CUDA rollout itself.
+            args = [self._arrays, *ins, steps, self.dt, int(self.activation_dynamics), record_every, start]
+            if not self._device.is_cuda:
+                wp.launch(kernel, dim=count, device=self._device, inputs=args, outputs=outs)
+                return
             key = (id(buffers), start, count, steps, record_every)
             cached = self._commands.get(key)
             command = cached[1] if cached is not None and cached[0] is buffers else None
@@ -198,7 +212,7 @@ class Simulator:
                     dim=count,
                     device=self._device,
                     block_dim=self.block_dim,
-                    inputs=[self._arrays, *ins, steps, self.dt, int(self.activation_dynamics), record_every, start],
+                    inputs=args,
                     outputs=outs,
                     record_cmd=True,
                 )

@@ -58,3 +58,16 @@ def test_cuda_fast_math_keeps_flags(paper):
     out = gpu.rollout(q, qd, a, a, 20)
     assert out.flags[0] & sim.FLAG_JOINT_LIMIT
     assert out.flags[1] & sim.FLAG_NONFINITE
+
+
+def test_cuda_recorded_launches_read_new_inputs(paper, rng):
+    """Launches are recorded once per (buffers, steps) and replayed: a second rollout on the
+    same buffers must see its own inputs."""
+    gpu = sim.Simulator(paper, device="cuda")
+    q1, qd1, a1 = random_states(paper, rng, 512)
+    q2, qd2, a2 = random_states(paper, rng, 512)
+    gpu.rollout(q1, qd1, a1, a1, 20)
+    second = gpu.rollout(q2, qd2, a2, a2, 20)
+    fresh = sim.Simulator(paper, device="cuda").rollout(q2, qd2, a2, a2, 20)
+    np.testing.assert_array_equal(second.q, fresh.q)
+    np.testing.assert_array_equal(second.cost, fresh.cost)
