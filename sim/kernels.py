@@ -454,7 +454,13 @@ def rollout_kernel(
     """
     key = (nmuscle, nbody, fast_math, max_registers, by_value)
     if key not in _VARIANTS:
-        options = {"enable_backward": False, "fast_math": fast_math}
+        # CPU: let clang fuse multiply-adds across Warp's one-operation statements (FMA is
+        # exact-rounding per operation pair, so the NaN checks stay): 1.15x measured on a Xeon.
+        options = {
+            "enable_backward": False,
+            "fast_math": fast_math,
+            "cpu_compiler_flags": "-march=native -ffp-contract=fast",
+        }
         _VARIANTS[key] = wp.kernel(
             _make_rollout(nmuscle, nbody, by_value),
             module="unique",
