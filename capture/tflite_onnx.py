@@ -9,9 +9,10 @@ the same tensors (same names' order, NHWC, float32) as the TFLite model:
   become float32 initialisers;
 - rank-4 activations are kept NCHW inside the graph; a Transpose is inserted only where a
   layout-free op (RESHAPE, CONCATENATION on rank < 4, graph outputs) needs NHWC order;
-- supported ops: CONV_2D, DEPTHWISE_CONV_2D, ADD, MUL, PAD, RESHAPE, CONCATENATION,
-  DEPTH_TO_SPACE, RESIZE_BILINEAR, MAX_POOL_2D, AVERAGE_POOL_2D, LOGISTIC, RELU, RELU6,
-  TANH, DENSIFY, DEQUANTIZE, with fused RELU / RELU6 / RELU_N1_TO_1 / TANH activations.
+- supported: exactly what the BlazePose models use, each checked by the agreement test:
+  CONV_2D, DEPTHWISE_CONV_2D, ADD, PAD, RESHAPE, CONCATENATION (rank < 4), DEPTH_TO_SPACE,
+  RESIZE_BILINEAR, MAX_POOL_2D, LOGISTIC, DENSIFY and DEQUANTIZE (fp16), with no fused
+  activation or a fused RELU6.
 
 Anything else raises ``ValueError`` naming the op and its index. The semantics follow the
 TFLite reference kernels (``tensorflow/lite/kernels/internal/reference``): SAME padding puts
@@ -24,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-_ACTIVATIONS = {0: None, 1: "relu", 2: "relu_n1_to_1", 3: "relu6", 4: "tanh"}
+_ACTIVATIONS = {0: None, 3: "relu6"}  # TFLite ActivationFunctionType codes we convert
 _TFLITE_DTYPES = {0: np.float32, 1: np.float16, 2: np.int32, 3: np.uint8, 4: np.int64, 9: np.int8, 7: np.int16}
 _NHWC_TO_NCHW = (0, 3, 1, 2)
 _NCHW_TO_NHWC = (0, 2, 3, 1)
@@ -164,17 +165,8 @@ class _Converter:
 
     def as_layout(self, index, want: str) -> str:
         """ONNX name of tflite tensor ``index`` in layout ``want`` (rank-4 only differ)."""
-        value = self.constant(index)
-        if value is not None:
-            value = value.astype(np.float32) if value.dtype == np.float16 else value
-            if want == "nchw" and value.ndim == 4:
-                value = value.transpose(_NHWC_TO_NCHW)
-            elif want == "nchw" and value.ndim == 1 and value.size > 1:
-                value = value.reshape(1, -1, 1, 1)
-            key = ("const", index, want)
-            if key not in self.cache:
-                self.cache[key] = self.init(value)
-            return self.cache[key]
+        if self.constant(index) is not None:
+            raise ValueError(f"tensor {self.tensor(index).Name().decode()}: a constant data operand is not supported")
         have = self.layout[index]
         if have == want or len(self.shape(index)) != 4:
             return self.name(index)
@@ -188,14 +180,9 @@ class _Converter:
         kind = _ACTIVATIONS.get(fused, "unknown")
         if kind is None:
             return self.node("Identity", [x], [out])
-        if kind == "relu":
-            return self.node("Relu", [x], [out])
-        if kind == "tanh":
-            return self.node("Tanh", [x], [out])
-        if kind in ("relu6", "relu_n1_to_1"):
-            lo, hi = (0.0, 6.0) if kind == "relu6" else (-1.0, 1.0)
-            return self.node("Clip", [x, self.init(np.float32(lo)), self.init(np.float32(hi))], [out])
-        raise ValueError(f"unsupported fused activation {fused}")
+        if kind == "relu6":
+            return self.node("Clip", [x, self.init(np.float32(0.0)), self.init(np.float32(6.0))], [out])
+        raise ValueError(f"unsupported fused activation (TFLite code {fused})")
 
     # -- ops -----------------------------------------------------------------------------------
     def explicit_pads(self, padding, in_hw, kernel_hw, strides, dilations):
@@ -223,17 +210,9 @@ class _Converter:
             value = self.constant(ins[0])
             if value is None:
                 raise ValueError(f"op {i} DEQUANTIZE of a non-constant tensor: not supported")
-            q = self.tensor(ins[0]).Quantization()
-            if value.dtype == np.float16 or q is None or q.ScaleLength() == 0:
-                self.consts[out] = value.astype(np.float32)
-            else:
-                scale, zero = q.ScaleAsNumpy(), q.ZeroPointAsNumpy()
-                shape = [1] * value.ndim
-                if scale.size > 1:
-                    shape[q.QuantizedDimension()] = -1
-                self.consts[out] = (
-                    (value.astype(np.float32) - zero.reshape(shape)) * scale.reshape(shape).astype(np.float32)
-                ).astype(np.float32)
+            if value.dtype != np.float16:
+                raise ValueError(f"op {i} DEQUANTIZE of {value.dtype} (quantized) weights: not supported")
+            self.consts[out] = value.astype(np.float32)
             return
         name = self.name(out)
         if kind in ("CONV_2D", "DEPTHWISE_CONV_2D"):
@@ -267,11 +246,11 @@ class _Converter:
             )
             self.activation(y, opts.FusedActivationFunction(), name)
             self.layout[out] = "nchw"
-        elif kind in ("ADD", "MUL"):
-            opts = _options(op, tfl.AddOptions if kind == "ADD" else tfl.MulOptions)
+        elif kind == "ADD":
+            opts = _options(op, tfl.AddOptions)
             rank = max(len(self.shape(t)) for t in ins)
             want = "nchw" if rank == 4 and self._any_nchw(ins) else "native"
-            y = self.node("Add" if kind == "ADD" else "Mul", [self.as_layout(t, want) for t in ins])
+            y = self.node("Add", [self.as_layout(t, want) for t in ins])
             self.activation(y, opts.FusedActivationFunction(), name)
             self.layout[out] = want
         elif kind == "PAD":
@@ -292,13 +271,11 @@ class _Converter:
         elif kind == "CONCATENATION":
             opts = _options(op, tfl.ConcatenationOptions)
             rank = len(self.shape(out))
-            axis = opts.Axis() % rank
-            want = "nchw" if rank == 4 and self._any_nchw(ins) else "native"
-            if want == "nchw":
-                axis = _NHWC_TO_NCHW.index(axis)
-            y = self.node("Concat", [self.as_layout(t, want) for t in ins], axis=axis)
+            if rank == 4:
+                raise ValueError(f"op {i} CONCATENATION of rank-4 tensors: not supported")
+            y = self.node("Concat", [self.as_layout(t, "native") for t in ins], axis=opts.Axis() % rank)
             self.activation(y, opts.FusedActivationFunction(), name)
-            self.layout[out] = want
+            self.layout[out] = "native"
         elif kind == "DEPTH_TO_SPACE":
             opts = _options(op, tfl.DepthToSpaceOptions)
             self.node("DepthToSpace", [self.as_layout(ins[0], "nchw")], [name], blocksize=opts.BlockSize(), mode="DCR")
@@ -319,29 +296,17 @@ class _Converter:
                 coordinate_transformation_mode=mode,
             )
             self.layout[out] = "nchw"
-        elif kind in ("MAX_POOL_2D", "AVERAGE_POOL_2D"):
+        elif kind == "MAX_POOL_2D":
             opts = _options(op, tfl.Pool2DOptions)
             kernel = [opts.FilterHeight(), opts.FilterWidth()]
             strides = [opts.StrideH(), opts.StrideW()]
             pads = self.explicit_pads(opts.Padding(), self.shape(ins[0])[1:3], kernel, strides, [1, 1])
-            attrs = {"count_include_pad": 0} if kind == "AVERAGE_POOL_2D" else {}
-            y = self.node(
-                "MaxPool" if kind == "MAX_POOL_2D" else "AveragePool",
-                [self.as_layout(ins[0], "nchw")],
-                kernel_shape=kernel,
-                strides=strides,
-                pads=pads,
-                **attrs,
-            )
+            y = self.node("MaxPool", [self.as_layout(ins[0], "nchw")], kernel_shape=kernel, strides=strides, pads=pads)
             self.activation(y, opts.FusedActivationFunction(), name)
             self.layout[out] = "nchw"
-        elif kind in ("LOGISTIC", "RELU", "RELU6", "TANH"):
+        elif kind == "LOGISTIC":
             want = self.layout[ins[0]]
-            x = self.as_layout(ins[0], want)
-            if kind == "RELU6":
-                self.activation(x, 3, name)
-            else:
-                self.node({"LOGISTIC": "Sigmoid", "RELU": "Relu", "TANH": "Tanh"}[kind], [x], [name])
+            self.node("Sigmoid", [self.as_layout(ins[0], want)], [name])
             self.layout[out] = want
         else:
             raise ValueError(f"op {i}: TFLite op {kind} is not supported by this converter")
