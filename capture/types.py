@@ -59,8 +59,11 @@ class Kinematics:
         from pathlib import Path
 
         self.to_dataframe().to_csv(path, index=False, float_format="%.10g")
+        sidecar = Path(video_sidecar(path))
         if self.video is not None:
-            Path(video_sidecar(path)).write_text(json.dumps(self.video, indent=1) + "\n")
+            sidecar.write_text(json.dumps(self.video, indent=1) + "\n")
+        elif sidecar.exists():
+            sidecar.unlink()  # from an earlier video written to the same name
 
 
 def video_sidecar(csv_path):

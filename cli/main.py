@@ -369,17 +369,32 @@ def _write_atomic(path: Path, write) -> None:
         raise
 
 
+def _write_kinematics(out: Path, kin) -> None:
+    """The kinematics CSV and, for video input, its ``.video.json`` beside it: both written to
+    temporary names first, then renamed; a stale sidecar from an earlier video is removed."""
+    import os
+    import tempfile
+
+    import capture
+
+    sidecar = capture.video_sidecar(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.") as tmp:
+        csv_tmp = Path(tmp) / "kinematics.csv"
+        dataclasses.replace(kin, video=None).to_csv(csv_tmp)
+        if kin.video is not None:
+            side_tmp = Path(tmp) / "video.json"
+            side_tmp.write_text(json.dumps(kin.video, indent=1) + "\n")
+            os.replace(side_tmp, sidecar)
+        elif sidecar.exists():
+            sidecar.unlink()
+        os.replace(csv_tmp, out)
+
+
 def cmd_capture(args) -> int:
     kin = _read_input(args)
     out = Path(args.out)
-    if kin.video is not None:
-        import capture
-
-        sidecar = capture.video_sidecar(out)
-        _write_atomic(sidecar, lambda p: p.write_text(json.dumps(kin.video, indent=1) + "\n"))
-        _write_atomic(out, lambda p: dataclasses.replace(kin, video=None).to_csv(p))
-    else:
-        _write_atomic(out, kin.to_csv)
+    _write_kinematics(out, kin)
     if not args.quiet:
         print(
             f"{len(kin.time)} frames, {kin.time[-1] - kin.time[0]:.2f} s; knee flexion "

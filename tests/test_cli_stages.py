@@ -10,7 +10,9 @@ from tests.test_cli_run import marker_csv  # noqa: F401  (fixture)
 
 def test_stages_chain(marker_csv, tmp_path):  # noqa: F811
     kin, targets, folder = tmp_path / "kin.csv", tmp_path / "targets.json", tmp_path / "plan"
+    (tmp_path / "kin.video.json").write_text('{"path": "earlier.mp4"}')  # left by an earlier video capture
     assert main(["capture", str(marker_csv), "--out", str(kin), "--quiet"]) == 0
+    assert not (tmp_path / "kin.video.json").exists() and not list(tmp_path.glob(".kin.csv.*"))
     header = kin.read_text().splitlines()[0].split(",")
     assert {"time_s", "knee_flexion_deg", "hip_x_m", "thigh_com_y_m", "confidence"} <= set(header)
     assert main(["retarget", str(kin), "--out", str(targets), "--quiet"]) == 0
@@ -21,6 +23,7 @@ def test_stages_chain(marker_csv, tmp_path):  # noqa: F811
         "end",
     ]
     assert doc["expert_profile"]["segments_m"]["thigh"] == pytest.approx(0.40, abs=0.01)  # measured from markers
+    assert doc["video"] is None
     assert main(["plan", str(targets), "--out", str(folder), "--quiet"]) == 0
     summary = json.loads((folder / "plan.json").read_text())
     assert summary["feasible"] and (folder / "targets.json").exists()
