@@ -21,7 +21,6 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
 import time
 import zipfile
@@ -32,22 +31,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from capture import models, pose  # noqa: E402
-
-SPORTS2D = "sports2d==0.8.34"
-
-
-def demo_video() -> Path:
-    folder = models.cache_dir() / "bench"
-    video = folder / "demo.mp4"
-    if video.exists():
-        return video
-    folder.mkdir(parents=True, exist_ok=True)
-    cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "--quiet", SPORTS2D, "-d", str(folder)]
-    subprocess.run(cmd, check=True)
-    wheel = sorted(folder.glob("sports2d-*.whl"))[0]
-    with zipfile.ZipFile(wheel) as archive:
-        video.write_bytes(archive.read("Sports2D/Demo/demo.mp4"))
-    return video
 
 
 def run_mode(video, paths, detect_every: int) -> dict:
@@ -85,12 +68,10 @@ def model_call_times(paths, repeats: int = 30) -> dict:
         from ai_edge_litert.interpreter import Interpreter
     except ImportError:
         return out
-    wheel = None
-    for candidate in (models.cache_dir() / "bench").glob("mediapipe-*.whl"):
-        wheel = candidate
-    if wheel is None:
-        wheel = models.download_mediapipe_wheel(models.cache_dir() / "bench")
-    tflite = models.cache_dir() / "bench" / "pose_landmark_full.tflite"
+    folder = models.cache_dir() / "bench"
+    folder.mkdir(parents=True, exist_ok=True)
+    wheel = next(iter(sorted(folder.glob("mediapipe-*.whl"))), None) or models.download_mediapipe_wheel(folder)
+    tflite = folder / "pose_landmark_full.tflite"
     with zipfile.ZipFile(wheel) as archive:
         tflite.write_bytes(archive.read(models.POSE_MODELS["pose_landmark_full"][0]))
     interpreter = Interpreter(model_path=str(tflite), num_threads=os.cpu_count())
@@ -114,7 +95,7 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=2, help="runs per mode; the fastest is reported [2]")
     args = parser.parse_args()
     paths = models.ensure_pose_models(log=lambda m: print(f"  {m}", file=sys.stderr))
-    video = Path(args.video) if args.video else demo_video()
+    video = Path(args.video) if args.video else models.sample_video()
     _, fps, size, count = pose.open_video(video)
     print(f"{video.name}: {size[0]}x{size[1]}, {count} frames at {fps:g} fps; {os.cpu_count()} CPU cores")
     modes = {"tracking": 5, "detect-every-frame": 1}

@@ -162,6 +162,36 @@ def fetch_pose_models(*, source=None, cache=None, force: bool = False, log=None)
     return paths
 
 
+SAMPLE_VIDEO_REQUIREMENT = "sports2d==0.8.34"
+SAMPLE_VIDEO_MEMBER = "Sports2D/Demo/demo.mp4"
+SAMPLE_VIDEO_SHA256 = "d9a66417185647b112304b57093f0c180f37a768e6a14daca75ca541f3b78039"
+
+
+def sample_video(folder=None) -> Path:
+    """Sports2D's demo video (BSD-3; 1768x994, 230 frames, a side-view walker among three
+    people), from the ``sports2d==0.8.34`` wheel fetched with ``pip download --no-deps`` into
+    ``folder`` (default: the cache's ``samples/``) once; used by the tests and benchmarks."""
+    folder = Path(folder) if folder is not None else cache_dir() / "samples"
+    video = folder / "demo.mp4"
+    if not video.exists():
+        folder.mkdir(parents=True, exist_ok=True)
+        wheels = sorted(folder.glob("sports2d-0.8.34-*.whl"))
+        if not wheels:
+            cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "--quiet", SAMPLE_VIDEO_REQUIREMENT]
+            result = subprocess.run([*cmd, "-d", str(folder)], capture_output=True, text=True)
+            wheels = sorted(folder.glob("sports2d-0.8.34-*.whl"))
+            if result.returncode != 0 or not wheels:
+                raise ValueError(f"could not download {SAMPLE_VIDEO_REQUIREMENT}: {result.stderr.strip()[-300:]}")
+        with zipfile.ZipFile(wheels[0]) as wheel:
+            data = wheel.read(SAMPLE_VIDEO_MEMBER)
+        tmp = folder / ".demo.mp4.tmp"
+        tmp.write_bytes(data)
+        os.replace(tmp, video)
+    if _sha256(video.read_bytes()) != SAMPLE_VIDEO_SHA256:
+        raise ValueError(f"{video}: SHA-256 differs from {SAMPLE_VIDEO_REQUIREMENT}'s {SAMPLE_VIDEO_MEMBER}")
+    return video
+
+
 def ensure_pose_models(*, cache=None, log=None) -> dict[str, Path]:
     """The ONNX paths, fetched and converted on first use."""
     return fetch_pose_models(cache=cache, log=log)

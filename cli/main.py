@@ -463,18 +463,21 @@ def cmd_report(args) -> int:
     return EXIT_OK
 
 
-def _plan_options(parser, default_out: str) -> None:
-    """Options every planning command takes."""
-    parser.add_argument(
-        "--user",
-        help="user profile .toml (height_m, mass_kg, sex, strength, joint ranges); "
-        "default: plan on the expert's own body",
-    )
+def _plan_options(parser, default_out: str, *, user: bool = True) -> None:
+    """Options every planning command takes (``plan`` reads the user from targets.json)."""
+    if user:
+        parser.add_argument(
+            "--user",
+            help="user profile .toml (height_m, mass_kg, sex, strength, joint ranges); "
+            "default: plan on the expert's own body",
+        )
     parser.add_argument("--out", default=default_out, help=f"output folder (replaced atomically) [{default_out}]")
     parser.add_argument("--device", default="cpu", help="cpu or cuda [cpu]")
     parser.add_argument("--max-seconds", type=float, default=120.0, help="planning time budget [s] [120]")
     parser.add_argument("--quiet", action="store_true", help="print nothing on success")
-    parser.add_argument("--verbose", action="store_true", help="print capture notes and search progress")
+    parser.add_argument(
+        "--verbose", action="store_true", help=f"print {'capture notes and ' if user else ''}search progress"
+    )
 
 
 def _input_options(parser) -> None:
@@ -597,11 +600,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Plan a muscle-driven motion through the targets and write the plan folder.",
     )
     pla.add_argument("targets", help="targets.json from 'muscleplan retarget'")
-    pla.add_argument("--out", default="out/plan", help="output folder (replaced atomically) [out/plan]")
-    pla.add_argument("--device", default="cpu", help="cpu or cuda [cpu]")
-    pla.add_argument("--max-seconds", type=float, default=120.0, help="planning time budget [s] [120]")
-    pla.add_argument("--quiet", action="store_true", help="print nothing on success")
-    pla.add_argument("--verbose", action="store_true", help="print search progress")
+    _plan_options(pla, "out/plan", user=False)
     pla.set_defaults(func=cmd_plan, user=None)
 
     models = sub.add_parser(

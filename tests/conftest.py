@@ -5,11 +5,7 @@ Video tests use the BlazePose models and Sports2D's demo video from PyPI wheels 
 MUSCLEPLAN_TEST_DOWNLOADS to a folder to keep them between runs.
 """
 
-import hashlib
 import os
-import subprocess
-import sys
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -51,11 +47,6 @@ def random_states(model, rng, nbatch, *, spread=0.2, speed=0.5, act=(0.02, 0.4))
     return q, qd, a
 
 
-SPORTS2D = "sports2d==0.8.34"
-DEMO_MEMBER = "Sports2D/Demo/demo.mp4"
-DEMO_SHA256 = "d9a66417185647b112304b57093f0c180f37a768e6a14daca75ca541f3b78039"
-
-
 @pytest.fixture(scope="session")
 def downloads(tmp_path_factory):
     folder = os.environ.get("MUSCLEPLAN_TEST_DOWNLOADS")
@@ -80,14 +71,4 @@ def pose_cache(tmp_path_factory, mediapipe_wheel):
 
 @pytest.fixture(scope="session")
 def demo_video(downloads):
-    wheels = sorted(downloads.glob("sports2d-0.8.34-*.whl"))
-    if not wheels:
-        cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "--quiet", SPORTS2D, "-d", str(downloads)]
-        subprocess.run(cmd, check=True)
-        wheels = sorted(downloads.glob("sports2d-0.8.34-*.whl"))
-    video = downloads / "demo.mp4"
-    if not video.exists():
-        with zipfile.ZipFile(wheels[0]) as wheel:
-            video.write_bytes(wheel.read(DEMO_MEMBER))
-    assert hashlib.sha256(video.read_bytes()).hexdigest() == DEMO_SHA256
-    return video
+    return models.sample_video(downloads)
