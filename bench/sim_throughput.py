@@ -6,7 +6,9 @@ reference vs ``mujoco.rollout`` on the same rigid chain driven by joint torques.
 Prints a table and writes one JSON row per measurement (impl, device, threads, batch, steps,
 cand_steps_per_s, seconds). Times are medians of repeated calls after a warm-up; Warp rows
 time the launch over arrays already on the device (synchronised), ``warp+copy`` rows include
-the host copies of ``Simulator.rollout``. Ratios, not absolute times, are what to quote.
+the host copies of ``Simulator.rollout``. CPU rows are measured per kernel (``--cpu-lanes``:
+variant ``lanes1`` is one candidate per thread, ``lanes8``/``lanes16`` the SIMD lane kernel);
+summary ratios over "warp" take the fastest. Ratios, not absolute times, are what to quote.
 """
 
 from __future__ import annotations
@@ -67,12 +69,15 @@ def _inputs(model, nbatch, seed):
     return q, qd, act, control
 
 
-def bench_warp(model, device, threads, nbatch, steps, seed, block_dim=128, fast_math=None, max_registers=None):
+def bench_warp(
+    model, device, threads, nbatch, steps, seed, block_dim=128, fast_math=None, max_registers=None, lanes=None
+):
     import warp as wp
 
     simulator = sim.Simulator(
-        model, device=device, threads=threads, block_dim=block_dim, fast_math=fast_math, max_registers=max_registers
-    )
+        model, device=device, threads=threads, block_dim=block_dim, fast_math=fast_math, max_registers=max_registers,
+        lanes=lanes,
+    )  # fmt: skip
     q, qd, act, control = _inputs(model, nbatch, seed)
     buf = simulator.buffers(nbatch)
     for name, value in (("q_start", q), ("qd_start", qd), ("act_start", act), ("control", control[:, None])):
@@ -131,6 +136,9 @@ def main(argv=None):
     parser.add_argument("--skip", default="", help="comma list of impls to skip (numpy,mujoco,cuda)")
     parser.add_argument("--block-dims", default="128", help="CUDA threads per block to measure, comma list")
     parser.add_argument("--cuda-variants", default="fast", help="comma list of precise, fast, fast-r64, fast-r96 ...")
+    parser.add_argument(
+        "--cpu-lanes", default="1,default", help="CPU kernels: comma list of lane widths (1 = one candidate per thread)"
+    )
     args = parser.parse_args(argv)
     import warp as wp
 
@@ -166,11 +174,16 @@ def main(argv=None):
 
     print(f"{'impl':10s} {'device':8s} {'thr':>3s} {'block':>5s} {'variant':9s} {'batch':>7s} {'cand-steps/s':>12s}")
     block_dims = [int(b) for b in args.block_dims.split(",")]
+    from sim import lanes as lane_kernels
+
+    cpu_lanes = [lane_kernels.default_lanes() if w == "default" else int(w) for w in args.cpu_lanes.split(",")]
+    cpu_lanes = list(dict.fromkeys(cpu_lanes))
     for nbatch in batches:
         for threads in sorted({1, cores}):
-            _, kernel, full = bench_warp(model, "cpu", threads, nbatch, args.steps, seed=nbatch)
-            add("warp", "cpu", threads, nbatch, kernel)
-            add("warp+copy", "cpu", threads, nbatch, full)
+            for width in cpu_lanes:
+                _, kernel, full = bench_warp(model, "cpu", threads, nbatch, args.steps, seed=nbatch, lanes=width)
+                add("warp", "cpu", threads, nbatch, kernel, variant=f"lanes{width}")
+                add("warp+copy", "cpu", threads, nbatch, full, variant=f"lanes{width}")
         if has_cuda:
             for variant in args.cuda_variants.split(","):
                 fast = variant.startswith("fast")
@@ -195,11 +208,12 @@ def main(argv=None):
             for threads in sorted({1, cores}):
                 add("mujoco", "cpu", threads, nbatch, bench_mujoco(model, nbatch, args.steps, nbatch, threads))
 
-    def rate(impl, device, threads, nbatch):
+    def rate(impl, device, threads, nbatch, variant=None):
         hits = [
             r["cand_steps_per_s"]
             for r in rows
             if (r["impl"], r["device"], r["threads"], r["batch"]) == (impl, device, threads, nbatch)
+            and variant in (None, r["variant"])
         ]
         return max(hits) if hits else None
 
@@ -217,6 +231,12 @@ def main(argv=None):
             summary[f"warp_cpu1_over_mujoco1_batch{nbatch}"] = w1 / m1
         if w1 and wn:
             summary[f"warp_cpu{cores}_over_cpu1_batch{nbatch}"] = wn / w1
+        scalar = rate("warp", "cpu", 1, nbatch, "lanes1")
+        for width in cpu_lanes:
+            if width > 1 and scalar:
+                summary[f"warp_cpu1_lanes{width}_over_lanes1_batch{nbatch}"] = (
+                    rate("warp", "cpu", 1, nbatch, f"lanes{width}") / scalar
+                )
         numpy_rate = rate("numpy-f64", "cpu", 1, nbatch)
         if w1 and numpy_rate:
             summary[f"warp_cpu1_over_numpy_batch{nbatch}"] = w1 / numpy_rate

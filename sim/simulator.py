@@ -51,6 +51,10 @@ class Simulator:
     reused. On the CPU, where Warp runs one launch on one thread, a batch is split into
     ``threads`` chunks launched from a thread pool (the launch releases the GIL).
 
+    On the CPU each Warp thread simulates ``lanes`` candidates in SIMD lanes (``sim.lanes``;
+    default 16 with AVX-512, else 8); ``lanes=1`` runs the one-candidate-per-thread kernel of
+    ``sim.kernels``, which is the CUDA kernel.
+
     Options for measurement and tests: ``block_dim`` (CUDA threads per block), ``fast_math``
     (default on CUDA only), ``max_registers`` (CUDA), ``by_value`` (default on CUDA: the kernel
     reads muscle and body parameters from by-value matrices in its arguments, i.e. constant
@@ -70,11 +74,13 @@ class Simulator:
         fast_math: bool | None = None,
         max_registers: int | None = None,
         by_value: bool | None = None,
+        lanes: int | None = None,
     ):
         if not (np.isfinite(dt) and 0.0 < dt <= 0.01):
             raise ValueError(f"dt = {dt}: expected 0 < dt <= 0.01 s")
         wp = _warp()
         from sim import kernels
+        from sim import lanes as lane_kernels
 
         try:
             self._device = wp.get_device(device)
@@ -96,10 +102,21 @@ class Simulator:
         self.fast_math = self._device.is_cuda if fast_math is None else bool(fast_math)
         if self.fast_math and not self._device.is_cuda:
             raise ValueError("fast_math is for CUDA devices only (on the CPU it would drop NaN checks)")
-        self._kernel = kernels.rollout_kernel(
-            model.nmuscle, model.nbody, fast_math=self.fast_math, max_registers=max_registers,
-            by_value=self._device.is_cuda if by_value is None else bool(by_value),
-        )  # fmt: skip
+        if lanes is None:
+            lanes = 1 if self._device.is_cuda else lane_kernels.default_lanes()
+        if lanes != 1 and (self._device.is_cuda or lanes not in lane_kernels.LANE_WIDTHS):
+            widths = ", ".join(map(str, lane_kernels.LANE_WIDTHS))
+            raise ValueError(f"lanes = {lanes}: expected 1, or on the CPU one of {widths}")
+        if lanes != 1 and (by_value or max_registers is not None):
+            raise ValueError("by_value and max_registers are options of the lanes=1 kernel")
+        self.lanes = int(lanes)
+        if self.lanes > 1:
+            self._kernel = lane_kernels.rollout_kernel(model.nmuscle, model.nbody, self.lanes)
+        else:
+            self._kernel = kernels.rollout_kernel(
+                model.nmuscle, model.nbody, fast_math=self.fast_math, max_registers=max_registers,
+                by_value=self._device.is_cuda if by_value is None else bool(by_value),
+            )  # fmt: skip
         self.model, self.dt, self.activation_dynamics = model, float(dt), bool(activation_dynamics)
         self.device = str(self._device)
         cores = os.cpu_count() or 1
@@ -200,6 +217,10 @@ class Simulator:
             # Recorded launches (one per buffers, slice and step count) skip re-packing the
             # arguments, which costs more than a short CUDA rollout itself.
             args = [self._arrays, *ins, steps, self.dt, int(self.activation_dynamics), record_every, start]
+            if self.lanes > 1:
+                dim = -(-count // self.lanes)  # threads of ``lanes`` candidates, the last one partial
+                wp.launch(kernel, dim=dim, device=self._device, inputs=[*args, start + count], outputs=outs)
+                return
             if not self._device.is_cuda:
                 wp.launch(kernel, dim=count, device=self._device, inputs=args, outputs=outs)
                 return
@@ -221,10 +242,12 @@ class Simulator:
                 self._commands[key] = (buffers, command)  # holding buffers keeps its id unique
             command.launch()
 
-        if self._pool is None or nbatch < 2 * self.threads:
+        if self._pool is None or nbatch < 2 * self.threads * self.lanes:
             run(0, nbatch)
         else:
-            bounds = np.linspace(0, nbatch, self.threads + 1).astype(int)
+            # chunk edges on whole lane groups, so only the batch's last thread is partial
+            groups = -(-nbatch // self.lanes)
+            bounds = np.minimum(np.linspace(0, groups, self.threads + 1).astype(int) * self.lanes, nbatch)
             jobs = [self._pool.submit(run, lo, hi - lo) for lo, hi in zip(bounds[:-1], bounds[1:])]
             for job in jobs:
                 job.result()

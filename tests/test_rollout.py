@@ -172,9 +172,9 @@ def test_by_value_parameter_layout_matches_arrays(paper, rng):
     rollouts as the CPU layout (arrays), so CI checks the code the GPU runs."""
     q, qd, a = random_states(paper, rng, 64)
     control = np.clip(a + rng.choice([-0.05, 0.0, 0.05], a.shape), 0, 1)
-    arrays = sim.Simulator(paper, device="cpu", threads=1).rollout(q, qd, a, control, 30, record_every=10)
-    matrix = sim.Simulator(paper, device="cpu", threads=1, by_value=True)
-    assert matrix._kernel is not sim.Simulator(paper, device="cpu", threads=1)._kernel
+    arrays = sim.Simulator(paper, device="cpu", threads=1, lanes=1).rollout(q, qd, a, control, 30, record_every=10)
+    matrix = sim.Simulator(paper, device="cpu", threads=1, lanes=1, by_value=True)
+    assert matrix._kernel is not sim.Simulator(paper, device="cpu", threads=1, lanes=1)._kernel
     by_value = matrix.rollout(q, qd, a, control, 30, record_every=10)
     np.testing.assert_array_equal(by_value.q, arrays.q)
     np.testing.assert_array_equal(by_value.cost, arrays.cost)
