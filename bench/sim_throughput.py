@@ -6,7 +6,9 @@ reference vs ``mujoco.rollout`` on the same rigid chain driven by joint torques.
 Prints a table and writes one JSON row per measurement (impl, device, threads, batch, steps,
 cand_steps_per_s, seconds). Times are medians of repeated calls after a warm-up; Warp rows
 time the launch over arrays already on the device (synchronised), ``warp+copy`` rows include
-the host copies of ``Simulator.rollout``. CPU rows are measured per kernel (``--cpu-lanes``:
+the host copies of ``Simulator.rollout``. The CPU rows of one batch size (Warp and MuJoCo) are
+timed interleaved, round by round, so a shared machine's interference spreads over all of them.
+CPU rows are measured per kernel (``--cpu-lanes``:
 variant ``lanes1`` is one candidate per thread, ``lanes8``/``lanes16`` the SIMD lane kernel);
 summary ratios over "warp" take the fastest. Ratios, not absolute times, are what to quote.
 """
@@ -69,23 +71,48 @@ def _inputs(model, nbatch, seed):
     return q, qd, act, control
 
 
-def bench_warp(
-    model, device, threads, nbatch, steps, seed, block_dim=128, fast_math=None, max_registers=None, lanes=None
-):
+def _interleaved_times(calls: dict, *, rounds=9, burst_seconds=0.05) -> dict:
+    """(median, best) seconds per call of each callable, measured in rounds that visit every
+    callable in turn (a burst of calls each): on a shared machine, interference then hits every
+    configuration alike instead of whichever happened to be measured at the time. The best
+    round is the least disturbed one."""
+    for fn in calls.values():
+        fn()
+    times = {key: [] for key in calls}
+    for _ in range(rounds):
+        for key, fn in calls.items():
+            count, start = 0, time.perf_counter()
+            while True:
+                fn()
+                count += 1
+                elapsed = time.perf_counter() - start
+                if elapsed >= burst_seconds:
+                    break
+            times[key].append(elapsed / count)
+    return {key: (statistics.median(value), min(value)) for key, value in times.items()}
+
+
+def warp_calls(model, device, threads, nbatch, steps, seed, lanes=None, **options):
+    """(simulator, launch over device arrays, rollout with host copies) for one configuration."""
     import warp as wp
 
-    simulator = sim.Simulator(
-        model, device=device, threads=threads, block_dim=block_dim, fast_math=fast_math, max_registers=max_registers,
-        lanes=lanes,
-    )  # fmt: skip
+    simulator = sim.Simulator(model, device=device, threads=threads, lanes=lanes, **options)
     q, qd, act, control = _inputs(model, nbatch, seed)
     buf = simulator.buffers(nbatch)
     for name, value in (("q_start", q), ("qd_start", qd), ("act_start", act), ("control", control[:, None])):
         buf[name].assign(value.astype(np.float32))
     sync = (lambda: wp.synchronize_device(simulator.device)) if "cuda" in simulator.device else (lambda: None)
-    kernel = _median_time(lambda: simulator.launch(buf, steps), sync=sync)
-    full = _median_time(lambda: simulator.rollout(q, qd, act, control, steps))
-    return simulator, kernel, full
+
+    def launch():
+        simulator.launch(buf, steps)
+        sync()
+
+    return simulator, launch, lambda: simulator.rollout(q, qd, act, control, steps)
+
+
+def bench_warp(model, device, threads, nbatch, steps, seed, **options):
+    simulator, launch, full = warp_calls(model, device, threads, nbatch, steps, seed, **options)
+    return simulator, _median_time(launch), _median_time(full)
 
 
 def bench_reference(model, nbatch, steps, seed):
@@ -93,7 +120,7 @@ def bench_reference(model, nbatch, steps, seed):
     return _median_time(lambda: reference.rollout(model, q, qd, act, control, steps), min_seconds=0.2, max_repeats=3)
 
 
-def bench_mujoco(model, nbatch, steps, seed, threads):
+def mujoco_call(model, nbatch, steps, seed, threads):
     import mujoco
     from mujoco import rollout
 
@@ -107,7 +134,7 @@ def bench_mujoco(model, nbatch, steps, seed, threads):
     state[:, 1 : 1 + mj.nq] = rng.uniform(-0.2, 0.2, (nbatch, mj.nq))  # [time, qpos, qvel, ...]
     control = rng.uniform(-20.0, 20.0, (nbatch, steps, mj.nu))
     data = datas[0] if threads == 1 else datas
-    return _median_time(lambda: rollout.rollout(mj, data, state, control))
+    return lambda: rollout.rollout(mj, data, state, control)
 
 
 def cuda_matches_cpu(model, seed=7, nbatch=2048, steps=20, fast_math=None):
@@ -151,7 +178,7 @@ def main(argv=None):
     has_cuda = wp.is_cuda_available() and "cuda" not in skip
     rows = []
 
-    def add(impl, device, threads, nbatch, seconds, block_dim=None, variant=""):
+    def add(impl, device, threads, nbatch, seconds, block_dim=None, variant="", best=None):
         rows.append(
             {
                 "impl": impl,
@@ -165,25 +192,37 @@ def main(argv=None):
                 "cand_steps_per_s": nbatch * args.steps / seconds,
             }
         )
+        if best is not None:
+            rows[-1]["seconds_best"] = best
+            rows[-1]["cand_steps_per_s_best"] = nbatch * args.steps / best
         r = rows[-1]
         print(
             f"{impl:10s} {device:8s} {threads:3d} {str(block_dim or ''):>5s} {variant:9s} {nbatch:7d} "
-            f"{r['cand_steps_per_s']:12.4g}",
+            f"{r['cand_steps_per_s']:12.4g} {r.get('cand_steps_per_s_best', float('nan')):12.4g}",
             flush=True,
         )
 
-    print(f"{'impl':10s} {'device':8s} {'thr':>3s} {'block':>5s} {'variant':9s} {'batch':>7s} {'cand-steps/s':>12s}")
+    print(
+        f"{'impl':10s} {'device':8s} {'thr':>3s} {'block':>5s} {'variant':9s} {'batch':>7s} {'cand-steps/s':>12s}"
+        f" {'best round':>12s}"
+    )
     block_dims = [int(b) for b in args.block_dims.split(",")]
     from sim import lanes as lane_kernels
 
     cpu_lanes = [lane_kernels.default_lanes() if w == "default" else int(w) for w in args.cpu_lanes.split(",")]
     cpu_lanes = list(dict.fromkeys(cpu_lanes))
     for nbatch in batches:
+        # CPU configurations (Warp kernels, MuJoCo) timed interleaved, round by round
+        calls = {}
         for threads in sorted({1, cores}):
             for width in cpu_lanes:
-                _, kernel, full = bench_warp(model, "cpu", threads, nbatch, args.steps, seed=nbatch, lanes=width)
-                add("warp", "cpu", threads, nbatch, kernel, variant=f"lanes{width}")
-                add("warp+copy", "cpu", threads, nbatch, full, variant=f"lanes{width}")
+                _, launch, full = warp_calls(model, "cpu", threads, nbatch, args.steps, seed=nbatch, lanes=width)
+                calls[("warp", threads, f"lanes{width}")] = launch
+                calls[("warp+copy", threads, f"lanes{width}")] = full
+            if "mujoco" not in skip:
+                calls[("mujoco", threads, "")] = mujoco_call(model, nbatch, args.steps, nbatch, threads)
+        for (impl, threads, variant), (seconds, best) in _interleaved_times(calls).items():
+            add(impl, "cpu", threads, nbatch, seconds, variant=variant, best=best)
         if has_cuda:
             for variant in args.cuda_variants.split(","):
                 fast = variant.startswith("fast")
@@ -199,18 +238,16 @@ def main(argv=None):
                         block_dim=block_dim,
                         fast_math=fast,
                         max_registers=regs,
+                        lanes=1,
                     )
                     add("warp", "cuda", 1, nbatch, kernel, block_dim, variant)
                     add("warp+copy", "cuda", 1, nbatch, full, block_dim, variant)
         if "numpy" not in skip:
             add("numpy-f64", "cpu", 1, nbatch, bench_reference(model, nbatch, args.steps, nbatch))
-        if "mujoco" not in skip:
-            for threads in sorted({1, cores}):
-                add("mujoco", "cpu", threads, nbatch, bench_mujoco(model, nbatch, args.steps, nbatch, threads))
 
-    def rate(impl, device, threads, nbatch, variant=None):
+    def rate(impl, device, threads, nbatch, variant=None, key="cand_steps_per_s"):
         hits = [
-            r["cand_steps_per_s"]
+            r[key]
             for r in rows
             if (r["impl"], r["device"], r["threads"], r["batch"]) == (impl, device, threads, nbatch)
             and variant in (None, r["variant"])
@@ -231,6 +268,10 @@ def main(argv=None):
             summary[f"warp_cpu1_over_mujoco1_batch{nbatch}"] = w1 / m1
         if w1 and wn:
             summary[f"warp_cpu{cores}_over_cpu1_batch{nbatch}"] = wn / w1
+            best = "cand_steps_per_s_best"
+            summary[f"warp_cpu{cores}_over_cpu1_batch{nbatch}_best_rounds"] = rate(
+                "warp", "cpu", cores, nbatch, key=best
+            ) / rate("warp", "cpu", 1, nbatch, key=best)
         scalar = rate("warp", "cpu", 1, nbatch, "lanes1")
         for width in cpu_lanes:
             if width > 1 and scalar:

@@ -10,6 +10,8 @@ import numpy as np
 from sim.types import NJOINT, Model, RolloutResult, Trajectory
 
 _F32 = np.float32
+_CHUNKS_PER_THREAD = 4
+_MIN_CHUNK = 512  # candidates
 
 
 def _warp():
@@ -242,12 +244,16 @@ class Simulator:
                 self._commands[key] = (buffers, command)  # holding buffers keeps its id unique
             command.launch()
 
-        if self._pool is None or nbatch < 2 * self.threads * self.lanes:
+        # Several chunks per pool thread, taken as threads come free: a core slowed by other work
+        # (shared machines) then costs its share, not the whole launch. Chunks of at least
+        # _MIN_CHUNK candidates (smaller ones cost more in launch overhead than they save), with
+        # edges on whole lane groups, so only the batch's last lane group is partial.
+        chunks = min(self.threads * _CHUNKS_PER_THREAD, nbatch // _MIN_CHUNK)
+        if self._pool is None or chunks < 2:
             run(0, nbatch)
         else:
-            # chunk edges on whole lane groups, so only the batch's last thread is partial
             groups = -(-nbatch // self.lanes)
-            bounds = np.minimum(np.linspace(0, groups, self.threads + 1).astype(int) * self.lanes, nbatch)
+            bounds = np.minimum(np.linspace(0, groups, chunks + 1).astype(int) * self.lanes, nbatch)
             jobs = [self._pool.submit(run, lo, hi - lo) for lo, hi in zip(bounds[:-1], bounds[1:])]
             for job in jobs:
                 job.result()

@@ -92,14 +92,14 @@ def _same(got, want):
 @pytest.mark.parametrize("width", WIDTHS)
 @pytest.mark.parametrize("name", ["paper", "moco-squat"])
 def test_lanes_match_one_candidate_kernel(width, name, rng):
-    """Batch not a multiple of the width, a 4-segment schedule with activation dynamics, a
-    recorded trajectory and two CPU threads: the same results as the lanes=1 kernel."""
+    """Batch not a multiple of the width, a 4-segment schedule with activation dynamics and a
+    recorded trajectory: the same results as the lanes=1 kernel."""
     model = sim.preset(name)
     nbatch = 3 * width + 5
     q, qd, a = random_states(model, rng, nbatch)
     schedule = np.clip(a[:, None, :] + rng.uniform(-0.1, 0.1, (nbatch, 4, model.nmuscle)), 0, 1)
     for dynamics in (False, True):
-        kwargs = {"activation_dynamics": dynamics, "threads": 2}
+        kwargs = {"activation_dynamics": dynamics, "threads": 1}
         got = sim.Simulator(model, lanes=width, **kwargs).rollout(q, qd, a, schedule, 20, record_every=5)
         want = sim.Simulator(model, lanes=1, **kwargs).rollout(q, qd, a, schedule, 20, record_every=5)
         _same(got, want)

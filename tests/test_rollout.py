@@ -75,12 +75,21 @@ def test_every_output_written(paper, paper_sim, rng):
             assert np.isfinite(values).all(), name
 
 
-def test_threads_split_gives_same_result(paper, rng):
-    q, qd, a = random_states(paper, rng, 37)
-    one = sim.Simulator(paper, threads=1).rollout(q, qd, a, a, 10)
-    two = sim.Simulator(paper, threads=2).rollout(q, qd, a, a, 10)
-    np.testing.assert_array_equal(one.q, two.q)
-    np.testing.assert_array_equal(one.flags, two.flags)
+@pytest.mark.parametrize("lanes", [1, None])
+def test_threads_split_gives_same_result(paper, rng, lanes):
+    """A batch split into chunks over a thread pool (3 chunks here, the last lane group partial)
+    gives the same result as one launch."""
+    nbatch = 3 * 512 + 37
+    q, qd, a = random_states(paper, rng, nbatch)
+    one = sim.Simulator(paper, threads=1, lanes=lanes).rollout(q, qd, a, a, 10)
+    two = sim.Simulator(paper, threads=2, lanes=lanes)
+    calls = []
+    two._pool.submit = lambda fn, *args, submit=two._pool.submit: calls.append(args) or submit(fn, *args)
+    split = two.rollout(q, qd, a, a, 10)
+    assert len(calls) == 3 and sum(count for _, count in calls) == nbatch
+    np.testing.assert_array_equal(one.q, split.q)
+    np.testing.assert_array_equal(one.cost, split.cost)
+    np.testing.assert_array_equal(one.flags, split.flags)
 
 
 def _balancing_activations(model, q):
