@@ -1,6 +1,8 @@
 """Warp kernels of the batched simulator: scalar physics as ``@wp.func``, one rollout kernel.
 
 One thread simulates one candidate for all its steps (the step loop is inside the kernel).
+This is the CUDA kernel (and ``Simulator(lanes=1)`` on the CPU); the CPU's default kernel,
+``sim.lanes``, runs the same equations on 8 or 16 candidates per thread in SIMD lanes.
 Equations: method.md sections 4-5; the float64 oracle is ``sim.reference``.
 """
 
