@@ -23,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import sim  # noqa: E402
 from sim import kernels  # noqa: E402
+from sim import lanes as lane_kernels  # noqa: E402
 
 
 def _fill(simulator, model, batch):
@@ -60,6 +61,7 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--preset", default="paper")
     parser.add_argument("--json", type=Path, help="write the rows here")
+    parser.add_argument("--lanes", help="CPU kernel: 1 (one candidate per thread) or 8/16 (default: the CPU's default)")
     args = parser.parse_args()
     import warp as wp
 
@@ -70,14 +72,18 @@ def main() -> int:
     cases += [
         (f"{m} muscle(s), {b} body(ies)", m, b, args.steps) for m, b in ((1, model.nbody), (model.nmuscle, 1), (1, 1))
     ]
-    base = sim.Simulator(model, device=args.device, threads=1)
+    lanes = None if args.lanes is None else int(args.lanes)
+    base = sim.Simulator(model, device=args.device, threads=1, lanes=lanes)
     for label, nmuscle, nbody, steps in cases:
         simulator = base
         if nmuscle is not None and (nmuscle, nbody) != (model.nmuscle, model.nbody):
-            simulator = sim.Simulator(model, device=args.device, threads=1)
-            simulator._kernel = kernels.rollout_kernel(
-                nmuscle, nbody, fast_math=simulator.fast_math, by_value=simulator._device.is_cuda
-            )
+            simulator = sim.Simulator(model, device=args.device, threads=1, lanes=lanes)
+            if simulator.lanes > 1:
+                simulator._kernel = lane_kernels.rollout_kernel(nmuscle, nbody, simulator.lanes)
+            else:
+                simulator._kernel = kernels.rollout_kernel(
+                    nmuscle, nbody, fast_math=simulator.fast_math, by_value=simulator._device.is_cuda
+                )
             wp.load_module(simulator._kernel.module, device=simulator._device, block_dim=simulator.block_dim)
         buf = _fill(simulator, model, args.batch)
         seconds = _time(simulator, buf, steps, args.repeats)
@@ -93,7 +99,8 @@ def main() -> int:
         print(f"{label:40s} {args.batch * steps / seconds:10.3e} candidate-steps/s  ({seconds * 1e6:8.0f} us)")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"device": base.device, "preset": args.preset, "rows": rows}, indent=2) + "\n")
+        summary = {"device": base.device, "lanes": base.lanes, "preset": args.preset, "rows": rows}
+        args.json.write_text(json.dumps(summary, indent=2) + "\n")
     return 0
 
 
