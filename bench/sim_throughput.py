@@ -160,7 +160,7 @@ def main(argv=None):
     parser.add_argument("--batches", default="1,100,1000,10000,59049")
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--preset", default="paper")
-    parser.add_argument("--skip", default="", help="comma list of impls to skip (numpy,mujoco,cuda)")
+    parser.add_argument("--skip", default="", help="comma list of impls to skip (numpy,mujoco,cuda,cpu: Warp on the CPU)")
     parser.add_argument("--block-dims", default="128", help="CUDA threads per block to measure, comma list")
     parser.add_argument("--cuda-variants", default="fast", help="comma list of precise, fast, fast-r64, fast-r96 ...")
     parser.add_argument(
@@ -215,7 +215,7 @@ def main(argv=None):
         # CPU configurations (Warp kernels, MuJoCo) timed interleaved, round by round
         calls = {}
         for threads in sorted({1, cores}):
-            for width in cpu_lanes:
+            for width in cpu_lanes if "cpu" not in skip else []:
                 _, launch, full = warp_calls(model, "cpu", threads, nbatch, args.steps, seed=nbatch, lanes=width)
                 calls[("warp", threads, f"lanes{width}")] = launch
                 calls[("warp+copy", threads, f"lanes{width}")] = full
