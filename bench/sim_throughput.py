@@ -160,7 +160,7 @@ def main(argv=None):
     parser.add_argument("--batches", default="1,100,1000,10000,59049")
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--preset", default="paper")
-    parser.add_argument("--skip", default="", help="comma list of impls to skip (numpy,mujoco,cuda,cpu: Warp on the CPU)")
+    parser.add_argument("--skip", default="", help="impls to skip, comma list: numpy,mujoco,cuda,cpu (Warp on the CPU)")
     parser.add_argument("--block-dims", default="128", help="CUDA threads per block to measure, comma list")
     parser.add_argument("--cuda-variants", default="fast", help="comma list of precise, fast, fast-r64, fast-r96 ...")
     parser.add_argument(
