@@ -251,6 +251,32 @@ def fold_locked(mass: wp.mat44, rhs: wp.vec4, free: wp.vec4):
     return mass, rhs
 
 
+@wp.func
+def muscle_param_by_value(model: ModelArrays, i: int, column: int):
+    """Muscle i's parameter ``column`` from the by-value matrix (CUDA: constant memory).
+
+    Read at each use, not a row at a time: a row read keeps all of a muscle's parameters live
+    in registers (138 per thread against 128 for sm_90, measured in the compiled cubin), which
+    costs a quarter of the warps per SM at 128 threads per block."""
+    return model.muscle_par[i, column]
+
+
+@wp.func
+def muscle_param_array(model: ModelArrays, i: int, column: int):
+    """The same from the array (CPU): clang takes minutes over the by-value form's copies."""
+    return model.muscle_rows[i][column]
+
+
+@wp.func
+def body_param_by_value(model: ModelArrays, b: int, column: int):
+    return model.body_par[b, column]
+
+
+@wp.func
+def body_param_array(model: ModelArrays, b: int, column: int):
+    return model.body_rows[b][column]
+
+
 def _make_rollout(nmuscle: int, nbody: int, by_value: bool):
     """The rollout kernel function for a model with ``nmuscle`` muscles and ``nbody`` bodies;
     ``by_value``: read muscle and body rows from the by-value matrices (CUDA) or the arrays (CPU).
@@ -259,6 +285,9 @@ def _make_rollout(nmuscle: int, nbody: int, by_value: bool):
     unrolled: the independent per-muscle chains then overlap, and per-thread activations live
     in registers rather than local memory on the GPU.
     """
+
+    par = muscle_param_by_value if by_value else muscle_param_array
+    body_value = body_param_by_value if by_value else body_param_array
 
     def _rollout(
         model: ModelArrays,
@@ -315,18 +344,17 @@ def _make_rollout(nmuscle: int, nbody: int, by_value: bool):
                 else:
                     act[i] = a
                 effort += a * a
-                if wp.static(by_value):
-                    prm = model.muscle_par[i]
-                else:
-                    prm = model.muscle_rows[i]
-                r = wp.vec4(prm[M_ARM], prm[M_ARM + 1], prm[M_ARM + 2], prm[M_ARM + 3])
-                l_ce = prm[M_OFFSET] - wp.dot(r, q)
+                # parameters read where they are used (see muscle_param_by_value)
+                r = wp.vec4(
+                    par(model, i, M_ARM), par(model, i, M_ARM + 1), par(model, i, M_ARM + 2), par(model, i, M_ARM + 3)
+                )
+                l_ce = par(model, i, M_OFFSET) - wp.dot(r, q)
                 rate = -wp.dot(r, qd)
-                f_lce = force_length(l_ce, prm[M_LOPT], prm[M_INV_WIDTH])
-                v_max = max_velocity(a, f_lce, prm[M_VVM], prm[M_VER])
-                f_vce = force_velocity(rate, v_max, prm[M_VSH], prm[M_VSHL], prm[M_VML])
-                f_pe = passive_force(l_ce, prm[M_LOPT], prm[M_PE_RATE], prm[M_PE_NORM])
-                f = prm[M_FMAX] * (a * f_lce * f_vce + f_pe)
+                f_lce = force_length(l_ce, par(model, i, M_LOPT), par(model, i, M_INV_WIDTH))
+                v_max = max_velocity(a, f_lce, par(model, i, M_VVM), par(model, i, M_VER))
+                f_vce = force_velocity(rate, v_max, par(model, i, M_VSH), par(model, i, M_VSHL), par(model, i, M_VML))
+                f_pe = passive_force(l_ce, par(model, i, M_LOPT), par(model, i, M_PE_RATE), par(model, i, M_PE_NORM))
+                f = par(model, i, M_FMAX) * (a * f_lce * f_vce + f_pe)
                 torque += r * f
                 muscle_power += wp.abs(f * rate)
             passive = wp.vec4(0.0)
@@ -385,15 +413,11 @@ def _make_rollout(nmuscle: int, nbody: int, by_value: bool):
                 joint_acc[1, k + 1] = acc[1]
             segment_power = float(0.0)
             for b in range(nbody):
-                if wp.static(by_value):
-                    body = model.body_par[b]
-                else:
-                    body = model.body_rows[b]
-                k = int(body[0])
-                c = rotate(cosp[k], sinp[k], wp.vec2(body[2], body[3]))
+                k = int(body_value(model, b, 0))
+                c = rotate(cosp[k], sinp[k], wp.vec2(body_value(model, b, 2), body_value(model, b, 3)))
                 vel = wp.vec2(joint_vel[0, k], joint_vel[1, k]) + perp(c) * phid[k]
                 acc = wp.vec2(joint_acc[0, k], joint_acc[1, k]) + perp(c) * phidd[k] - c * (phid[k] * phid[k])
-                segment_power += wp.abs(body[1] * wp.dot(acc - gravity, vel))
+                segment_power += wp.abs(body_value(model, b, 1) * wp.dot(acc - gravity, vel))
             cop = moment / grf[1]
             inside = wp.min(cop - model.heel_x, model.toe_x - cop)
             if not (inside >= 0.0 and grf[1] >= 0.0):
