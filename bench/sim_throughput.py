@@ -8,9 +8,9 @@ cand_steps_per_s, seconds). Times are medians of repeated calls after a warm-up;
 time the launch over arrays already on the device (synchronised), ``warp+copy`` rows include
 the host copies of ``Simulator.rollout``. The CPU rows of one batch size (Warp and MuJoCo) are
 timed interleaved, round by round, so a shared machine's interference spreads over all of them.
-CPU rows are measured per kernel (``--cpu-lanes``:
-variant ``lanes1`` is one candidate per thread, ``lanes8``/``lanes16`` the SIMD lane kernel);
-summary ratios over "warp" take the fastest. Ratios, not absolute times, are what to quote.
+CPU rows come per kernel (``--cpu-lanes``): variant ``lanes1`` is one candidate per thread,
+``lanes8``/``lanes16`` the SIMD lane kernel; summary ratios over "warp" take the fastest.
+Ratios, not absolute times, are what to quote.
 """
 
 from __future__ import annotations

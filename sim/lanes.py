@@ -50,6 +50,7 @@ LANE_WIDTHS = (8, 16)
 """Lane counts the kernel is built for (16 fills an AVX-512 register, 8 an AVX one)."""
 
 
+@functools.cache
 def default_lanes() -> int:
     """16 where the CPU has AVX-512 (measured fastest there), else 8."""
     try:

@@ -50,8 +50,9 @@ class Simulator:
     """Runs B candidate futures of one model in one kernel launch (``cpu`` or ``cuda``).
 
     Semi-implicit Euler at ``dt`` [s]. Device arrays are allocated once per batch size and
-    reused. On the CPU, where Warp runs one launch on one thread, a batch is split into
-    ``threads`` chunks launched from a thread pool (the launch releases the GIL).
+    reused. On the CPU, where Warp runs one launch on one thread, a batch of at least 1,024
+    candidates is split into up to 4 chunks per thread, launched from a pool of ``threads``
+    threads (the launch releases the GIL).
 
     On the CPU each Warp thread simulates ``lanes`` candidates in SIMD lanes (``sim.lanes``;
     default 16 with AVX-512, else 8); ``lanes=1`` runs the one-candidate-per-thread kernel of
@@ -110,7 +111,10 @@ class Simulator:
             widths = ", ".join(map(str, lane_kernels.LANE_WIDTHS))
             raise ValueError(f"lanes = {lanes}: expected 1, or on the CPU one of {widths}")
         if lanes != 1 and (by_value or max_registers is not None):
-            raise ValueError("by_value and max_registers are options of the lanes=1 kernel")
+            raise ValueError(
+                f"by_value = {by_value}, max_registers = {max_registers}: options of the lanes=1 kernel, "
+                f"not of lanes = {lanes}"
+            )
         self.lanes = int(lanes)
         if self.lanes > 1:
             self._kernel = lane_kernels.rollout_kernel(model.nmuscle, model.nbody, self.lanes)
