@@ -30,7 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from capture import models, pose  # noqa: E402
+from muscleplan.capture import models, pose  # noqa: E402
 
 
 def run_mode(video, paths, detect_every: int) -> dict:

@@ -20,8 +20,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import sim  # noqa: E402
-from sim import kernels  # noqa: E402
+from muscleplan import sim  # noqa: E402
+from muscleplan.sim import kernels  # noqa: E402
 
 _EIATTR_REGCOUNT = 0x2F
 _EIFMT_SVAL = 4

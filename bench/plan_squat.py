@@ -21,8 +21,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import plan  # noqa: E402
-import sim  # noqa: E402
+from muscleplan import plan  # noqa: E402
+from muscleplan import sim  # noqa: E402
 
 SETTINGS = {  # per device: candidates per expansion, nodes per call, children kept per node
     "cpu": dict(sample=256, batch=4, keep=32),

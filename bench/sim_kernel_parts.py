@@ -21,9 +21,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import sim  # noqa: E402
-from sim import kernels  # noqa: E402
-from sim import lanes as lane_kernels  # noqa: E402
+from muscleplan import sim  # noqa: E402
+from muscleplan.sim import kernels  # noqa: E402
+from muscleplan.sim import lanes as lane_kernels  # noqa: E402
 
 
 def _fill(simulator, model, batch):

@@ -28,8 +28,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import sim  # noqa: E402
-from sim import reference  # noqa: E402
+from muscleplan import sim  # noqa: E402
+from muscleplan.sim import reference  # noqa: E402
 
 # Hand count of float operations per candidate-step of rollout_kernel (paper preset, 11
 # muscles, 5 bodies), counting exp/sin/cos/sqrt/div as one each: muscles 11 x 48, limits 4 x 6,
@@ -124,7 +124,7 @@ def mujoco_call(model, nbatch, steps, seed, threads):
     import mujoco
     from mujoco import rollout
 
-    from sim.mjcf import to_mjcf
+    from muscleplan.sim.mjcf import to_mjcf
 
     mj = mujoco.MjModel.from_xml_string(to_mjcf(model))
     datas = [mujoco.MjData(mj) for _ in range(threads)]
@@ -207,7 +207,7 @@ def main(argv=None):
         f" {'best round':>12s}"
     )
     block_dims = [int(b) for b in args.block_dims.split(",")]
-    from sim import lanes as lane_kernels
+    from muscleplan.sim import lanes as lane_kernels
 
     cpu_lanes = [lane_kernels.default_lanes() if w == "default" else int(w) for w in args.cpu_lanes.split(",")]
     cpu_lanes = list(dict.fromkeys(cpu_lanes))

@@ -8,11 +8,11 @@ are the readers; ``kinematics_from_points`` turns points into angles and COMs;
 
 from pathlib import Path
 
-from capture.kinematics import facing_sign, fill_gaps, kinematics_from_angles, kinematics_from_points, lowpass
-from capture.models import fetch_pose_models
-from capture.readers import read_markers_csv, read_mot, read_trc
-from capture.types import JOINT_COLUMNS, Kinematics, video_sidecar
-from capture.video import kinematics_from_keypoints, read_video
+from muscleplan.capture.kinematics import facing_sign, fill_gaps, kinematics_from_angles, kinematics_from_points, lowpass
+from muscleplan.capture.models import fetch_pose_models
+from muscleplan.capture.readers import read_markers_csv, read_mot, read_trc
+from muscleplan.capture.types import JOINT_COLUMNS, Kinematics, video_sidecar
+from muscleplan.capture.video import kinematics_from_keypoints, read_video
 
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".webm")
 
@@ -32,7 +32,7 @@ def read_kinematics(
     if not path.exists():
         raise ValueError(f"{path}: no such file")
     if suffix in VIDEO_SUFFIXES:
-        from capture.video import read_video
+        from muscleplan.capture.video import read_video
 
         kin, _, _ = read_video(
             path, height_m=height_m, metres_per_pixel=metres_per_pixel, side=side, cutoff_hz=cutoff_hz,
@@ -46,7 +46,7 @@ def read_kinematics(
     elif suffix == ".trc":
         time, points, notes = read_trc(path)
     elif suffix in (".mot", ".sto"):
-        import sim
+        from muscleplan import sim
 
         time, q, notes = read_mot(path)
         return kinematics_from_angles(time, q, model or sim.preset("paper"), source=str(path), notes=notes)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from capture.types import Kinematics
+from muscleplan.capture.types import Kinematics
 
 # de Leva (1996) COM location from the proximal end, as a fraction of the segment, and mass
 # fraction (male): for the segments a sagittal marker set can see.
@@ -147,7 +147,7 @@ def kinematics_from_points(
 
 def kinematics_from_angles(time, q, model, *, source: str = "", notes=()) -> Kinematics:
     """Kinematics of joint-angle input (.mot): points and COMs by forward kinematics on ``model``."""
-    import sim
+    from muscleplan import sim
 
     kin = sim.kinematics(model, np.asarray(q, dtype=np.float64))
     joints = kin.joint_pos

@@ -127,7 +127,7 @@ def fetch_pose_models(*, source=None, cache=None, force: bool = False, log=None)
     ``source``: a mediapipe wheel or a folder with ``pose_detection.tflite`` and
     ``pose_landmark_full.tflite``; by default the wheel is downloaded with pip.
     """
-    from capture.tflite_onnx import convert
+    from muscleplan.capture.tflite_onnx import convert
 
     paths = pose_model_paths(cache)
     if not force and _manifest_ok(cache):
@@ -199,7 +199,7 @@ def ensure_pose_models(*, cache=None, log=None) -> dict[str, Path]:
 
 def load_blazepose(*, cache=None, threads: int | None = None, log=None):
     """A ready ``capture.pose.BlazePose`` (models prepared on first use)."""
-    from capture.pose import BlazePose
+    from muscleplan.capture.pose import BlazePose
 
     paths = ensure_pose_models(cache=cache, log=log)
     return BlazePose(paths["pose_detection"], paths["pose_landmark_full"], threads=threads)

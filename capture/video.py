@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from capture.kinematics import kinematics_from_points
-from capture.pose import SIDE_VIEW_RATIO
-from capture.types import Kinematics
+from muscleplan.capture.kinematics import kinematics_from_points
+from muscleplan.capture.pose import SIDE_VIEW_RATIO
+from muscleplan.capture.types import Kinematics
 
 # landmark -> BlazePose keypoint name without the side prefix
 LANDMARKS = {
@@ -212,11 +212,11 @@ def read_video(
     ``model``: a ``capture.pose.KeypointModel`` (default BlazePose, prepared on first use).
     Returns (kinematics, video mapping, VideoKeypoints).
     """
-    from capture.pose import open_video, video_keypoints
+    from muscleplan.capture.pose import open_video, video_keypoints
 
     open_video(path)[0].release()  # fail on a bad file before preparing any model
     if model is None:
-        from capture.models import load_blazepose
+        from muscleplan.capture.models import load_blazepose
 
         model = load_blazepose(log=log)
     vk = video_keypoints(path, model, progress=progress)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-import plan
-import sim
+from muscleplan import plan
+from muscleplan import sim
 
 SQUAT_DEG = np.array([25.0, 100.0, 90.0, 10.0])
 """Deepest pose of the demo squat: dorsiflexion, knee, hip and trunk flexion [deg]."""
@@ -35,7 +35,7 @@ def squat_keyframes(t, q, qd):
 
 def user_keyframes(user: sim.Model, expert_body: sim.Model, t, q):
     """The expert's squat identified on the expert's body, adapted to ``user`` (retarget)."""
-    import retarget
+    from muscleplan import retarget
 
     targets = retarget.identify_keyframes(t, q, expert_body)[1:]  # the start is the user's own stance
     adapted = retarget.adapt(targets, user)

@@ -20,7 +20,7 @@ class InputError(ValueError):
 
 
 def _load_model(spec: str):
-    import sim
+    from muscleplan import sim
 
     if spec in sim.PRESETS:
         return sim.preset(spec)
@@ -78,8 +78,8 @@ def read_schedule(path: Path, muscle_names, seconds: float, dt: float) -> np.nda
 
 
 def cmd_simulate(args) -> int:
-    import sim
-    from cli.output import atomic_directory
+    from muscleplan import sim
+    from muscleplan.cli.output import atomic_directory
 
     model = _load_model(args.model)
     q0 = _pose(args.pose_deg)
@@ -168,14 +168,14 @@ def _check_device(device: str) -> str:
 
 
 def cmd_demo(args) -> int:
-    import sim
-    from cli import demo
+    from muscleplan import sim
+    from muscleplan.cli import demo
 
     device = _check_device(args.device)
     expert_body = sim.preset("paper")
     profile = None
     if args.user:
-        import retarget
+        from muscleplan import retarget
 
         profile = retarget.load_profile(args.user, muscles=expert_body.muscle_names)
         model = retarget.build_user_model(profile, expert_body)
@@ -185,7 +185,7 @@ def cmd_demo(args) -> int:
     else:
         model, changes = expert_body, ()
         problem, expert, _ = demo.demo_problem(model, device=device, max_seconds=args.max_seconds)
-    from cli import pipeline
+    from muscleplan.cli import pipeline
 
     source = "built-in expert squat (cli.demo.expert_squat)"
     document = pipeline.document_from_problem(problem, expert, changes, source=source, user_profile=profile)
@@ -200,9 +200,9 @@ def cmd_demo(args) -> int:
 
 def _plan_and_write(args, problem, expert, changes, inputs, document) -> int:
     """Plan, write the output folder atomically, print the summary; the exit code."""
-    from cli import report
-    from cli.output import atomic_directory
-    from plan import plan as run_plan
+    from muscleplan.cli import report
+    from muscleplan.cli.output import atomic_directory
+    from muscleplan.plan import plan as run_plan
 
     progress = None
     live = sys.stderr.isatty() and not args.quiet
@@ -283,7 +283,7 @@ def _frame_progress(args):
 
 
 def _read_input(args):
-    import capture
+    from muscleplan import capture
 
     path = Path(args.input)
     if args.expert_height is not None and not (0.5 <= args.expert_height <= 2.5):
@@ -310,9 +310,9 @@ def _read_input(args):
 
 
 def _document(args, kin) -> dict:
-    import retarget
-    import sim
-    from cli import pipeline
+    from muscleplan import retarget
+    from muscleplan import sim
+    from muscleplan.cli import pipeline
 
     profile = None
     if args.user:
@@ -329,7 +329,7 @@ def _document(args, kin) -> dict:
 
 
 def _plan_document(args, document) -> int:
-    from cli import pipeline
+    from muscleplan.cli import pipeline
 
     device = _check_device(args.device)
     problem, expert, changes = pipeline.problem_from_document(document, device=device, max_seconds=args.max_seconds)
@@ -375,7 +375,7 @@ def _write_kinematics(out: Path, kin) -> None:
     import os
     import tempfile
 
-    import capture
+    from muscleplan import capture
 
     sidecar = capture.video_sidecar(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -426,7 +426,7 @@ def cmd_retarget(args) -> int:
 
 
 def cmd_models_fetch(args) -> int:
-    import capture.models
+    from muscleplan.capture import models as _capture_models
 
     def log(message):
         if not args.quiet:
@@ -435,7 +435,7 @@ def cmd_models_fetch(args) -> int:
     cache = Path(args.cache) if args.cache else None
     if args.wheel and not Path(args.wheel).exists():
         raise InputError(f"--wheel {args.wheel}: no such file or folder")
-    paths = capture.models.fetch_pose_models(source=args.wheel, cache=cache, force=args.force, log=log)
+    paths = _capture_models.fetch_pose_models(source=args.wheel, cache=cache, force=args.force, log=log)
     if not args.quiet:
         for name, path in paths.items():
             print(f"{name}: {path} ({path.stat().st_size / 1e6:.1f} MB)")
@@ -443,13 +443,13 @@ def cmd_models_fetch(args) -> int:
 
 
 def cmd_plan(args) -> int:
-    from cli import pipeline
+    from muscleplan.cli import pipeline
 
     return _plan_document(args, pipeline.read_document(args.targets))
 
 
 def cmd_report(args) -> int:
-    from cli import report
+    from muscleplan.cli import report
 
     folder = Path(args.folder)
     if not (folder / "plan.json").exists() or not (folder / "targets.json").exists():

@@ -30,8 +30,8 @@ def change_dicts(changes) -> list[dict]:
 
 
 def _model(base_name: str, profile: dict | None):
-    import retarget
-    import sim
+    from muscleplan import retarget
+    from muscleplan import sim
 
     base = sim.preset(base_name)
     if profile is None:
@@ -51,7 +51,7 @@ def retarget_document(
     base_name="paper",
 ) -> dict:
     """Identify and adapt the keyframes of ``kin`` for the user: the targets.json content."""
-    import retarget
+    from muscleplan import retarget
 
     angles_only = set(kin.points) == {"ankle", "knee", "hip", "lumbar"} and Path(source).suffix.lower() in (
         ".mot",
@@ -134,8 +134,8 @@ def user_model(doc: dict):
 
 def problem_from_document(doc: dict, *, device="cpu", max_seconds=120.0):
     """(problem, expert motion (t, q), changes as dicts) from a targets document."""
-    import plan
-    from cli import demo
+    from muscleplan import plan
+    from muscleplan.cli import demo
 
     model = user_model(doc)
     kfs = doc["keyframes"]
@@ -161,7 +161,7 @@ def problem_from_document(doc: dict, *, device="cpu", max_seconds=120.0):
 
 def document_from_problem(problem, expert, changes, *, source, user_profile=None, base_name="paper") -> dict:
     """targets.json for a problem built in code (the demo), so ``report`` can redraw it."""
-    import retarget
+    from muscleplan import retarget
 
     start = problem.start
     keyframes = [

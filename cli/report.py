@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-import sim
+from muscleplan import sim
 
 JOINT_COLUMNS = {
     "ankle": "ankle_dorsiflexion",
@@ -284,7 +284,7 @@ def redraw(folder: Path, log=None) -> list[str]:
 
     import pandas as pd
 
-    from cli import pipeline
+    from muscleplan.cli import pipeline
 
     folder = Path(folder)
     summary = json.loads((folder / "plan.json").read_text())
@@ -393,7 +393,7 @@ def write_video_overlay(path: Path, result, problem, video: dict, *, max_width: 
     last input frame is held if the plan runs longer than the recording."""
     import cv2
 
-    from capture.video import VideoFrame
+    from muscleplan.capture.video import VideoFrame
 
     mapping = VideoFrame.from_dict(video)
     cap = cv2.VideoCapture(mapping.path)

@@ -4,10 +4,10 @@ Public face: build a ``Problem`` (model, start, keyframes, action set, costs, he
 budgets, device) and call ``plan``. ``astar`` is the generic search, tested on its own.
 """
 
-from plan.astar import SearchNode, SearchResult, astar
-from plan.heuristics import energy_bound, mechanical_energy, paper_estimate
-from plan.planner import action_matrix, plan, standing_start
-from plan.types import ActionSet, Budgets, CostWeights, Keyframe, KeyframeResult, Plan, PlanState, Problem
+from muscleplan.plan.astar import SearchNode, SearchResult, astar
+from muscleplan.plan.heuristics import energy_bound, mechanical_energy, paper_estimate
+from muscleplan.plan.planner import action_matrix, plan, standing_start
+from muscleplan.plan.types import ActionSet, Budgets, CostWeights, Keyframe, KeyframeResult, Plan, PlanState, Problem
 
 __all__ = [
     "ActionSet",

@@ -21,8 +21,8 @@ import dataclasses
 
 import numpy as np
 
-import sim
-from sim import reference
+from muscleplan import sim
+from muscleplan.sim import reference
 
 MIN_TORQUE = 10.0
 """Floor of the per-joint torque scale [N·m] so joints with no gravity load still count."""

@@ -16,10 +16,10 @@ import time
 
 import numpy as np
 
-import sim
-from plan import heuristics
-from plan.astar import SearchNode, astar
-from plan.types import Budgets, KeyframeResult, Plan, PlanState, Problem
+from muscleplan import sim
+from muscleplan.plan import heuristics
+from muscleplan.plan.astar import SearchNode, astar
+from muscleplan.plan.types import Budgets, KeyframeResult, Plan, PlanState, Problem
 
 _MAX_ENUMERATED = 200_000
 

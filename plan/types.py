@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from sim import NJOINT, Model
+from muscleplan.sim import NJOINT, Model
 
 
 def _vector(name, value, size, *, allow_none=False):

@@ -4,13 +4,13 @@ Public face: ``load_profile`` / ``profile_from_dict`` (validated TOML), ``build_
 (de Leva 1996 segments on a preset's muscles), ``identify_keyframes`` and ``adapt``.
 """
 
-from retarget.adapt import adapt, retarget
-from retarget.anthropometry import body_segments
-from retarget.body import build_user_model, expert_profile, force_scale, segment_lengths_from_points
-from retarget.keyframes import identify_keyframes
-from retarget.profile import MUSCLE_GROUPS, UserProfile, load_profile, profile_from_dict, profile_to_dict
-from retarget.types import Change, Retargeted, Target
-from sim import whole_body_com
+from muscleplan.retarget.adapt import adapt, retarget
+from muscleplan.retarget.anthropometry import body_segments
+from muscleplan.retarget.body import build_user_model, expert_profile, force_scale, segment_lengths_from_points
+from muscleplan.retarget.keyframes import identify_keyframes
+from muscleplan.retarget.profile import MUSCLE_GROUPS, UserProfile, load_profile, profile_from_dict, profile_to_dict
+from muscleplan.retarget.types import Change, Retargeted, Target
+from muscleplan.sim import whole_body_com
 
 __all__ = [
     "MUSCLE_GROUPS",

@@ -6,9 +6,9 @@ import math
 
 import numpy as np
 
-import sim
-from retarget.types import Change, Retargeted, Target
-from sim import whole_body_com
+from muscleplan import sim
+from muscleplan.retarget.types import Change, Retargeted, Target
+from muscleplan.sim import whole_body_com
 
 
 def adapt(

@@ -6,9 +6,9 @@ import dataclasses
 
 import numpy as np
 
-import sim
-from retarget.anthropometry import body_segments
-from retarget.profile import UserProfile
+from muscleplan import sim
+from muscleplan.retarget.anthropometry import body_segments
+from muscleplan.retarget.profile import UserProfile
 
 LINKS = ("shank", "thigh", "pelvis", "chest")
 
@@ -97,7 +97,7 @@ def segment_lengths_from_points(points: dict[str, np.ndarray], *, trim: float = 
 def expert_profile(points: dict[str, np.ndarray], *, mass: float = 70.0, sex: str = "male") -> UserProfile:
     """A profile for the expert when none is given: stature from the measured leg segments
     (de Leva's shank + thigh fraction of stature), those lengths kept as measured."""
-    from retarget.anthropometry import DE_LEVA
+    from muscleplan.retarget.anthropometry import DE_LEVA
 
     lengths = segment_lengths_from_points(points)
     table = DE_LEVA[sex]

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-import sim
-from retarget.types import Target
-from sim import whole_body_com
+from muscleplan import sim
+from muscleplan.retarget.types import Target
+from muscleplan.sim import whole_body_com
 
 
 def identify_keyframes(time, q, model: sim.Model, *, times=None, extrema: bool = False) -> list[Target]:

@@ -22,7 +22,7 @@ import dataclasses
 import math
 from pathlib import Path
 
-import sim
+from muscleplan import sim
 
 MUSCLE_GROUPS = {
     "quadriceps": ("vasti", "rectus_femoris"),

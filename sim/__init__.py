@@ -5,12 +5,12 @@ candidate futures at once with ``Simulator.rollout``. ``sim.reference`` is the f
 oracle of the same equations; ``evaluate`` gives every derived quantity at given states.
 """
 
-from sim.model_io import PRESETS, BodySpec, build_model, load_model, model_from_dict, preset, read_toml, validate
-from sim.reference import Dynamics, energy, kinematics, mass_matrix
-from sim.reference import dynamics as evaluate
-from sim.simulator import Simulator
-from sim.statics import gravity_torque, hold_activations, rebalance_pose, whole_body_com
-from sim.types import (
+from muscleplan.sim.model_io import PRESETS, BodySpec, build_model, load_model, model_from_dict, preset, read_toml, validate
+from muscleplan.sim.reference import Dynamics, energy, kinematics, mass_matrix
+from muscleplan.sim.reference import dynamics as evaluate
+from muscleplan.sim.simulator import Simulator
+from muscleplan.sim.statics import gravity_torque, hold_activations, rebalance_pose, whole_body_com
+from muscleplan.sim.types import (
     FLAG_BALANCE,
     FLAG_JOINT_LIMIT,
     FLAG_NONFINITE,

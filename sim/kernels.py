@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from sim.types import FLAG_BALANCE, FLAG_JOINT_LIMIT, FLAG_NONFINITE
+from muscleplan.sim.types import FLAG_BALANCE, FLAG_JOINT_LIMIT, FLAG_NONFINITE
 
 # Rollouts are never differentiated: skip adjoint code (smaller, faster to compile).
 wp.set_module_options({"enable_backward": False})

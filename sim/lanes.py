@@ -24,7 +24,7 @@ import functools
 
 import warp as wp
 
-from sim.kernels import (
+from muscleplan.sim.kernels import (
     M_ARM,
     M_FMAX,
     M_INV_WIDTH,
@@ -40,7 +40,7 @@ from sim.kernels import (
     MAX_MUSCLES,
     ModelArrays,
 )
-from sim.types import FLAG_BALANCE, FLAG_JOINT_LIMIT, FLAG_NONFINITE
+from muscleplan.sim.types import FLAG_BALANCE, FLAG_JOINT_LIMIT, FLAG_NONFINITE
 
 _BALANCE = wp.constant(FLAG_BALANCE)
 _JOINT_LIMIT = wp.constant(FLAG_JOINT_LIMIT)

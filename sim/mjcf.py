@@ -7,7 +7,7 @@ about y, so a positive MuJoCo angle tilts a link forward exactly when our phi gr
 
 from __future__ import annotations
 
-from sim.types import JOINT_NAMES, JOINT_SIGN, LINK_NAMES, NJOINT, Model
+from muscleplan.sim.types import JOINT_NAMES, JOINT_SIGN, LINK_NAMES, NJOINT, Model
 
 
 def _vec(*values: float) -> str:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import tomllib
 
-from sim.types import JOINT_NAMES, LINK_NAMES, NJOINT, Model
+from muscleplan.sim.types import JOINT_NAMES, LINK_NAMES, NJOINT, Model
 
 PRESET_DIR = Path(__file__).parent / "presets"
 PRESETS = {"paper": "paper.toml", "moco-squat": "moco_squat.toml"}

@@ -11,7 +11,7 @@ import dataclasses
 
 import numpy as np
 
-from sim.types import (
+from muscleplan.sim.types import (
     FLAG_BALANCE,
     FLAG_JOINT_LIMIT,
     FLAG_NONFINITE,

@@ -7,7 +7,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from sim.types import NJOINT, Model, RolloutResult, Trajectory
+from muscleplan.sim.types import NJOINT, Model, RolloutResult, Trajectory
 
 _F32 = np.float32
 _CHUNKS_PER_THREAD = 4
@@ -82,8 +82,8 @@ class Simulator:
         if not (np.isfinite(dt) and 0.0 < dt <= 0.01):
             raise ValueError(f"dt = {dt}: expected 0 < dt <= 0.01 s")
         wp = _warp()
-        from sim import kernels
-        from sim import lanes as lane_kernels
+        from muscleplan.sim import kernels
+        from muscleplan.sim import lanes as lane_kernels
 
         try:
             self._device = wp.get_device(device)

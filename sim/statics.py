@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim import reference
-from sim.types import Model
+from muscleplan.sim import reference
+from muscleplan.sim.types import Model
 
 
 def gravity_torque(model: Model, q) -> np.ndarray:

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import sim
-from capture import models
+from muscleplan import sim
+from muscleplan.capture import models
 
 
 @pytest.fixture(scope="session")

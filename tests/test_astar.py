@@ -5,7 +5,7 @@ import pytest
 import scipy.sparse
 import scipy.sparse.csgraph
 
-from plan import astar
+from muscleplan.plan import astar
 
 
 def random_graph(seed, n=60, degree=4):

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-import capture
-import sim
-from cli import demo
+from muscleplan import capture
+from muscleplan import sim
+from muscleplan.cli import demo
 
 
 def marker_table(model, q, *, facing=1.0, scale=1.0):

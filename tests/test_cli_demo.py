@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from cli.main import main
+from muscleplan.cli.main import main
 
 FILES = [
     "plan.json",

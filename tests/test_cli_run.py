@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-import sim
-from cli import demo
-from cli.main import main
+from muscleplan import sim
+from muscleplan.cli import demo
+from muscleplan.cli.main import main
 from tests.test_capture import marker_table, write_csv
 
 

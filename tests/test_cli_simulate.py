@@ -5,7 +5,7 @@ import json
 
 import numpy as np
 
-from cli.main import main
+from muscleplan.cli.main import main
 
 
 def test_simulate_writes_outputs(tmp_path):
@@ -61,7 +61,7 @@ def test_interrupted_write_leaves_nothing_half_written(tmp_path):
     """An error while the folder is being written: no new folder, the old one untouched."""
     import pytest
 
-    from cli.output import atomic_directory
+    from muscleplan.cli.output import atomic_directory
 
     target = tmp_path / "out"
     with pytest.raises(KeyboardInterrupt):

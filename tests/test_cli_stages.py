@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from cli.main import main
+from muscleplan.cli.main import main
 from tests.test_cli_run import marker_csv  # noqa: F401  (fixture)
 
 

@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-import sim
-from sim import reference
-from sim.mjcf import to_mjcf
+from muscleplan import sim
+from muscleplan.sim import reference
+from muscleplan.sim.mjcf import to_mjcf
 from tests.conftest import random_states
 
 mujoco = pytest.importorskip("mujoco")

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import warp as wp
 
-import sim
-from sim import lanes
+from muscleplan import sim
+from muscleplan.sim import lanes
 from tests.conftest import random_states
 
 WIDTHS = lanes.LANE_WIDTHS

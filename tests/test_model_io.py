@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import tomllib
 
-import sim
-from sim.model_io import PRESET_DIR
+from muscleplan import sim
+from muscleplan.sim.model_io import PRESET_DIR
 
 PAPER = tomllib.loads((PRESET_DIR / "paper.toml").read_text())
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from sim import kernels, reference
+from muscleplan.sim import kernels, reference
 
 
 @wp.kernel

@@ -6,10 +6,10 @@ import math
 import numpy as np
 import pytest
 
-import plan
-import sim
-from cli import demo
-from plan import heuristics
+from muscleplan import plan
+from muscleplan import sim
+from muscleplan.cli import demo
+from muscleplan.plan import heuristics
 
 
 def squat_keyframes():

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-import retarget
-import sim
-from cli import demo
+from muscleplan import retarget
+from muscleplan import sim
+from muscleplan.cli import demo
 
 BASE = {"user": {"height_m": 1.70, "mass_kg": 65.0, "sex": "female"}}
 

@@ -5,8 +5,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-import sim
-from sim import reference
+from muscleplan import sim
+from muscleplan.sim import reference
 from tests.conftest import random_states
 
 OUT_NAMES = ("q_out", "qd_out", "act_out", "work_out", "margin_out", "flags_out")
@@ -97,7 +97,7 @@ def _balancing_activations(model, q):
     assert np.abs(residual).max() < 1e-3  # N m
     # independent check of the held torque: MuJoCo's gravity bias at the same pose
     mujoco = pytest.importorskip("mujoco")
-    from sim.mjcf import to_mjcf
+    from muscleplan.sim.mjcf import to_mjcf
 
     mj = mujoco.MjModel.from_xml_string(to_mjcf(model))
     data = mujoco.MjData(mj)
