@@ -12,6 +12,7 @@ behind the heel, which our foot-equilibrium check would call a fall.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -21,55 +22,45 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from muscleplan import plan  # noqa: E402
-from muscleplan import sim  # noqa: E402
-
-SETTINGS = {  # per device: candidates per expansion, nodes per call, children kept per node
-    "cpu": dict(sample=256, batch=4, keep=32),
-    # wider settings (4096 candidates x 8 nodes) searched worse and slower on an H100: the
-    # search, not the simulator, is the bottleneck there (see the sim/plan closing notes)
-    "cuda": dict(sample=256, batch=4, keep=32),
-}
+from muscleplan import (
+    plan,  # noqa: E402
+    sim,  # noqa: E402
+)
 
 
-def _problem(model, start, keyframes, device, settings, **options):
-    """The benchmark's search settings, the same for both cases."""
-    return plan.Problem(
-        model=model,
-        start=start,
-        keyframes=keyframes,
-        actions=plan.ActionSet(steps=(0.02, 0.05), sample=settings["sample"]),
-        heuristic_weight=10.0,
-        batch=settings["batch"],
-        children_per_expansion=settings["keep"],
-        device=device,
-        budgets=plan.Budgets(max_expansions=8000, max_seconds=120),
-        **options,
+def search(device, **changes):
+    """The production search preset (``plan.SEARCH_PRESETS["default"]``) on ``device``, with the
+    benchmark's fixed budget. (Wider settings, 4096 candidates x 8 nodes, searched worse and
+    slower on an H100: the search, not the simulator, is the bottleneck there.)"""
+    return plan.search_preset(
+        "default", device=device, budgets=plan.Budgets(max_expansions=8000, max_seconds=120), **changes
     )
 
 
-def squat_problem(device, settings):
+def squat_problem():
     model = sim.preset("paper")
     squat = plan.Keyframe(q=np.radians([25.0, 100.0, 90.0, 10.0]), qd=np.zeros(4), velocity_tol=0.3, name="squat")
     stand = plan.Keyframe(q=np.zeros(4), qd=np.zeros(4), velocity_tol=0.1, name="stand")
-    return _problem(model, plan.standing_start(model), (squat, stand), device, settings)
+    return plan.Problem(model=model, start=plan.standing_start(model), keyframes=(squat, stand)), {}
 
 
-def moco_rise_problem(device, settings):
+def moco_rise_problem():
     model = sim.preset("moco-squat")
     start = plan.standing_start(model, np.array([0.5, 2.0, 2.0, 0.0]))
     stand = plan.Keyframe(q=np.zeros(4), qd=np.zeros(4), velocity_tol=0.1, name="stand")
     # one search to standing (no via-goals): on this model the joint-space line from Moco's
     # squat is a poor guide, the rise must first bring the trunk over the knees
-    return _problem(model, start, (stand,), device, settings, balance=False, via_spacing=None)
+    return plan.Problem(model=model, start=start, keyframes=(stand,), balance=False), {"via_spacing": None}
 
 
 def run_case(name, build, device):
-    settings = SETTINGS[device]
-    problem = build(device, settings)
-    plan.plan(dataclass_replace_budget(problem))  # warm-up: compile kernels, allocate buffers
+    problem, changes = build()
+    settings = search(device, **changes)
+    warm = search(device, **changes)
+    warm = dataclasses.replace(warm, budgets=plan.Budgets(max_expansions=3, max_seconds=30))
+    plan.plan(problem, warm)  # warm-up: compile kernels, allocate buffers
     t0 = time.perf_counter()
-    result = plan.plan(problem)
+    result = plan.plan(problem, settings)
     seconds = time.perf_counter() - t0
     row = {
         "case": name,
@@ -86,7 +77,9 @@ def run_case(name, build, device):
         "effort": result.cost_terms["effort"],
         "motion_seconds": float(result.time[-1]),
         "diagnosis": result.diagnosis,
-        **settings,
+        "sample": settings.actions.sample,
+        "batch": settings.batch,
+        "keep": settings.children_per_expansion,
     }
     print(
         f"{name:10s} {row['device']:8s} {seconds:8.2f} s  {row['expansions']:6d} exp  "
@@ -95,12 +88,6 @@ def run_case(name, build, device):
         flush=True,
     )
     return row
-
-
-def dataclass_replace_budget(problem):
-    import dataclasses
-
-    return dataclasses.replace(problem, budgets=plan.Budgets(max_expansions=3, max_seconds=30))
 
 
 def main(argv=None):

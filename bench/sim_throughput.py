@@ -123,7 +123,6 @@ def bench_reference(model, nbatch, steps, seed):
 def mujoco_call(model, nbatch, steps, seed, threads):
     import mujoco
     from mujoco import rollout
-
     from muscleplan.sim.mjcf import to_mjcf
 
     mj = mujoco.MjModel.from_xml_string(to_mjcf(model))

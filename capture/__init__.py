@@ -8,11 +8,18 @@ are the readers; ``kinematics_from_points`` turns points into angles and COMs;
 
 from pathlib import Path
 
-from muscleplan.capture.kinematics import facing_sign, fill_gaps, kinematics_from_angles, kinematics_from_points, lowpass
+from muscleplan.capture.kinematics import (
+    facing_sign,
+    fill_gaps,
+    kinematics_from_angles,
+    kinematics_from_points,
+    lowpass,
+)
 from muscleplan.capture.models import fetch_pose_models
 from muscleplan.capture.readers import read_markers_csv, read_mot, read_trc
 from muscleplan.capture.types import JOINT_COLUMNS, Kinematics, video_sidecar
 from muscleplan.capture.video import kinematics_from_keypoints, read_video
+from muscleplan.errors import InputError
 
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".webm")
 
@@ -30,7 +37,9 @@ def read_kinematics(
     path = Path(path)
     suffix = path.suffix.lower()
     if not path.exists():
-        raise ValueError(f"{path}: no such file")
+        raise InputError(f"{path}: no such file")
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, not a recording (video, .csv, .trc, .mot or .sto)")
     if suffix in VIDEO_SUFFIXES:
         from muscleplan.capture.video import read_video
 
@@ -51,7 +60,7 @@ def read_kinematics(
         time, q, notes = read_mot(path)
         return kinematics_from_angles(time, q, model or sim.preset("paper"), source=str(path), notes=notes)
     else:
-        raise ValueError(f"{path}: unknown input type {suffix!r}; expected .csv, .trc, .mot or .sto")
+        raise InputError(f"{path}: unknown input type {suffix!r}; expected .csv, .trc, .mot or .sto")
     return kinematics_from_points(time, points, cutoff_hz=cutoff_hz, source=str(path), notes=notes)
 
 
@@ -68,7 +77,7 @@ def read_kinematics_csv(path) -> Kinematics:
     frame = pd.read_csv(path)
     missing = [c for c in ("time_s", *[f"{j}_deg" for j in JOINT_COLUMNS], "confidence") if c not in frame]
     if missing:
-        raise ValueError(f"{path}: kinematics file lacks column(s) {missing}")
+        raise InputError(f"{path}: kinematics file lacks column(s) {missing}")
     time = frame["time_s"].to_numpy(float)
     q = np.radians(frame[[f"{j}_deg" for j in JOINT_COLUMNS]].to_numpy(float))
     points, coms = {}, {}
@@ -86,7 +95,7 @@ def read_kinematics_csv(path) -> Kinematics:
         try:
             video = json.loads(sidecar.read_text())
         except json.JSONDecodeError as exc:
-            raise ValueError(f"{sidecar}: not valid JSON: {exc}") from None
+            raise InputError(f"{sidecar}: not valid JSON: {exc}") from None
     return Kinematics(
         time, q, points, coms, body, frame["confidence"].to_numpy(float), str(path), (f"read back from {path}",),
         video=video,

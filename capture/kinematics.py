@@ -9,9 +9,11 @@ fractions differ little between the sexes).
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
+import numpy as np
 from muscleplan.capture.types import Kinematics
+from muscleplan.errors import InputError
 
 # de Leva (1996) COM location from the proximal end, as a fraction of the segment, and mass
 # fraction (male): for the segments a sagittal marker set can see.
@@ -77,6 +79,39 @@ def facing_sign(points) -> float:
     return float(np.sign(np.nanmean(d[deep])) or 1.0)
 
 
+MIN_FRAMES = 10
+"""A recording shorter than this has no movement to plan."""
+MIN_SECONDS = 0.2
+
+PLAUSIBLE_DEG = {"ankle": (-70.0, 70.0), "knee": (-30.0, 170.0), "hip": (-60.0, 170.0), "lumbar": (-80.0, 120.0)}
+"""Joint angles a human body reaches (generous bands around the anatomical ranges) [deg]."""
+
+
+def check_frames(origin, time) -> None:
+    """Enough frames and duration for a movement (``InputError`` otherwise)."""
+    if len(time) < MIN_FRAMES or time[-1] - time[0] < MIN_SECONDS:
+        raise InputError(
+            f"{origin}: {len(time)} frame(s) over {time[-1] - time[0] if len(time) else 0:.3f} s: too short to "
+            f"hold a movement (need at least {MIN_FRAMES} frames and {MIN_SECONDS} s)"
+        )
+
+
+def check_angles(origin, time, q) -> None:
+    """Every angle finite and within its plausible band (``InputError`` naming joint, time and value)."""
+    names = ("ankle", "knee", "hip", "lumbar")
+    for j, name in enumerate(names):
+        values = np.degrees(q[:, j])
+        lo, hi = PLAUSIBLE_DEG[name]
+        bad = np.flatnonzero(~np.isfinite(values) | (values < lo) | (values > hi))
+        if bad.size:
+            i = int(bad[np.argmax(np.abs(values[bad]))]) if np.isfinite(values[bad]).all() else int(bad[0])
+            raise InputError(
+                f"{origin}: {name} angle {values[i]:.1f} deg at t = {time[i]:.3f} s (and {bad.size - 1} other "
+                f"frame(s)) is outside what a body does ({lo:.0f}..{hi:.0f} deg): check the markers, units and "
+                "axes (x forward, y up)"
+            )
+
+
 def kinematics_from_points(
     time,
     points: dict,
@@ -89,8 +124,15 @@ def kinematics_from_points(
 ) -> Kinematics:
     """Joint angles and COMs from sagittal points [m] (y up), any facing direction."""
     time = np.asarray(time, dtype=np.float64)
+    origin_name = source or "markers"
+    check_frames(origin_name, time)
     rate = 1.0 / np.median(np.diff(time))
     notes = list(notes)
+    if cutoff_hz is not None and not (math.isfinite(cutoff_hz) and 0 < cutoff_hz < rate / 2):
+        raise InputError(
+            f"{origin_name}: low-pass cutoff {cutoff_hz} Hz: expected 0 < cutoff < {rate / 2:.1f} Hz "
+            f"(half the {rate:.1f} Hz frame rate)"
+        )
     filled, confidence = {}, np.ones(len(time))
     for name, xy in points.items():
         values, interpolated = fill_gaps(xy, int(round(max_gap_s * rate)))
@@ -99,11 +141,17 @@ def kinematics_from_points(
         confidence[interpolated] = 0.0
         if np.isnan(values).any():
             frames = int(np.isnan(values).any(axis=1).sum())
-            raise ValueError(
+            raise InputError(
                 f"{source or 'markers'}: marker {name!r} has {frames} frame(s) missing in a gap longer "
                 f"than {max_gap_s} s (or at the start/end); trim the recording or fill the gaps"
             )
         filled[name] = lowpass(values, rate, cutoff_hz)
+    up = np.nanmean(filled["shoulder"][:, 1] - filled["ankle"][:, 1])
+    if not up > 0:
+        raise InputError(
+            f"{origin_name}: the shoulder is below the ankle (mean {up:+.2f} in the file's units): y must point up. "
+            "Flip the y axis (y up, as OpenSim and most mocap exports have it)"
+        )
     sign = facing_sign(filled)
     if sign < 0:
         notes.append("subject faces -x: flipped so x points forward")
@@ -135,6 +183,7 @@ def kinematics_from_points(
         pitch = np.unwrap(np.arctan2(pts["toe"][:, 1] - pts["heel"][:, 1], pts["toe"][:, 0] - pts["heel"][:, 0]))
         ankle = shank + (pitch - pitch[0])  # toes up (foot pitch above the first frame's) dorsiflexes
     q = np.column_stack([ankle, shank - thigh, pelvis - thigh, chest - pelvis])
+    check_angles(origin_name, time, q)
     coms, masses = {}, []
     for name, (proximal, distal, frac, mass) in _COM.items():
         coms[name] = pts[proximal] + frac * (pts[distal] - pts[proximal])
@@ -149,6 +198,10 @@ def kinematics_from_angles(time, q, model, *, source: str = "", notes=()) -> Kin
     """Kinematics of joint-angle input (.mot): points and COMs by forward kinematics on ``model``."""
     from muscleplan import sim
 
+    origin = source or "joint angles"
+    time = np.asarray(time, dtype=np.float64)
+    check_frames(origin, time)
+    check_angles(origin, time, np.asarray(q, dtype=np.float64))
     kin = sim.kinematics(model, np.asarray(q, dtype=np.float64))
     joints = kin.joint_pos
     points = {"ankle": joints[:, 0], "knee": joints[:, 1], "hip": joints[:, 2], "lumbar": joints[:, 3]}

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Protocol
 
 import numpy as np
+from muscleplan.errors import InputError
 
 BLAZEPOSE_NAMES = (
     "nose", "left_eye_inner", "left_eye", "left_eye_outer", "right_eye_inner", "right_eye", "right_eye_outer",
@@ -173,7 +174,7 @@ def _session(path, threads: int | None):
     try:
         return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
     except Exception as exc:  # onnxruntime raises its own exception types
-        raise ValueError(f"{path}: cannot load the ONNX model: {exc}") from exc
+        raise InputError(f"{path}: cannot load the ONNX model: {exc}") from exc
 
 
 @dataclasses.dataclass
@@ -406,7 +407,7 @@ class VideoKeypoints:
         """Index (into ``people``) of the subject: among people filmed from the side (side-view
         ratio < 0.35), the one in view in most frames; if nobody is, the one in most frames."""
         if not len(self.people):
-            raise ValueError(f"{self.path}: no person was found in any frame")
+            raise InputError(f"{self.path}: no person was found in any frame")
         frames = self.seen.sum(axis=1)
         side = np.array([self.side_view(p) < SIDE_VIEW_RATIO for p in range(len(self.people))])
         pool = np.flatnonzero(side) if side.any() else np.arange(len(self.people))
@@ -422,15 +423,15 @@ def open_video(path):
 
     path = Path(path)
     if not path.exists():
-        raise ValueError(f"{path}: no such file")
+        raise InputError(f"{path}: no such file")
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
-        raise ValueError(f"{path}: cannot open the video (unknown format or damaged file)")
+        raise InputError(f"{path}: cannot open the video (unknown format or damaged file)")
     fps = cap.get(cv2.CAP_PROP_FPS)
     width, height = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
     if not (math.isfinite(fps) and fps > 0) or width <= 0 or height <= 0:
         cap.release()
-        raise ValueError(f"{path}: unreadable video header (fps {fps}, size {width}x{height})")
+        raise InputError(f"{path}: unreadable video header (fps {fps}, size {width}x{height})")
     return cap, float(fps), (width, height), int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
 
 
@@ -482,9 +483,9 @@ def video_keypoints(path, model: KeypointModel, *, max_frames: int | None = None
                 thread.join(0.01)
         cap.release()
     if failure:
-        raise ValueError(f"{path}: decoding failed: {failure[0]}")
+        raise InputError(f"{path}: decoding failed: {failure[0]}")
     if not per_frame:
-        raise ValueError(f"{path}: the video has no frames that could be decoded")
+        raise InputError(f"{path}: the video has no frames that could be decoded")
     people = tuple(sorted({kp.track for kps in per_frame for kp in kps}))
     slot = {track: p for p, track in enumerate(people)}
     xy = np.full((len(people), len(per_frame), len(names), 2), np.nan)

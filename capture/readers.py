@@ -24,6 +24,7 @@ import re
 from pathlib import Path
 
 import numpy as np
+from muscleplan.errors import InputError
 
 SYNONYMS = {
     "ankle": ("ankle", "malleolus", "lat_malleolus", "lateral_malleolus", "lmal", "ank", "ajc"),
@@ -67,26 +68,41 @@ def _pick_sides(origin, raw: dict) -> tuple[dict, list[str]]:
         chosen[landmark] = options[side]
     for landmark, arr in chosen.items():
         if np.isnan(arr).all():
-            raise ValueError(f"{origin}: marker {landmark!r}: every sample is missing (all NaN)")
+            raise InputError(f"{origin}: marker {landmark!r}: every sample is missing (all NaN)")
     missing = [m for m in REQUIRED if m not in chosen]
     if missing:
-        raise ValueError(
+        raise InputError(
             f"{origin}: missing marker(s) {missing}; found {sorted(chosen)} "
             f"(expected columns like ankle_x, ankle_y; see capture.readers)"
         )
     return chosen, notes
 
 
+def _read_text(path: Path, what: str) -> str:
+    """A text file as UTF-8 (a byte-order mark, as Excel writes, is skipped; Windows line
+    endings are fine); ``InputError`` naming the file otherwise."""
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, not a {what}")
+    try:
+        return path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: not a UTF-8 text {what} (byte {exc.start}: {exc.reason})") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read {what}: {exc.strerror}") from None
+
+
 def _check_time(origin, time, column="time"):
     if time.size == 0:
-        raise ValueError(f"{origin}: no data rows")
+        raise InputError(f"{origin}: no data rows")
     if not np.all(np.isfinite(time)):
         bad = int(np.flatnonzero(~np.isfinite(time))[0])
-        raise ValueError(f"{origin}: column {column!r} row {bad + 1}: time {time[bad]} is not a number")
+        raise InputError(f"{origin}: column {column!r} row {bad + 1}: time {time[bad]} is not a number")
     steps = np.diff(time)
     if np.any(steps <= 0):
         bad = int(np.flatnonzero(steps <= 0)[0]) + 1
-        raise ValueError(
+        raise InputError(
             f"{origin}: column {column!r} is not strictly increasing: row {bad + 1} has "
             f"{time[bad]} after {time[bad - 1]}"
         )
@@ -95,11 +111,11 @@ def _check_time(origin, time, column="time"):
 def _units(origin, declared, points2d) -> tuple[float, str]:
     if declared is not None:
         if declared not in UNIT_SCALE:
-            raise ValueError(f"{origin}: units {declared!r}: expected one of {sorted(UNIT_SCALE)}")
+            raise InputError(f"{origin}: units {declared!r}: expected one of {sorted(UNIT_SCALE)}")
         return UNIT_SCALE[declared], f"units {declared} (declared)"
     shank = np.nanmedian(np.linalg.norm(points2d["knee"] - points2d["ankle"], axis=1))
     if not math.isfinite(shank) or shank <= 0:
-        raise ValueError(f"{origin}: cannot detect units: ankle and knee never both present")
+        raise InputError(f"{origin}: cannot detect units: ankle and knee never both present")
     if shank > 2.0:
         return 1e-3, f"units mm (detected: median shank length {shank:.0f})"
     return 1.0, f"units m (detected: median shank length {shank:.3f})"
@@ -120,11 +136,7 @@ def read_markers_csv(path: str | Path, *, units: str | None = None):
     Returns (time [s] (T,), points {landmark: (T, 2) [m], y up}, notes).
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read marker file: {exc.strerror}") from None
-    lines = text.splitlines()
+    lines = _read_text(path, "marker file").splitlines()
     declared = units
     while lines and lines[0].lstrip().startswith("#"):
         match = re.search(r"units\s*[:=]\s*(\w+)", lines[0])
@@ -133,22 +145,22 @@ def read_markers_csv(path: str | Path, *, units: str | None = None):
         lines.pop(0)
     rows = [r for r in csv.reader(lines) if r and any(c.strip() for c in r)]
     if not rows:
-        raise ValueError(f"{path}: empty marker file (no header row)")
+        raise InputError(f"{path}: empty marker file (no header row)")
     header = [h.strip() for h in rows[0]]
     seen = set()
     for h in header:
         if h in seen:
-            raise ValueError(f"{path}: column {h!r} appears twice")
+            raise InputError(f"{path}: column {h!r} appears twice")
         seen.add(h)
     time_col = next((i for i, h in enumerate(header) if h.lower() in ("time", "time_s", "t")), None)
     if time_col is None:
-        raise ValueError(f"{path}: no 'time' column; header is {header}")
+        raise InputError(f"{path}: no 'time' column; header is {header}")
     if len(rows) < 2:
-        raise ValueError(f"{path}: no data rows after the header")
+        raise InputError(f"{path}: no data rows after the header")
     data = np.full((len(rows) - 1, len(header)), np.nan)
     for r, row in enumerate(rows[1:]):
         if len(row) != len(header):
-            raise ValueError(f"{path}: row {r + 2} has {len(row)} values, the header has {len(header)}")
+            raise InputError(f"{path}: row {r + 2} has {len(row)} values, the header has {len(header)}")
         for c, cell in enumerate(row):
             cell = cell.strip()
             if cell == "" or cell.lower() == "nan":
@@ -156,7 +168,9 @@ def read_markers_csv(path: str | Path, *, units: str | None = None):
             try:
                 data[r, c] = float(cell)
             except ValueError:
-                raise ValueError(f"{path}: row {r + 2}, column {header[c]!r}: {cell!r} is not a number") from None
+                raise InputError(f"{path}: row {r + 2}, column {header[c]!r}: {cell!r} is not a number") from None
+            if math.isinf(data[r, c]):
+                raise InputError(f"{path}: row {r + 2}, column {header[c]!r}: {cell!r} is not a finite number")
     time = data[:, time_col]
     _check_time(path, time, header[time_col])
     axes: dict = {}
@@ -174,7 +188,7 @@ def read_markers_csv(path: str | Path, *, units: str | None = None):
         need = ("x", "y", "z") if three_d else ("x", "y")
         absent = [a for a in need if a not in cols]
         if absent:
-            raise ValueError(f"{path}: marker {key[0]!r}: missing column(s) for axis {absent}")
+            raise InputError(f"{path}: marker {key[0]!r}: missing column(s) for axis {absent}")
         raw[key] = np.column_stack([cols[a] for a in need])
     chosen, notes = _pick_sides(path, raw)
     if three_d:
@@ -188,24 +202,21 @@ def read_markers_csv(path: str | Path, *, units: str | None = None):
 def read_trc(path: str | Path):
     """Markers from an OpenSim .trc file (units from its header). Returns like read_markers_csv."""
     path = Path(path)
-    try:
-        lines = path.read_text().splitlines()
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read TRC file: {exc.strerror}") from None
+    lines = _read_text(path, "TRC file").splitlines()
     if len(lines) < 6 or not lines[0].startswith("PathFileType"):
-        raise ValueError(f"{path}: not a TRC file (first line must start with 'PathFileType')")
+        raise InputError(f"{path}: not a TRC file (first line must start with 'PathFileType')")
     keys, values = lines[1].split("\t"), lines[2].split("\t")
     header = dict(zip([k.strip() for k in keys], [v.strip() for v in values]))
     unit = header.get("Units", "").lower()
     if unit not in UNIT_SCALE:
-        raise ValueError(f"{path}: header field Units = {header.get('Units')!r}: expected m, mm or cm")
+        raise InputError(f"{path}: header field Units = {header.get('Units')!r}: expected m, mm or cm")
     names = lines[3].split("\t")
     if len(names) < 3 or names[0].strip().lower() != "frame#" or names[1].strip().lower() != "time":
-        raise ValueError(f"{path}: line 4 must start with 'Frame#<TAB>Time', got {names[:2]}")
+        raise InputError(f"{path}: line 4 must start with 'Frame#<TAB>Time', got {names[:2]}")
     markers = [n.strip() for n in names[2:] if n.strip()]
     body = [ln.split("\t") for ln in lines[5:] if ln.strip()]
     if not body:
-        raise ValueError(f"{path}: no data rows")
+        raise InputError(f"{path}: no data rows")
     ncol = 2 + 3 * len(markers)
     data = np.full((len(body), ncol), np.nan)
     for r, row in enumerate(body):
@@ -215,7 +226,7 @@ def read_trc(path: str | Path):
                 try:
                     data[r, c] = float(cell)
                 except ValueError:
-                    raise ValueError(f"{path}: data row {r + 1}, column {c + 1}: {cell!r} is not a number") from None
+                    raise InputError(f"{path}: data row {r + 1}, column {c + 1}: {cell!r} is not a number") from None
     time = data[:, 1]
     _check_time(path, time, "Time")
     raw = {}
@@ -254,32 +265,35 @@ def read_mot(path: str | Path):
     ankle are negated and a note says so. Returns (time [s], q [rad] (T, 4), notes).
     """
     path = Path(path)
-    try:
-        lines = path.read_text().splitlines()
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read motion file: {exc.strerror}") from None
+    lines = _read_text(path, "motion file").splitlines()
     try:
         end = next(i for i, ln in enumerate(lines) if ln.strip().lower() == "endheader")
     except StopIteration:
-        raise ValueError(f"{path}: no 'endheader' line: not an OpenSim .mot/.sto file") from None
+        raise InputError(f"{path}: no 'endheader' line: not an OpenSim .mot/.sto file") from None
     head = {ln.split("=")[0].strip().lower(): ln.split("=", 1)[1].strip() for ln in lines[:end] if "=" in ln}
     degrees = head.get("indegrees", "").lower()
     if degrees not in ("yes", "no"):
-        raise ValueError(f"{path}: header inDegrees = {head.get('indegrees')!r}: expected yes or no")
+        raise InputError(f"{path}: header inDegrees = {head.get('indegrees')!r}: expected yes or no")
     if end + 1 >= len(lines):
-        raise ValueError(f"{path}: no column names after endheader")
+        raise InputError(f"{path}: no column names after endheader")
     columns = lines[end + 1].split()
     if not columns or columns[0].lower() != "time":
-        raise ValueError(f"{path}: first column must be 'time', got {columns[:1]}")
+        raise InputError(f"{path}: first column must be 'time', got {columns[:1]}")
     rows = [ln.split() for ln in lines[end + 2 :] if ln.strip()]
     if not rows:
-        raise ValueError(f"{path}: no data rows")
-    try:
-        data = np.array([[float(v) for v in row] for row in rows])
-    except ValueError as exc:
-        raise ValueError(f"{path}: non-numeric value ({exc})") from None
-    if data.ndim != 2 or data.shape[1] != len(columns):
-        raise ValueError(f"{path}: every row needs {len(columns)} values")
+        raise InputError(f"{path}: no data rows")
+    for r, row in enumerate(rows):
+        if len(row) != len(columns):
+            raise InputError(f"{path}: data row {r + 1} has {len(row)} values, the header has {len(columns)}")
+    data = np.empty((len(rows), len(columns)))
+    for r, row in enumerate(rows):
+        for c, cell in enumerate(row):
+            try:
+                data[r, c] = float(cell)
+            except ValueError:
+                raise InputError(f"{path}: data row {r + 1}, column {columns[c]!r}: {cell!r} is not a number") from None
+            if not math.isfinite(data[r, c]):
+                raise InputError(f"{path}: data row {r + 1}, column {columns[c]!r}: {cell!r} is not a finite number")
     time = data[:, 0]
     _check_time(path, time)
     q = np.zeros((len(time), 4))
@@ -290,12 +304,19 @@ def read_mot(path: str | Path):
             if j in found:
                 continue  # keep the first side given
             values = data[:, c]
+            if degrees == "no" and np.abs(values).max() > 2 * math.pi:
+                raise InputError(
+                    f"{path}: column {name!r} reaches {np.abs(values).max():.1f}, but the header says "
+                    "inDegrees=no (radians): these look like degrees. Fix the header to inDegrees=yes"
+                )
+            if degrees == "yes" and np.abs(values).max() > 360:
+                raise InputError(f"{path}: column {name!r} reaches {np.abs(values).max():.1f} deg: beyond a full turn")
             q[:, j] = sign * (np.radians(values) if degrees == "yes" else values)
             found.add(j)
     notes = [f"angles in {'degrees' if degrees == 'yes' else 'radians'} (header)"]
     for j, joint in ((1, "knee"), (2, "hip")):
         if j not in found:
-            raise ValueError(
+            raise InputError(
                 f"{path}: no {joint} angle column; expected one of {[n for n, (k, _) in MOT_NAMES.items() if k == j]}"
             )
     if np.median(q[:, 1]) < -math.radians(5):

@@ -21,10 +21,10 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
-
 from muscleplan.capture.kinematics import kinematics_from_points
 from muscleplan.capture.pose import SIDE_VIEW_RATIO
 from muscleplan.capture.types import Kinematics
+from muscleplan.errors import InputError
 
 # landmark -> BlazePose keypoint name without the side prefix
 LANDMARKS = {
@@ -62,7 +62,7 @@ class VideoFrame:
         fields = {f.name for f in dataclasses.fields(VideoFrame)}
         missing = fields - set(d)
         if missing:
-            raise ValueError(f"video mapping lacks field(s) {sorted(missing)}")
+            raise InputError(f"video mapping lacks field(s) {sorted(missing)}")
         return VideoFrame(**{**{k: d[k] for k in fields}, "size": tuple(d["size"]), "origin_m": tuple(d["origin_m"])})
 
     def to_pixels(self, xy_m: np.ndarray) -> np.ndarray:
@@ -139,7 +139,7 @@ def kinematics_from_keypoints(
         side, scores = choose_side(vk, person)
         notes.append(f"side: {side} (mean keypoint confidence left {scores['left']:.2f}, right {scores['right']:.2f})")
     elif side not in ("left", "right"):
-        raise ValueError(f"{origin}: side {side!r}: expected 'auto', 'left' or 'right'")
+        raise InputError(f"{origin}: side {side!r}: expected 'auto', 'left' or 'right'")
     raw = _side_points(vk, person, side)
     points = {}
     for landmark, (xy, conf) in raw.items():
@@ -147,13 +147,13 @@ def kinematics_from_keypoints(
         points[landmark] = np.where(keep[:, None], xy, np.nan)
     valid = np.all([~np.isnan(points[k]).any(axis=1) for k in _REQUIRED], axis=0)
     if not valid.any():
-        raise ValueError(
+        raise InputError(
             f"{origin}: the subject's {side} ankle, knee, hip and shoulder are never all seen with confidence "
             f">= {min_confidence}; film from the side with the whole body in view"
         )
     start, stop = _longest_stretch(valid, int(round(max_gap_s * vk.fps)))
     if stop - start < max(8, int(0.5 * vk.fps)):
-        raise ValueError(
+        raise InputError(
             f"{origin}: the subject is seen continuously for only {stop - start} frame(s) "
             f"({(stop - start) / vk.fps:.2f} s); need at least 0.5 s"
         )
@@ -178,11 +178,11 @@ def kinematics_from_keypoints(
             height_m = DEFAULT_HEIGHT_M
             notes.append(f"subject's height not given: assumed {DEFAULT_HEIGHT_M} m (angles do not depend on it)")
         if not (0.5 <= height_m <= 2.5):
-            raise ValueError(f"{origin}: subject height {height_m} m is outside 0.5..2.5 m")
+            raise InputError(f"{origin}: subject height {height_m} m is outside 0.5..2.5 m")
         metres_per_pixel = CHAIN_FRACTION * height_m / chain_px
         notes.append(f"scale: {1000 * metres_per_pixel:.3f} mm/px from a height of {height_m} m")
     elif not (metres_per_pixel > 0):
-        raise ValueError(f"{origin}: metres per pixel {metres_per_pixel} must be positive")
+        raise InputError(f"{origin}: metres per pixel {metres_per_pixel} must be positive")
     flip = np.array([metres_per_pixel, -metres_per_pixel])
     metric = {k: v * flip for k, v in points.items()}
     time = np.arange(start, stop) / vk.fps

@@ -1,22 +1,45 @@
-"""The ``muscleplan`` command line. Exit codes: 0 success, 2 bad input (nothing written)."""
+"""The ``muscleplan`` command line: parses options and calls the library's stages.
+
+Exit codes: 0 success; 1 internal error (a bug: please report it; ``--debug`` shows the
+traceback); 2 bad input or a refused output path (one line, nothing written); 3 plan incomplete
+(partial results written, the diagnosis printed); 130 interrupted (Ctrl-C); 143 terminated
+(SIGTERM). An interrupted run leaves no half-written output.
+"""
 
 from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
-import json
+import math
+import signal
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from muscleplan.errors import InputError, MuscleplanError
 
-EXIT_OK, EXIT_BAD_INPUT, EXIT_INCOMPLETE = 0, 2, 3
+EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INCOMPLETE = 0, 1, 2, 3
+EXIT_SIGINT, EXIT_SIGTERM = 130, 143
+MAX_SIM_STEPS = 600_000
+"""``simulate`` records every step: this caps its memory (about 0.5 GB) and time."""
+
+EPILOG = (
+    "exit codes: 0 success, 1 internal error (please report), 2 bad input or refused --out, "
+    "3 plan incomplete (partial results written), 130 interrupted, 143 terminated. "
+    "--out must be a new path, an empty folder or a folder muscleplan wrote before; anything else "
+    "is refused, and nothing of yours is deleted or overwritten."
+)
 
 
-class InputError(ValueError):
-    """Bad user input: printed as one line, exit code 2."""
+class _Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that temporary output is cleaned up."""
+
+
+def _finite(option: str, value: float, lo: float, hi: float, unit: str = "") -> float:
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise InputError(f"{option} {value}: expected a number in {lo:g}..{hi:g}{' ' + unit if unit else ''}")
+    return value
 
 
 def _load_model(spec: str):
@@ -44,8 +67,14 @@ def read_schedule(path: Path, muscle_names, seconds: float, dt: float) -> np.nda
     """Activation schedule CSV (``time_s`` then one column per muscle, values in [0, 1]),
     held piecewise-constant, resampled per step: shape (nsteps, nmuscle)."""
     try:
-        with open(path, newline="") as handle:
+        with open(path, newline="", encoding="utf-8-sig") as handle:
             rows = list(csv.reader(handle))
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a folder, not an activation schedule CSV") from None
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: not a text file (UTF-8): {exc.reason}") from None
     except OSError as exc:
         raise InputError(f"{path}: cannot read activation schedule: {exc.strerror}") from None
     if len(rows) < 2:
@@ -56,12 +85,25 @@ def read_schedule(path: Path, muscle_names, seconds: float, dt: float) -> np.nda
     unknown = [h for h in header[1:] if h not in muscle_names]
     if unknown:
         raise InputError(f"{path}: unknown muscle column(s) {unknown}; the model has {list(muscle_names)}")
-    try:
-        table = np.array([[float(v) for v in row] for row in rows[1:]])
-    except ValueError as exc:
-        raise InputError(f"{path}: non-numeric value ({exc})") from None
-    if table.shape[1] != len(header) or not np.all(np.isfinite(table)):
-        raise InputError(f"{path}: every row needs {len(header)} finite numbers")
+    values = []
+    for r, row in enumerate(rows[1:], start=2):
+        if not row:
+            continue
+        if len(row) != len(header):
+            raise InputError(f"{path}: row {r} has {len(row)} values, the header has {len(header)}")
+        parsed = []
+        for c, cell in enumerate(row):
+            try:
+                value = float(cell)
+            except ValueError:
+                raise InputError(f"{path}: row {r}, column {header[c]!r}: {cell!r} is not a number") from None
+            if not math.isfinite(value):
+                raise InputError(f"{path}: row {r}, column {header[c]!r}: {cell!r} is not a finite number")
+            parsed.append(value)
+        values.append(parsed)
+    if not values:
+        raise InputError(f"{path}: no data rows after the header")
+    table = np.array(values)
     if np.any(np.diff(table[:, 0]) <= 0):
         bad = int(np.flatnonzero(np.diff(table[:, 0]) <= 0)[0]) + 2
         raise InputError(f"{path}: time_s must increase; row {bad} has {table[bad - 1, 0]}")
@@ -79,8 +121,20 @@ def read_schedule(path: Path, muscle_names, seconds: float, dt: float) -> np.nda
 
 def cmd_simulate(args) -> int:
     from muscleplan import sim
-    from muscleplan.cli.output import atomic_directory
+    from muscleplan.output import atomic_directory, check_output_folder, write_json
 
+    _finite("--dt", args.dt, 1e-5, 0.01, "s")
+    _finite("--seconds", args.seconds, 1e-3, 60, "s")
+    if round(args.seconds / args.dt) > MAX_SIM_STEPS:
+        raise InputError(
+            f"--seconds {args.seconds} with --dt {args.dt}: {round(args.seconds / args.dt)} steps; at most "
+            f"{MAX_SIM_STEPS} (every step is recorded). Use a larger --dt or fewer seconds"
+        )
+    device = _check_device(args.device)
+    inputs = [args.activations] if args.activations else []
+    if args.model not in sim.PRESETS:
+        inputs.append(args.model)
+    check_output_folder(args.out, inputs=inputs)
     model = _load_model(args.model)
     q0 = _pose(args.pose_deg)
     if np.any(q0 < model.joint_min) or np.any(q0 > model.joint_max):
@@ -88,24 +142,25 @@ def cmd_simulate(args) -> int:
             f"--pose-deg {args.pose_deg}: outside the joint ranges "
             f"{np.degrees(model.joint_min).round(1).tolist()}..{np.degrees(model.joint_max).round(1).tolist()} deg"
         )
-    if not (0 < args.seconds <= 60):
-        raise InputError(f"--seconds {args.seconds}: expected 0 < seconds <= 60")
     q0[model.joint_locked] = 0.0
     hold, residual = sim.hold_activations(model, q0)
     if args.activations:
         schedule = read_schedule(Path(args.activations), model.muscle_names, args.seconds, args.dt)
     else:
         schedule = np.repeat(hold[None], round(args.seconds / args.dt), axis=0)
-    simulator = sim.Simulator(
-        model, device=_check_device(args.device), dt=args.dt, activation_dynamics=args.activation_dynamics
-    )
+    simulator = sim.Simulator(model, device=device, dt=args.dt, activation_dynamics=args.activation_dynamics)
     nsteps = schedule.shape[0]
     result = simulator.rollout(q0[None], np.zeros((1, 4)), hold[None], schedule[None], nsteps, record_every=1)
     traj = result.trajectory
     q, qd, act = traj.q[0], traj.qd[0], traj.activation[0]
     dyn = sim.evaluate(model, q, qd, act)
     time = traj.step * args.dt
-    with atomic_directory(Path(args.out)) as tmp:
+    if not np.all(np.isfinite(q)):
+        raise InputError(
+            f"{args.model}: the simulation diverged (non-finite state): check the model's parameters "
+            "(gravity, masses, muscle forces)"
+        )
+    with atomic_directory(Path(args.out), inputs=inputs) as tmp:
         with open(tmp / "motion.csv", "w", newline="") as handle:
             writer = csv.writer(handle)
             writer.writerow(
@@ -130,6 +185,7 @@ def cmd_simulate(args) -> int:
             for i in range(nsteps):
                 writer.writerow([f"{time[i]:.4f}", *act[i].round(5)])
         summary = {
+            "format": "muscleplan-simulate/1",
             "model": model.name,
             "device": simulator.device,
             "dt_s": args.dt,
@@ -151,7 +207,7 @@ def cmd_simulate(args) -> int:
             },
             "effort_s": float(result.effort[0]),
         }
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
+        write_json(tmp / "summary.json", summary, atomic=False)
     if not args.quiet:
         print(
             f"simulated {args.seconds} s of {model.name!r} on {simulator.device}: final pose "
@@ -167,50 +223,64 @@ def _check_device(device: str) -> str:
     return device
 
 
-def cmd_demo(args) -> int:
-    from muscleplan import sim
-    from muscleplan.cli import demo
+def _search(args, *, model=None):
+    """The default search preset with the command line's device and time budget."""
+    from muscleplan import plan
 
-    device = _check_device(args.device)
+    _finite("--max-seconds", args.max_seconds, 1e-3, 86_400, "s")
+    return plan.search_preset(
+        "default",
+        device=_check_device(args.device),
+        budgets=plan.Budgets(
+            max_expansions=plan.SEARCH_PRESETS["default"].budgets.max_expansions, max_seconds=args.max_seconds
+        ),
+    )
+
+
+def cmd_demo(args) -> int:
+    from muscleplan import demo, pipeline, retarget, sim
+    from muscleplan.output import check_output_folder
+
+    settings = _search(args)
+    inputs = [args.user] if args.user else []
+    check_output_folder(args.out, inputs=inputs)
     expert_body = sim.preset("paper")
     profile = None
     if args.user:
-        from muscleplan import retarget
-
         profile = retarget.load_profile(args.user, muscles=expert_body.muscle_names)
         model = retarget.build_user_model(profile, expert_body)
-        problem, expert, changes = demo.demo_problem(
-            model, device=device, max_seconds=args.max_seconds, expert_body=expert_body
-        )
+        problem, expert, changes = demo.demo_problem(model, expert_body=expert_body)
     else:
         model, changes = expert_body, ()
-        problem, expert, _ = demo.demo_problem(model, device=device, max_seconds=args.max_seconds)
-    from muscleplan.cli import pipeline
-
-    source = "built-in expert squat (cli.demo.expert_squat)"
-    document = pipeline.document_from_problem(problem, expert, changes, source=source, user_profile=profile)
+        problem, expert, _ = demo.demo_problem(model)
+    source = "built-in expert squat (muscleplan.demo.expert_squat)"
+    targets = pipeline.targets_from_problem(
+        problem, pipeline.ExpertMotion(*expert), changes, source=source, user_profile=profile
+    )
     if not args.quiet:
         print(
-            f"planning the built-in expert squat (standing -> squat -> standing) on {model.name!r}, {device}...",
+            f"planning the built-in expert squat (standing -> squat -> standing) on {model.name!r}, "
+            f"{settings.device}...",
             file=sys.stderr,
             flush=True,
         )
-    return _plan_and_write(args, problem, expert, document["changes"], {"source": source}, document)
+    return _plan_and_write(args, problem, settings, targets, {"source": source}, inputs)
 
 
-def _plan_and_write(args, problem, expert, changes, inputs, document) -> int:
+def _plan_and_write(args, problem, settings, targets, inputs: dict, input_files) -> int:
     """Plan, write the output folder atomically, print the summary; the exit code."""
-    from muscleplan.cli import report
-    from muscleplan.cli.output import atomic_directory
+    from muscleplan import pipeline
+    from muscleplan.output import atomic_directory, check_output_folder
     from muscleplan.plan import plan as run_plan
 
+    check_output_folder(args.out, inputs=input_files)
     progress = None
     live = sys.stderr.isatty() and not args.quiet
     if args.verbose or live:
         names = [k.name for k in problem.keyframes]
 
         def progress(keyframe, expansions, best):
-            if expansions % 50 >= problem.batch:
+            if expansions % 50 >= settings.batch:
                 return
             line = (
                 f"  planning {names[keyframe]!r} ({keyframe + 1}/{len(names)}): {expansions} expansions, "
@@ -221,17 +291,18 @@ def _plan_and_write(args, problem, expert, changes, inputs, document) -> int:
             else:
                 print("\r" + line.ljust(100), end="", file=sys.stderr, flush=True)
 
-    result = run_plan(problem, progress=progress)
+    result = run_plan(problem, settings, progress=progress)
     if live and not args.verbose:
         print("\r" + " " * 100 + "\r", end="", file=sys.stderr, flush=True)
+    changes = pipeline.change_dicts(targets.changes)
     inputs = {
         **inputs,
-        "user_profile": getattr(args, "user", None) or document.get("user_profile_path"),
-        "adaptations": list(changes),
+        "user_profile": getattr(args, "user", None) or targets.user_profile_path,
+        "adaptations": changes,
     }
-    with atomic_directory(Path(args.out)) as tmp:
-        summary = report.write_plan(tmp, result, problem, expert=expert, inputs=inputs, video=document.get("video"))
-        (tmp / "targets.json").write_text(json.dumps(document, indent=1))
+    record = pipeline.PlanRecord(result, problem, settings, targets, inputs)
+    with atomic_directory(Path(args.out), inputs=input_files) as tmp:
+        summary = record.write(tmp)
     if not args.quiet:
         for c in changes:
             print(
@@ -258,9 +329,14 @@ def _keyframe_times(text: str):
     if text == "auto":
         return "auto"
     try:
-        return [float(v) for v in text.split(",")]
+        times = [float(v) for v in text.split(",")]
     except ValueError:
         raise InputError(f"--keyframes {text!r}: expected 'auto' or times in seconds 'T1,T2,...'") from None
+    if len(times) < 2 or not all(math.isfinite(t) for t in times):
+        raise InputError(f"--keyframes {text!r}: expected two or more finite times 'T1,T2,...' [s]")
+    if any(b <= a for a, b in zip(times, times[1:])):
+        raise InputError(f"--keyframes {text!r}: the times must increase (a plan with zero duration is not a plan)")
+    return times
 
 
 def _frame_progress(args):
@@ -282,12 +358,22 @@ def _frame_progress(args):
     return progress
 
 
+def _check_input_options(args) -> None:
+    if args.expert_height is not None:
+        _finite("--expert-height", args.expert_height, 0.5, 2.5, "m")
+    if args.metres_per_pixel is not None:
+        _finite("--metres-per-pixel", args.metres_per_pixel, 1e-6, 1.0, "m/px")
+    _finite("--cutoff-hz", args.cutoff_hz, 0.1, 100, "Hz")
+    if hasattr(args, "expert_mass"):
+        _finite("--expert-mass", args.expert_mass, 20, 300, "kg")
+    if hasattr(args, "keyframes"):
+        _keyframe_times(args.keyframes)
+
+
 def _read_input(args):
     from muscleplan import capture
 
     path = Path(args.input)
-    if args.expert_height is not None and not (0.5 <= args.expert_height <= 2.5):
-        raise InputError(f"--expert-height {args.expert_height}: expected 0.5..2.5 m")
 
     def log(message):
         if not args.quiet:
@@ -309,15 +395,13 @@ def _read_input(args):
     return kin
 
 
-def _document(args, kin) -> dict:
-    from muscleplan import retarget
-    from muscleplan import sim
-    from muscleplan.cli import pipeline
+def _targets(args, kin):
+    from muscleplan import pipeline, retarget, sim
 
     profile = None
     if args.user:
         profile = retarget.load_profile(args.user, muscles=sim.preset("paper").muscle_names)
-    return pipeline.retarget_document(
+    return pipeline.retarget_kinematics(
         kin,
         source=str(args.input),
         user_profile=profile,
@@ -328,73 +412,82 @@ def _document(args, kin) -> dict:
     )
 
 
-def _plan_document(args, document) -> int:
-    from muscleplan.cli import pipeline
-
-    device = _check_device(args.device)
-    problem, expert, changes = pipeline.problem_from_document(document, device=device, max_seconds=args.max_seconds)
+def _plan_targets(args, targets, input_files) -> int:
+    settings = _search(args)
+    problem = targets.problem()
     if not args.quiet:
         print(
-            f"planning {len(problem.keyframes)} keyframe(s) from {document['source']} on {problem.model.name!r}, "
-            f"{device}...",
+            f"planning {len(problem.keyframes)} keyframe(s) from {targets.source} on {problem.model.name!r}, "
+            f"{settings.device}...",
             file=sys.stderr,
             flush=True,
         )
     inputs = {
-        "source": document["source"],
-        "capture_notes": document.get("capture_notes", []),
-        "keyframe_frames": [k["frame"] for k in document["keyframes"]],
+        "source": targets.source,
+        "capture_notes": list(targets.capture_notes),
+        "keyframe_frames": [k.frame for k in targets.keyframes],
     }
-    return _plan_and_write(args, problem, expert, changes, inputs, document)
+    return _plan_and_write(args, problem, settings, targets, inputs, input_files)
+
+
+def _input_files(args) -> list[str]:
+    files = [args.input]
+    if getattr(args, "user", None):
+        files.append(args.user)
+    return files
 
 
 def cmd_run(args) -> int:
-    _check_device(args.device)
-    return _plan_document(args, _document(args, _read_input(args)))
+    from muscleplan.output import check_output_folder
+
+    _check_input_options(args)
+    _search(args)
+    check_output_folder(args.out, inputs=_input_files(args))
+    return _plan_targets(args, _targets(args, _read_input(args)), _input_files(args))
 
 
-def _write_atomic(path: Path, write) -> None:
-    """Write a file through a temporary sibling renamed into place."""
-    import os
-    import tempfile
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(handle)
+def _is_kinematics_file(path: Path) -> bool:
     try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _write_kinematics(out: Path, kin) -> None:
-    """The kinematics CSV and, for video input, its ``.video.json`` beside it: both written to
-    temporary names first, then renamed; a stale sidecar from an earlier video is removed."""
-    import os
-    import tempfile
-
-    from muscleplan import capture
-
-    sidecar = capture.video_sidecar(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.") as tmp:
-        csv_tmp = Path(tmp) / "kinematics.csv"
-        dataclasses.replace(kin, video=None).to_csv(csv_tmp)
-        if kin.video is not None:
-            side_tmp = Path(tmp) / "video.json"
-            side_tmp.write_text(json.dumps(kin.video, indent=1) + "\n")
-            os.replace(side_tmp, sidecar)
-        elif sidecar.exists():
-            sidecar.unlink()
-        os.replace(csv_tmp, out)
+        with open(path, encoding="utf-8-sig") as handle:
+            return handle.readline().startswith("time_s,ankle_dorsiflexion_deg,")
+    except (OSError, UnicodeDecodeError):
+        return False
 
 
 def cmd_capture(args) -> int:
-    kin = _read_input(args)
+    from muscleplan import capture
+    from muscleplan.output import atomic_file, check_output_file
+
+    _check_input_options(args)
     out = Path(args.out)
-    _write_kinematics(out, kin)
+    check_output_file(out, inputs=[args.input], formats=[_is_kinematics_file])
+    if not out.name.endswith(".csv"):
+        raise InputError(f"--out {out}: expected a .csv file name (e.g. out/kinematics.csv)")
+    sidecar = capture.video_sidecar(out)
+    check_output_file(sidecar, inputs=[args.input], formats=[_is_sidecar])
+    kin = _read_input(args)
+    # the CSV goes last: a reader finding the new CSV finds its sidecar already in place
+    if kin.video is not None:
+        import json
+
+        from muscleplan.output import finite_json
+
+        atomic_file(
+            sidecar,
+            lambda p: p.write_text(json.dumps(finite_json(kin.video), indent=1) + "\n"),
+            inputs=[args.input],
+            formats=[_is_sidecar],
+        )
+    elif sidecar.exists():
+        sidecar.unlink()  # from an earlier video capture to the same name (checked to be ours above)
+    import dataclasses
+
+    atomic_file(
+        out,
+        lambda p: dataclasses.replace(kin, video=None).to_csv(p),
+        inputs=[args.input],
+        formats=[_is_kinematics_file],
+    )
     if not args.quiet:
         print(
             f"{len(kin.time)} frames, {kin.time[-1] - kin.time[0]:.2f} s; knee flexion "
@@ -405,23 +498,44 @@ def cmd_capture(args) -> int:
     return EXIT_OK
 
 
+def _is_sidecar(path: Path) -> bool:
+    import json
+
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8-sig"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(doc, dict) and "path" in doc
+
+
+def _is_targets_file(path: Path) -> bool:
+    from muscleplan.output import json_format_of
+    from muscleplan.pipeline import TARGETS_FORMAT
+
+    return json_format_of(path) == TARGETS_FORMAT
+
+
 def cmd_retarget(args) -> int:
-    document = _document(args, _read_input(args))
-    out = Path(args.out)
-    _write_atomic(out, lambda p: p.write_text(json.dumps(document, indent=1)))
+    from muscleplan import sim
+    from muscleplan.output import atomic_file, check_output_file
+
+    _check_input_options(args)
+    check_output_file(args.out, inputs=_input_files(args), formats=[_is_targets_file])
+    targets = _targets(args, _read_input(args))
+    atomic_file(args.out, targets.write, inputs=_input_files(args), formats=[_is_targets_file])
     if not args.quiet:
-        for k in document["keyframes"]:
+        for k in targets.keyframes:
             print(
-                f"  {k['name']:10s} t = {k['time_s']:.2f} s: "
-                + ", ".join(f"{j} {v:.1f}" for j, v in zip(("ankle", "knee", "hip", "lumbar"), k["angles_deg"]))
+                f"  {k.name:10s} t = {k.time:.2f} s: "
+                + ", ".join(f"{j} {v:.1f}" for j, v in zip(sim.JOINT_NAMES, np.degrees(k.q)))
                 + " deg"
             )
-        for c in document["changes"]:
+        for c in targets.changes:
             print(
-                f"  adapted {c['keyframe']}: {c['joint']} {c['before_deg']:.1f} -> {c['after_deg']:.1f} deg "
-                f"({c['reason']})"
+                f"  adapted {c.target}: {c.joint} {math.degrees(c.before):.1f} -> {math.degrees(c.after):.1f} deg "
+                f"({c.reason})"
             )
-        print(f"-> {out}")
+        print(f"-> {args.out}")
     return EXIT_OK
 
 
@@ -443,24 +557,34 @@ def cmd_models_fetch(args) -> int:
 
 
 def cmd_plan(args) -> int:
-    from muscleplan.cli import pipeline
+    from muscleplan import pipeline
+    from muscleplan.output import check_output_folder
 
-    return _plan_document(args, pipeline.read_document(args.targets))
+    _search(args)
+    check_output_folder(args.out, inputs=[args.targets])
+    return _plan_targets(args, pipeline.Targets.read(args.targets), [args.targets])
 
 
 def cmd_report(args) -> int:
-    from muscleplan.cli import report
+    from muscleplan import report
+    from muscleplan.output import is_ours
 
     folder = Path(args.folder)
-    if not (folder / "plan.json").exists() or not (folder / "targets.json").exists():
+    if not folder.is_dir() or not is_ours(folder):
         raise InputError(
-            f"{folder}: not a plan folder (needs plan.json and targets.json, "
-            "written by 'muscleplan plan', 'run' or 'demo')"
+            f"{folder}: not a plan folder (written by 'muscleplan plan', 'run' or 'demo' of version 0.2 or later)"
         )
     written = report.redraw(folder, log=lambda m: print(f"  {m}", file=sys.stderr))
     if not args.quiet:
         print(f"redrew {', '.join(written)} in {folder}")
     return EXIT_OK
+
+
+def _common(parser, *, verbose: str | None = None) -> None:
+    parser.add_argument("--quiet", action="store_true", help="print nothing on success")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an internal error")
+    if verbose:
+        parser.add_argument("--verbose", action="store_true", help=verbose)
 
 
 def _plan_options(parser, default_out: str, *, user: bool = True) -> None:
@@ -471,13 +595,15 @@ def _plan_options(parser, default_out: str, *, user: bool = True) -> None:
             help="user profile .toml (height_m, mass_kg, sex, strength, joint ranges); "
             "default: plan on the expert's own body",
         )
-    parser.add_argument("--out", default=default_out, help=f"output folder (replaced atomically) [{default_out}]")
+    parser.add_argument(
+        "--out",
+        default=default_out,
+        help=f"output folder: a new path, an empty folder or one muscleplan wrote (replaced atomically) "
+        f"[{default_out}]",
+    )
     parser.add_argument("--device", default="cpu", help="cpu or cuda [cpu]")
     parser.add_argument("--max-seconds", type=float, default=120.0, help="planning time budget [s] [120]")
-    parser.add_argument("--quiet", action="store_true", help="print nothing on success")
-    parser.add_argument(
-        "--verbose", action="store_true", help=f"print {'capture notes and ' if user else ''}search progress"
-    )
+    _common(parser, verbose=f"print {'capture notes and ' if user else ''}search progress")
 
 
 def _input_options(parser) -> None:
@@ -513,19 +639,24 @@ def _retarget_options(parser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    import muscleplan
+
     parser = argparse.ArgumentParser(
         prog="muscleplan",
         description=(
             "Turn an expert's movement into a muscle-driven plan for this user's body. "
             "Units: SI inside; angles in degrees on the command line and in files."
         ),
+        epilog=EPILOG,
     )
+    parser.add_argument("--version", action="version", version=f"muscleplan {muscleplan.__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     simulate = sub.add_parser(
         "simulate",
         help="forward-simulate an activation schedule on a model",
         description="Forward-simulate a model from a pose at rest. Without "
         "--activations the muscles hold the start pose (quiet standing).",
+        epilog=EPILOG,
     )
     simulate.add_argument("--model", default="paper", help="preset (paper, moco-squat) or model .toml [paper]")
     simulate.add_argument(
@@ -535,21 +666,24 @@ def build_parser() -> argparse.ArgumentParser:
     )
     simulate.add_argument("--activations", help="CSV: time_s, then one column per muscle (0..1), piecewise constant")
     simulate.add_argument("--seconds", type=float, default=1.0, help="duration [s] [1.0]")
-    simulate.add_argument("--dt", type=float, default=1e-3, help="time step [s] [0.001]")
+    simulate.add_argument("--dt", type=float, default=1e-3, help="time step, 1e-5..0.01 [s] [0.001]")
     simulate.add_argument(
         "--activation-dynamics",
         action="store_true",
         help="treat the schedule as excitations with first-order activation dynamics",
     )
     simulate.add_argument("--device", default="cpu", help="cpu or cuda [cpu]")
-    simulate.add_argument("--out", default="out/simulate", help="output folder (replaced atomically) [out/simulate]")
-    simulate.add_argument("--quiet", action="store_true", help="print nothing on success")
+    simulate.add_argument(
+        "--out", default="out/simulate", help="output folder (new, empty or written by muscleplan) [out/simulate]"
+    )
+    _common(simulate)
     simulate.set_defaults(func=cmd_simulate)
     demo = sub.add_parser(
         "demo",
         help="plan the built-in expert squat end to end (no download, CPU)",
         description="Plan standing -> squat -> standing for the built-in 'paper' body "
         "from an expert squat the package generates, and write the plan and its report.",
+        epilog=EPILOG,
     )
     _plan_options(demo, "out/demo")
     demo.set_defaults(func=cmd_demo)
@@ -559,6 +693,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="INPUT: a side-view video (.mp4, .mov, .avi, .mkv, .webm; pose by BlazePose, "
         "prepared on first use, see 'models fetch'), CSV or TRC markers (sagittal; see "
         "capture.readers for the CSV columns), or OpenSim .mot/.sto joint angles.",
+        epilog=EPILOG,
     )
     run.add_argument("input", help="expert recording: video, .csv, .trc, .mot or .sto")
     _plan_options(run, "out/run")
@@ -572,11 +707,14 @@ def build_parser() -> argparse.ArgumentParser:
         description="Read a side-view video (pose estimation), markers (.csv, .trc) or joint angles "
         "(.mot, .sto) and write the expert's kinematics (angles in degrees, points and COMs in "
         "metres) as CSV; for a video, the mapping onto it goes beside, in <name>.video.json.",
+        epilog=EPILOG,
     )
     cap.add_argument("input", help="expert recording: video, .csv, .trc, .mot or .sto")
-    cap.add_argument("--out", default="out/kinematics.csv", help="kinematics CSV to write [out/kinematics.csv]")
-    cap.add_argument("--quiet", action="store_true", help="print nothing on success")
-    cap.add_argument("--verbose", action="store_true", help="print what the reader decided")
+    cap.add_argument(
+        "--out", default="out/kinematics.csv", help="kinematics CSV to write (new, or one capture wrote) "
+        "[out/kinematics.csv]"
+    )  # fmt: skip
+    _common(cap, verbose="print what the reader decided")
     _input_options(cap)
     cap.set_defaults(func=cmd_capture)
 
@@ -584,12 +722,16 @@ def build_parser() -> argparse.ArgumentParser:
         "retarget",
         help="stage 2: kinematics -> keyframes for this user's body (targets.json)",
         description="Identify keyframes in the expert motion and adapt them to the user's body.",
+        epilog=EPILOG,
     )
     ret.add_argument("input", help="kinematics CSV from 'muscleplan capture' (or any input 'capture' reads)")
-    ret.add_argument("--out", default="out/targets.json", help="targets file to write [out/targets.json]")
+    ret.add_argument(
+        "--out",
+        default="out/targets.json",
+        help="targets file to write (new, or one retarget wrote) [out/targets.json]",
+    )
     ret.add_argument("--user", help="user profile .toml; default: the expert's own body")
-    ret.add_argument("--quiet", action="store_true", help="print nothing on success")
-    ret.add_argument("--verbose", action="store_true", help="print capture notes")
+    _common(ret, verbose="print capture notes")
     _input_options(ret)
     _retarget_options(ret)
     ret.set_defaults(func=cmd_retarget)
@@ -598,6 +740,7 @@ def build_parser() -> argparse.ArgumentParser:
         "plan",
         help="stage 3: targets.json -> plan folder (A* over the simulator)",
         description="Plan a muscle-driven motion through the targets and write the plan folder.",
+        epilog=EPILOG,
     )
     pla.add_argument("targets", help="targets.json from 'muscleplan retarget'")
     _plan_options(pla, "out/plan", user=False)
@@ -615,28 +758,60 @@ def build_parser() -> argparse.ArgumentParser:
     fetch.add_argument("--wheel", help="use this mediapipe wheel (or a folder with the two .tflite files); no download")
     fetch.add_argument("--cache", help="cache folder [$MUSCLEPLAN_CACHE or ~/.cache/muscleplan]")
     fetch.add_argument("--force", action="store_true", help="convert again even if the cache is complete")
-    fetch.add_argument("--quiet", action="store_true", help="print nothing on success")
+    _common(fetch)
     fetch.set_defaults(func=cmd_models_fetch)
 
     rep = sub.add_parser(
         "report",
         help="stage 4: redraw the figures of a plan folder from its files",
-        description="Redraw activations.png, angles.png, filmstrip.png and balance.png from the "
-        "CSV, plan.json and targets.json files of a plan folder (e.g. after editing them).",
+        description="Redraw activations.png, angles.png, filmstrip.png, balance.png and motion.mp4 from "
+        "the CSV, plan.json and targets.json files of a plan folder (e.g. after editing them).",
+        epilog=EPILOG,
     )
     rep.add_argument("folder", help="plan folder written by 'muscleplan plan', 'run' or 'demo'")
-    rep.add_argument("--quiet", action="store_true", help="print nothing on success")
+    _common(rep)
     rep.set_defaults(func=cmd_report)
     return parser
 
 
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
 def main(argv=None) -> int:
+    """Run one command; returns its exit code (see the module docstring)."""
     args = build_parser().parse_args(argv)
+    name = f"muscleplan {args.command}"
+    previous = None
+    try:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread: leave SIGTERM alone
+        pass
     try:
         return args.func(args)
-    except (InputError, ValueError) as exc:
-        print(f"muscleplan {args.command}: error: {exc}", file=sys.stderr)
+    except MuscleplanError as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"\n{name}: interrupted; nothing was written", file=sys.stderr)
+        return EXIT_SIGINT
+    except _Terminated:
+        print(f"{name}: terminated; nothing was written", file=sys.stderr)
+        return EXIT_SIGTERM
+    except Exception as exc:  # a bug in muscleplan: say so, traceback only on request
+        if getattr(args, "debug", False):
+            import traceback
+
+            traceback.print_exc()
+        print(
+            f"{name}: internal error, please report it with the command you ran "
+            f"({type(exc).__name__}: {exc}); add --debug for the traceback",
+            file=sys.stderr,
+        )
+        return EXIT_INTERNAL
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -1,13 +1,26 @@
 """plan: A* over muscle-activation changes that carries a body through keyframes.
 
-Public face: build a ``Problem`` (model, start, keyframes, action set, costs, heuristic,
-budgets, device) and call ``plan``. ``astar`` is the generic search, tested on its own.
+Public face: build a ``Problem`` (the task: model, start, keyframes, cost weights, dt, control
+interval) and call ``plan(problem, search)`` with search settings (``Search``: actions,
+heuristic, budgets, device), by default the ``"default"`` preset of ``SEARCH_PRESETS``.
+``astar`` is the generic search, tested on its own.
 """
 
 from muscleplan.plan.astar import SearchNode, SearchResult, astar
 from muscleplan.plan.heuristics import energy_bound, mechanical_energy, paper_estimate
 from muscleplan.plan.planner import action_matrix, plan, standing_start
-from muscleplan.plan.types import ActionSet, Budgets, CostWeights, Keyframe, KeyframeResult, Plan, PlanState, Problem
+from muscleplan.plan.presets import SEARCH_PRESETS, search_preset
+from muscleplan.plan.types import (
+    ActionSet,
+    Budgets,
+    CostWeights,
+    Keyframe,
+    KeyframeResult,
+    Plan,
+    PlanState,
+    Problem,
+    Search,
+)
 
 __all__ = [
     "ActionSet",
@@ -18,6 +31,8 @@ __all__ = [
     "Plan",
     "PlanState",
     "Problem",
+    "SEARCH_PRESETS",
+    "Search",
     "SearchNode",
     "SearchResult",
     "action_matrix",
@@ -26,5 +41,6 @@ __all__ = [
     "mechanical_energy",
     "paper_estimate",
     "plan",
+    "search_preset",
     "standing_start",
 ]

@@ -20,7 +20,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-
 from muscleplan import sim
 from muscleplan.sim import reference
 

@@ -15,11 +15,12 @@ import math
 import time
 
 import numpy as np
-
 from muscleplan import sim
+from muscleplan.errors import InfeasibleError
 from muscleplan.plan import heuristics
 from muscleplan.plan.astar import SearchNode, astar
-from muscleplan.plan.types import Budgets, KeyframeResult, Plan, PlanState, Problem
+from muscleplan.plan.presets import SEARCH_PRESETS
+from muscleplan.plan.types import KeyframeResult, Plan, PlanState, Problem, Search
 
 _MAX_ENUMERATED = 200_000
 
@@ -29,7 +30,7 @@ def standing_start(model: sim.Model, q=None) -> PlanState:
     q = np.zeros(4) if q is None else np.asarray(q, dtype=np.float64)
     act, residual = sim.hold_activations(model, q)
     if np.abs(residual).max() > 1.0:
-        raise ValueError(
+        raise InfeasibleError(
             f"pose {np.degrees(q).round(1).tolist()} deg cannot be held at rest by "
             f"{model.name!r}'s muscles (torque short by {np.abs(residual).max():.1f} N m)"
         )
@@ -84,12 +85,13 @@ def _resolve(problem: Problem) -> list[heuristics.Goal]:
 
 def _via_goals(problem: Problem, origin: np.ndarray, goal: heuristics.Goal, search) -> list[heuristics.Goal]:
     """Intermediate goals on the joint-space line from ``origin`` to ``goal`` (not including it)."""
-    if problem.via_spacing is None:
+    settings = search.settings
+    if settings.via_spacing is None:
         return []
     model = problem.model
-    count = int(np.ceil(np.abs(goal.q - origin).max() / problem.via_spacing))
+    count = int(np.ceil(np.abs(goal.q - origin).max() / settings.via_spacing))
     vias = []
-    margin = problem.via_balance_margin
+    margin = settings.via_balance_margin
     for k in range(1, count):
         q = origin + (goal.q - origin) * k / count
         if problem.balance:
@@ -109,8 +111,8 @@ def _via_goals(problem: Problem, origin: np.ndarray, goal: heuristics.Goal, sear
                 q,
                 np.zeros(4),
                 sim.kinematics(model, q[None]).body_pos[0],
-                problem.via_tolerance[0],
-                problem.via_tolerance[1],
+                settings.via_tolerance[0],
+                settings.via_tolerance[1],
                 math.inf,
                 np.abs(sim.gravity_torque(model, q))[0],
                 float(energy[0]),
@@ -132,23 +134,24 @@ def _errors(model, goal: heuristics.Goal, q, qd):
 class _Search:
     """State for one plan: simulator, counters and the pruning statistics for the diagnosis."""
 
-    def __init__(self, problem: Problem):
+    def __init__(self, problem: Problem, settings: Search):
         self.model = problem.model
-        self.simulator = sim.Simulator(problem.model, device=problem.device, dt=problem.dt)
-        self.successors_simulated = 0
-        self.reset(problem)
-
-    def reset(self, problem: Problem):
-        """Start an attempt: its settings, a fresh action stream and pruning counts."""
         self.problem = problem
+        self.simulator = sim.Simulator(problem.model, device=settings.device, dt=problem.dt)
+        self.successors_simulated = 0
+        self.reset(settings)
+
+    def reset(self, settings: Search):
+        """Start an attempt: its settings, a fresh action stream and pruning counts."""
+        self.settings = settings
         self.pruned = {"balance": 0, "joint_limit": 0, "non_finite": 0}
         self.via_off_balance = 0
-        self.rng = np.random.default_rng(problem.actions.seed)
-        actions = problem.actions
+        self.rng = np.random.default_rng(settings.actions.seed)
+        actions = settings.actions
         self.fixed_actions = None
         if actions.sample is None:
             self.fixed_actions = action_matrix(self.model.nmuscle, actions.steps, None, self.rng)
-        res = problem.key_resolution
+        res = settings.key_resolution
         self.key_scale = np.concatenate(
             [np.full(4, 1 / res[0]), np.full(4, 1 / res[1]), np.full(self.model.nmuscle, 1 / res[2])]
         )
@@ -159,7 +162,7 @@ class _Search:
 
     def heuristic(self, goal, q, qd):
         p = self.problem
-        if p.heuristic == "energy":
+        if self.settings.heuristic == "energy":
             slack = heuristics.energy_slack(self.model, goal.com_tol, goal.velocity_tol, goal.q)
             return heuristics.energy_bound(self.model, p.weights, goal, q, qd, slack=slack)
         return heuristics.paper_estimate(self.model, p.weights, goal, q, qd)
@@ -170,10 +173,10 @@ class _Search:
         return bool(ok and (vel is None or vel.max() <= goal.velocity_tol))
 
     def successors(self, goal, nodes):
-        p, model = self.problem, self.model
+        p, model, settings = self.problem, self.model, self.settings
         actions = self.fixed_actions
         if actions is None:
-            actions = action_matrix(model.nmuscle, p.actions.steps, p.actions.sample, self.rng)
+            actions = action_matrix(model.nmuscle, settings.actions.steps, settings.actions.sample, self.rng)
         na = len(actions)
         q = np.repeat(np.stack([n.state.q for n in nodes]), na, 0)
         qd = np.repeat(np.stack([n.state.qd for n in nodes]), na, 0)
@@ -185,21 +188,13 @@ class _Search:
         self.pruned["balance"] += int(np.count_nonzero(out.flags & sim.FLAG_BALANCE)) if p.balance else 0
         self.pruned["joint_limit"] += int(np.count_nonzero(out.flags & sim.FLAG_JOINT_LIMIT))
         self.pruned["non_finite"] += int(np.count_nonzero(out.flags & sim.FLAG_NONFINITE))
-        w = p.weights
-        step_time = p.control_steps * p.dt
-        cost = (
-            w.torque * out.torque_work
-            + w.segment * out.segment_work
-            + w.muscle * out.muscle_work
-            + w.effort * out.effort
-            + w.time * step_time
-        )
+        cost = p.weights.total(out.torque_work, out.segment_work, out.muscle_work, out.effort, p.control_steps * p.dt)
         ok = np.flatnonzero(flags == 0)
         h = np.full(len(control), np.inf)
         if ok.size:
             h[ok] = self.heuristic(goal, out.q[ok], out.qd[ok])
-        f = cost + p.heuristic_weight * h
-        keep = p.children_per_expansion
+        f = cost + settings.heuristic_weight * h
+        keep = settings.children_per_expansion
         children = []
         for i in range(len(nodes)):
             rows = np.arange(i * na, (i + 1) * na)
@@ -219,37 +214,39 @@ _ATTEMPTS = ((1.0, 1.0), (1.4, 1.0), (1.4, 0.7), (0.7, 1.35), (2.0, 1.0))
 """Per attempt: (heuristic weight factor, via-goal spacing factor); seeds differ too."""
 
 
-def plan(problem: Problem, *, progress=None) -> Plan:
-    """Plan through ``problem.keyframes`` in order. Never raises for budgets or unreachable
+def plan(problem: Problem, search: Search | str = "default", *, progress=None) -> Plan:
+    """Plan through ``problem.keyframes`` in order with the search settings ``search`` (a
+    ``Search`` or the name of one of ``SEARCH_PRESETS``). Never raises for budgets or unreachable
     keyframes: returns the best partial plan with a diagnosis instead. Deterministic.
 
     Greedy (weighted) search can get trapped; when an attempt spends its share of the budget
     without completing, the next attempt replans from the start with another action seed,
-    heuristic weight and via-goal spacing (``_ATTEMPTS``), up to ``problem.attempts``.
+    heuristic weight and via-goal spacing (``_ATTEMPTS``), up to ``search.attempts``. The
+    budget clock starts once the simulator is built (its kernels compiled), and the first
+    attempt always runs, however small the budget.
     """
+    settings = SEARCH_PRESETS[search] if isinstance(search, str) else search
+    state = _Search(problem, settings)
     t0 = time.perf_counter()
-    search = _Search(problem)
     best, total = None, 0
-    for attempt in range(problem.attempts):
-        left = problem.attempts - attempt
+    budgets = settings.budgets
+    for attempt in range(settings.attempts):
+        left = settings.attempts - attempt
         spent = time.perf_counter() - t0
-        share = Budgets(
-            max(1, (problem.budgets.max_expansions - total) // left),
-            (problem.budgets.max_seconds - spent) / left,
-            problem.budgets.max_nodes,
+        share = _Share(
+            max(1, (budgets.max_expansions - total) // left), (budgets.max_seconds - spent) / left, budgets.max_nodes
         )
-        if share.max_seconds <= 0:
+        if share.max_seconds <= 0 and best is not None:
             break
         weight_factor, spacing_factor = _ATTEMPTS[attempt % len(_ATTEMPTS)]
         variant = dataclasses.replace(
-            problem,
-            budgets=share,
-            heuristic_weight=max(1.0, problem.heuristic_weight * weight_factor),
-            via_spacing=None if problem.via_spacing is None else problem.via_spacing * spacing_factor,
-            actions=dataclasses.replace(problem.actions, seed=problem.actions.seed + attempt),
+            settings,
+            heuristic_weight=max(1.0, settings.heuristic_weight * weight_factor),
+            via_spacing=None if settings.via_spacing is None else settings.via_spacing * spacing_factor,
+            actions=dataclasses.replace(settings.actions, seed=settings.actions.seed + attempt),
         )
-        search.reset(variant)
-        result = _plan_once(variant, search, progress, t0)
+        state.reset(variant)
+        result = _plan_once(problem, state, share, progress, t0)
         total += result.stats["expansions"]
         result.stats.update(attempts=attempt + 1, expansions_all_attempts=total)
         if best is None or _progress(result) > _progress(best):
@@ -257,9 +254,19 @@ def plan(problem: Problem, *, progress=None) -> Plan:
         if result.complete:
             break
     best.stats["seconds"] = time.perf_counter() - t0
-    best.stats["successors"] = search.successors_simulated
+    best.stats["successors"] = state.successors_simulated
     best.stats["expansions_all_attempts"] = total
+    best.stats["budgets"] = {"max_expansions": budgets.max_expansions, "max_seconds": budgets.max_seconds}
     return best
+
+
+@dataclasses.dataclass(frozen=True)
+class _Share:
+    """What is left of the budgets for one attempt or one search (may be spent: <= 0)."""
+
+    max_expansions: int
+    max_seconds: float
+    max_nodes: int
 
 
 def _progress(result: Plan):
@@ -270,13 +277,13 @@ def _progress(result: Plan):
     return (reached, -error)
 
 
-def _plan_once(problem: Problem, search, progress, t0) -> Plan:
+def _plan_once(problem: Problem, search, budgets: _Share, progress, t0) -> Plan:
     t_start = time.perf_counter()
     goals = _resolve(problem)
     state, path_nodes = problem.start, []
     reached_at: list[int | None] = []
     status, expansions = "found", 0
-    budgets = problem.budgets
+    settings = search.settings
     origin = problem.start.q
     for index, goal in enumerate(goals):
         if search.is_goal(goal, state):
@@ -284,12 +291,12 @@ def _plan_once(problem: Problem, search, progress, t0) -> Plan:
             origin = goal.q
             continue
         for target in [*_via_goals(problem, origin, goal, search), goal]:
-            remaining = Budgets(
+            remaining = _Share(
                 budgets.max_expansions - expansions,
                 budgets.max_seconds - (time.perf_counter() - t_start),
                 budgets.max_nodes,
             )
-            if remaining.max_expansions <= 0 or remaining.max_seconds <= 0:
+            if remaining.max_expansions <= 0 or (remaining.max_seconds <= 0 and expansions > 0):
                 result = None
             else:
                 result = astar(
@@ -300,10 +307,10 @@ def _plan_once(problem: Problem, search, progress, t0) -> Plan:
                     ),
                     is_goal=lambda s, g=target: search.is_goal(g, s),
                     key=search.key,
-                    weight=problem.heuristic_weight,
-                    batch=problem.batch,
+                    weight=settings.heuristic_weight,
+                    batch=settings.batch,
                     max_expansions=remaining.max_expansions,
-                    max_seconds=remaining.max_seconds,
+                    max_seconds=max(remaining.max_seconds, 1e-9),
                     max_nodes=remaining.max_nodes,
                     progress=None if progress is None else (lambda n, best, k=index: progress(k, n, best)),
                 )
@@ -324,7 +331,7 @@ def _plan_once(problem: Problem, search, progress, t0) -> Plan:
 
 def _assemble(problem, search, goals, path_nodes: list[SearchNode], reached_at, status, expansions, t0):
     model, steps = problem.model, problem.control_steps
-    start = problem.start
+    start, settings = problem.start, search.settings
     if path_nodes:
         schedule = np.stack([n.info for n in path_nodes])[None]
         total_steps = steps * len(path_nodes)
@@ -344,18 +351,13 @@ def _assemble(problem, search, goals, path_nodes: list[SearchNode], reached_at, 
         )
     else:
         q, qd, act = start.q[None], start.qd[None], start.a[None]
-        flags, margin = 0, math.inf
+        flags, margin = 0, None  # no motion: no COP margin was measured
         terms = dict(torque_work=0.0, segment_work=0.0, muscle_work=0.0, effort=0.0)
     dyn = sim.evaluate(model, q, qd, act)
     t = np.arange(len(q)) * problem.dt
     terms["time"] = float(t[-1])
-    w = problem.weights
-    cost = (
-        w.torque * terms["torque_work"]
-        + w.segment * terms["segment_work"]
-        + w.muscle * terms["muscle_work"]
-        + w.effort * terms["effort"]
-        + w.time * terms["time"]
+    cost = problem.weights.total(
+        terms["torque_work"], terms["segment_work"], terms["muscle_work"], terms["effort"], terms["time"]
     )
     results = []
     padded = reached_at + [None] * (len(goals) - len(reached_at))
@@ -385,8 +387,8 @@ def _assemble(problem, search, goals, path_nodes: list[SearchNode], reached_at, 
         seconds=time.perf_counter() - t0,
         device=search.simulator.device,
         status=status,
-        heuristic=problem.heuristic,
-        heuristic_weight=problem.heuristic_weight,
+        heuristic=settings.heuristic,
+        heuristic_weight=settings.heuristic_weight,
         pruned=dict(search.pruned),
         via_goals_off_balance=search.via_off_balance,
         min_cop_margin=margin,

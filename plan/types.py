@@ -6,7 +6,7 @@ import dataclasses
 import math
 
 import numpy as np
-
+from muscleplan.errors import InputError
 from muscleplan.sim import NJOINT, Model
 
 
@@ -15,7 +15,7 @@ def _vector(name, value, size, *, allow_none=False):
         return None
     arr = np.asarray(value, dtype=np.float64)
     if arr.shape != (size,) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} = {value!r}: expected {size} finite numbers")
+        raise InputError(f"{name} = {value!r}: expected {size} finite numbers")
     return arr
 
 
@@ -64,7 +64,7 @@ class Keyframe:
         for field in ("angle_tol", "com_tol", "velocity_tol"):
             value = getattr(self, field)
             if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"keyframe {self.name!r}: {field} = {value}: expected a finite value > 0")
+                raise InputError(f"keyframe {self.name!r}: {field} = {value}: expected a finite value > 0")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,9 +83,9 @@ class ActionSet:
 
     def __post_init__(self):
         if not self.steps or any(not (0 < s <= 1) for s in self.steps):
-            raise ValueError(f"action steps = {self.steps}: expected magnitudes in (0, 1]")
+            raise InputError(f"action steps = {self.steps}: expected magnitudes in (0, 1]")
         if self.sample is not None and self.sample < 1:
-            raise ValueError(f"action sample = {self.sample}: expected None or >= 1")
+            raise InputError(f"action sample = {self.sample}: expected None or >= 1")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,7 +103,18 @@ class CostWeights:
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
             if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"cost weight {field.name} = {value}: expected a finite value >= 0")
+                raise InputError(f"cost weight {field.name} = {value}: expected a finite value >= 0")
+
+    def total(self, torque_work, segment_work, muscle_work, effort, duration):
+        """The weighted transition cost g [J]: the one formula the search and the reports use.
+        Arguments are the unweighted terms (J, J, J, activation^2 s, s); arrays broadcast."""
+        return (
+            self.torque * torque_work
+            + self.segment * segment_work
+            + self.muscle * muscle_work
+            + self.effort * effort
+            + self.time * duration
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,20 +126,71 @@ class Budgets:
     max_nodes: int = 2_000_000
     """Nodes kept in memory over the whole plan."""
 
+    def __post_init__(self):
+        if not (isinstance(self.max_expansions, int) and self.max_expansions >= 1):
+            raise InputError(f"max_expansions = {self.max_expansions!r}: expected a whole number >= 1")
+        if not (math.isfinite(self.max_seconds) and self.max_seconds > 0):
+            raise InputError(f"max_seconds = {self.max_seconds!r}: expected a finite number of seconds > 0")
+        if not (isinstance(self.max_nodes, int) and self.max_nodes >= 1):
+            raise InputError(f"max_nodes = {self.max_nodes!r}: expected a whole number >= 1")
+
 
 @dataclasses.dataclass(frozen=True)
 class Problem:
-    """Everything a plan needs. ``start`` must be given (``plan.standing_start`` helps)."""
+    """The task: which body moves from where, through which keyframes, at what cost.
+
+    How the search goes about it (actions, heuristic, budgets, device) is a separate ``Search``;
+    ``plan.SEARCH_PRESETS`` holds the named settings that work. ``start`` must be given
+    (``plan.standing_start`` helps)."""
 
     model: Model
     start: PlanState
     keyframes: tuple[Keyframe, ...]
-    actions: ActionSet = ActionSet()
+    weights: CostWeights = CostWeights()
+    dt: float = 1e-3
+    """Simulation step [s]."""
     control_steps: int = 20
     """Simulation steps per action (one control interval)."""
-    dt: float = 1e-3
-    """[s]"""
-    weights: CostWeights = CostWeights()
+    balance: bool = True
+    """Prune candidates whose COP leaves the foot (off only to compare with welded-foot models)."""
+
+    def __post_init__(self):
+        nm = self.model.nmuscle
+        for name, value, size in (
+            ("start.q", self.start.q, NJOINT),
+            ("start.qd", self.start.qd, NJOINT),
+            ("start.a", self.start.a, nm),
+        ):
+            _vector(name, value, size)
+        if np.any(self.start.a < 0) or np.any(self.start.a > 1):
+            raise InputError(f"start.a = {self.start.a.tolist()}: activations must lie in [0, 1]")
+        if np.any(self.start.q < self.model.joint_min) or np.any(self.start.q > self.model.joint_max):
+            raise InputError(
+                f"start.q = {np.degrees(self.start.q).round(2).tolist()} deg: outside the model's joint ranges"
+            )
+        if not self.keyframes:
+            raise InputError("problem: at least one keyframe is needed")
+        for kf in self.keyframes:
+            if np.any(kf.q < self.model.joint_min) or np.any(kf.q > self.model.joint_max):
+                raise InputError(
+                    f"keyframe {kf.name!r} q = {np.degrees(kf.q).round(2).tolist()} deg: "
+                    "outside the model's joint ranges"
+                )
+            if kf.com is not None and np.shape(kf.com) != (self.model.nbody, 2):
+                raise InputError(
+                    f"keyframe {kf.name!r} com has shape {np.shape(kf.com)}, expected ({self.model.nbody}, 2)"
+                )
+        if not (math.isfinite(self.dt) and 1e-5 <= self.dt <= 0.01):
+            raise InputError(f"dt = {self.dt}: expected 1e-5 <= dt <= 0.01 s")
+        if self.control_steps < 1:
+            raise InputError(f"control_steps = {self.control_steps}: expected >= 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class Search:
+    """How the planner searches (solver settings), apart from the task (``Problem``)."""
+
+    actions: ActionSet = ActionSet()
     heuristic: str = "paper"
     """'paper' (gravity/inertia estimate with a braking term) or 'energy' (admissible bound)."""
     heuristic_weight: float = 1.0
@@ -153,47 +215,20 @@ class Problem:
     attempts: int = 3
     """Replans from the start with another action seed and heuristic weight when an attempt
     spends its share of the budget (1: a single search)."""
-    balance: bool = True
-    """Prune candidates whose COP leaves the foot (off only to compare with welded-foot models)."""
     key_resolution: tuple[float, float, float] = (math.radians(0.25), 0.02, 0.01)
     """Duplicate-detection grid for (q [rad], qd [rad/s], a [-])."""
 
     def __post_init__(self):
-        nm = self.model.nmuscle
-        for name, value, size in (
-            ("start.q", self.start.q, NJOINT),
-            ("start.qd", self.start.qd, NJOINT),
-            ("start.a", self.start.a, nm),
-        ):
-            _vector(name, value, size)
-        if np.any(self.start.a < 0) or np.any(self.start.a > 1):
-            raise ValueError(f"start.a = {self.start.a.tolist()}: activations must lie in [0, 1]")
-        if np.any(self.start.q < self.model.joint_min) or np.any(self.start.q > self.model.joint_max):
-            raise ValueError(
-                f"start.q = {np.degrees(self.start.q).round(2).tolist()} deg: outside the model's joint ranges"
-            )
-        if not self.keyframes:
-            raise ValueError("problem: at least one keyframe is needed")
-        for kf in self.keyframes:
-            if np.any(kf.q < self.model.joint_min) or np.any(kf.q > self.model.joint_max):
-                raise ValueError(
-                    f"keyframe {kf.name!r} q = {np.degrees(kf.q).round(2).tolist()} deg: "
-                    "outside the model's joint ranges"
-                )
-            if kf.com is not None and np.shape(kf.com) != (self.model.nbody, 2):
-                raise ValueError(
-                    f"keyframe {kf.name!r} com has shape {np.shape(kf.com)}, expected ({self.model.nbody}, 2)"
-                )
         if self.heuristic not in ("paper", "energy"):
-            raise ValueError(f"heuristic = {self.heuristic!r}: expected 'paper' or 'energy'")
+            raise InputError(f"heuristic = {self.heuristic!r}: expected 'paper' or 'energy'")
         if not (self.heuristic_weight >= 1 and math.isfinite(self.heuristic_weight)):
-            raise ValueError(f"heuristic_weight = {self.heuristic_weight}: expected a finite value >= 1")
+            raise InputError(f"heuristic_weight = {self.heuristic_weight}: expected a finite value >= 1")
         if self.children_per_expansion is not None and self.children_per_expansion < 1:
-            raise ValueError(f"children_per_expansion = {self.children_per_expansion}: expected None or >= 1")
+            raise InputError(f"children_per_expansion = {self.children_per_expansion}: expected None or >= 1")
         if self.attempts < 1:
-            raise ValueError(f"attempts = {self.attempts}: expected >= 1")
-        if self.control_steps < 1 or self.batch < 1:
-            raise ValueError(f"control_steps = {self.control_steps}, batch = {self.batch}: expected >= 1")
+            raise InputError(f"attempts = {self.attempts}: expected >= 1")
+        if self.batch < 1:
+            raise InputError(f"batch = {self.batch}: expected >= 1")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
 from muscleplan import sim
+from muscleplan.errors import InputError
 from muscleplan.retarget.types import Change, Retargeted, Target
 from muscleplan.sim import whole_body_com
 
@@ -33,7 +33,7 @@ def adapt(
     Segment COMs are recomputed on the user's body. Every change is recorded with its reason.
     """
     if energy_ratio and expert is None:
-        raise ValueError("adapt: energy_ratio needs the expert's body (expert=...)")
+        raise InputError("adapt: energy_ratio needs the expert's body (expert=...)")
     out, changes = [], []
     lo_x, hi_x = user.heel_x + balance_margin, user.toe_x - balance_margin
     for target in targets:
@@ -126,7 +126,7 @@ def _match_energy_ratio(user, expert, q_expert, q, free, lo_x, hi_x):
     )
     candidate = full(result.x)
     if abs(_drop_ratio(user, candidate) - goal) > 1e-4:
-        raise ValueError(
+        raise InputError(
             f"energy ratio: cannot drop the COM by {100 * goal:.1f}% of standing height within the "
             f"user's ranges from {np.degrees(q).round(1).tolist()} deg"
         )

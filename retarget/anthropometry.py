@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from muscleplan.errors import InputError
+
 # per sex: fraction of body mass, COM from the proximal joint as a fraction of the length,
 # sagittal radius of gyration as a fraction of the length, length as a fraction of stature.
 # Proximal ends: head from the vertex downwards (we measure it from the chest top upwards),
@@ -64,7 +66,7 @@ def body_segments(height: float, mass: float, sex: str) -> dict[str, Segment]:
     lumbar joint, head from the chest's top.
     """
     if sex not in DE_LEVA:
-        raise ValueError(f"sex = {sex!r}: expected one of {sorted(DE_LEVA)} (selects de Leva's table)")
+        raise InputError(f"sex = {sex!r}: expected one of {sorted(DE_LEVA)} (selects de Leva's table)")
     table = DE_LEVA[sex]
     scale = height / table["stature_mm"]
 

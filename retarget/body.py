@@ -5,8 +5,8 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-
 from muscleplan import sim
+from muscleplan.errors import InputError
 from muscleplan.retarget.anthropometry import body_segments
 from muscleplan.retarget.profile import UserProfile
 
@@ -88,7 +88,7 @@ def segment_lengths_from_points(points: dict[str, np.ndarray], *, trim: float = 
         d = np.linalg.norm(np.asarray(points[b], float) - np.asarray(points[a], float), axis=-1)
         d = np.sort(d[np.isfinite(d)])
         if d.size == 0:
-            raise ValueError(f"segment {name}: no frame has both {a} and {b}")
+            raise InputError(f"segment {name}: no frame has both {a} and {b}")
         cut = int(trim * d.size)
         out[name] = float(d[cut : d.size - cut].mean() if d.size > 2 * cut else d.mean())
     return out

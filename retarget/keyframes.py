@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-
 from muscleplan import sim
+from muscleplan.errors import InputError
 from muscleplan.retarget.types import Target
 from muscleplan.sim import whole_body_com
 
@@ -20,16 +20,16 @@ def identify_keyframes(time, q, model: sim.Model, *, times=None, extrema: bool =
     time = np.asarray(time, dtype=np.float64)
     q = np.asarray(q, dtype=np.float64)
     if time.ndim != 1 or q.shape != (len(time), 4) or len(time) < 3:
-        raise ValueError(f"expert motion: time {time.shape} and q {q.shape}: expected (T,) and (T, 4) with T >= 3")
+        raise InputError(f"expert motion: time {time.shape} and q {q.shape}: expected (T,) and (T, 4) with T >= 3")
     if not (np.all(np.isfinite(q)) and np.all(np.diff(time) > 0)):
-        raise ValueError("expert motion: angles must be finite and time strictly increasing")
+        raise InputError("expert motion: angles must be finite and time strictly increasing")
     qd = np.gradient(q, time, axis=0)
     height = whole_body_com(model, q)[:, 1]
     if times is not None:
         frames = []
         for t in times:
             if not time[0] <= t <= time[-1]:
-                raise ValueError(f"keyframe time {t} s is outside the motion ({time[0]:.3f}..{time[-1]:.3f} s)")
+                raise InputError(f"keyframe time {t} s is outside the motion ({time[0]:.3f}..{time[-1]:.3f} s)")
             frames.append(int(np.argmin(np.abs(time - t))))
         names = [f"t={time[f]:.2f}s" for f in frames]
     else:

@@ -23,6 +23,7 @@ import math
 from pathlib import Path
 
 from muscleplan import sim
+from muscleplan.errors import InputError
 
 MUSCLE_GROUPS = {
     "quadriceps": ("vasti", "rectus_femoris"),
@@ -61,9 +62,9 @@ class UserProfile:
 
 def _number(origin, key, value, lo, hi, unit):
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ValueError(f"{origin}: {key} = {value!r}: expected a number [{unit}]")
+        raise InputError(f"{origin}: {key} = {value!r}: expected a number [{unit}]")
     if not lo <= value <= hi:
-        raise ValueError(f"{origin}: {key} = {value!r}: expected {lo} <= {key.split('.')[-1]} <= {hi} {unit}")
+        raise InputError(f"{origin}: {key} = {value!r}: expected {lo} <= {key.split('.')[-1]} <= {hi} {unit}")
     return float(value)
 
 
@@ -74,39 +75,39 @@ def profile_from_dict(data: dict, *, origin: str = "<profile>", muscles=None) ->
         muscles = sim.preset("paper").muscle_names
     for table, value in data.items():
         if table not in _TABLES:
-            raise ValueError(f"{origin}: unknown table [{table}]; allowed: {', '.join(_TABLES)}")
+            raise InputError(f"{origin}: unknown table [{table}]; allowed: {', '.join(_TABLES)}")
         if not isinstance(value, dict):
-            raise ValueError(f"{origin}: [{table}] must be a table")
+            raise InputError(f"{origin}: [{table}] must be a table")
         allowed = _TABLES[table]
         if allowed is not None:
             unknown = set(value) - allowed
             if unknown:
-                raise ValueError(
+                raise InputError(
                     f"{origin}: unknown key(s) {', '.join(f'{table}.{k}' for k in sorted(unknown))}; "
                     f"allowed: {', '.join(sorted(allowed))}"
                 )
     user = data.get("user")
     if not user:
-        raise ValueError(f"{origin}: missing [user] table with height_m, mass_kg and sex")
+        raise InputError(f"{origin}: missing [user] table with height_m, mass_kg and sex")
     for key in ("height_m", "mass_kg", "sex"):
         if key not in user:
-            raise ValueError(f"{origin}: missing user.{key}")
+            raise InputError(f"{origin}: missing user.{key}")
     height = _number(origin, "user.height_m", user["height_m"], 0.5, 2.5, "m")
     mass = _number(origin, "user.mass_kg", user["mass_kg"], 10.0, 300.0, "kg")
     sex = user["sex"]
     if sex not in ("male", "female"):
-        raise ValueError(f"{origin}: user.sex = {sex!r}: expected 'male' or 'female' (selects de Leva's table)")
+        raise InputError(f"{origin}: user.sex = {sex!r}: expected 'male' or 'female' (selects de Leva's table)")
     lengths = {}
     for name, value in data.get("segments_m", {}).items():
         lengths[name] = _number(origin, f"segments_m.{name}", value, 0.01, 0.6 * height, "m")
     if sum(lengths.get(n, 0.0) for n in ("shank", "thigh", "pelvis", "chest", "head")) > height:
-        raise ValueError(f"{origin}: segments_m: the measured segments add up to more than user.height_m = {height}")
+        raise InputError(f"{origin}: segments_m: the measured segments add up to more than user.height_m = {height}")
     strength: dict[str, float] = {}
     table = data.get("strength", {})
     known = set(muscles)
     for key, value in table.items():
         if key not in MUSCLE_GROUPS and (known is None or key not in known):
-            raise ValueError(
+            raise InputError(
                 f"{origin}: strength.{key}: unknown muscle or group; groups: "
                 f"{', '.join(MUSCLE_GROUPS)}; muscles: {', '.join(sorted(known))}"
             )
@@ -127,7 +128,7 @@ def profile_from_dict(data: dict, *, origin: str = "<profile>", muscles=None) ->
             and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value)
         )
         if not ok or not -90 <= value[0] < value[1] <= 180:
-            raise ValueError(
+            raise InputError(
                 f"{origin}: joint_range_deg.{joint} = {value!r}: expected [min, max] degrees with "
                 "-90 <= min < max <= 180"
             )

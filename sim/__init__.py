@@ -5,7 +5,16 @@ candidate futures at once with ``Simulator.rollout``. ``sim.reference`` is the f
 oracle of the same equations; ``evaluate`` gives every derived quantity at given states.
 """
 
-from muscleplan.sim.model_io import PRESETS, BodySpec, build_model, load_model, model_from_dict, preset, read_toml, validate
+from muscleplan.sim.model_io import (
+    PRESETS,
+    BodySpec,
+    build_model,
+    load_model,
+    model_from_dict,
+    preset,
+    read_toml,
+    validate,
+)
 from muscleplan.sim.reference import Dynamics, energy, kinematics, mass_matrix
 from muscleplan.sim.reference import dynamics as evaluate
 from muscleplan.sim.simulator import Simulator

@@ -9,7 +9,6 @@ Equations: method.md sections 4-5; the float64 oracle is ``sim.reference``.
 from __future__ import annotations
 
 import warp as wp
-
 from muscleplan.sim.types import FLAG_BALANCE, FLAG_JOINT_LIMIT, FLAG_NONFINITE
 
 # Rollouts are never differentiated: skip adjoint code (smaller, faster to compile).

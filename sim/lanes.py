@@ -23,7 +23,6 @@ Tests hold this kernel to the float64 reference (``sim.reference``) and to the s
 import functools
 
 import warp as wp
-
 from muscleplan.sim.kernels import (
     M_ARM,
     M_FMAX,

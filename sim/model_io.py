@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import tomllib
 from pathlib import Path
 
 import numpy as np
-import tomllib
-
+from muscleplan.errors import InputError
 from muscleplan.sim.types import JOINT_NAMES, LINK_NAMES, NJOINT, Model
 
 PRESET_DIR = Path(__file__).parent / "presets"
@@ -54,6 +54,11 @@ _KEYS = {
     | set(_MUSCLE_CURVE_KEYS),
 }
 _TOP = {"model", "foot", "joint", "limits", "activation", "segment", "muscle_defaults", "muscle"}
+_LISTS = {"joint", "segment", "muscle"}
+"""Top-level keys that are arrays of tables ([[joint]]); the others are single tables."""
+_MAGNITUDE = 1e6
+"""No number in a model file is larger than this in SI units (forces up to 1 MN): larger ones
+are typing errors, and would overflow float32 in the simulator."""
 
 
 class _Reader:
@@ -61,17 +66,17 @@ class _Reader:
 
     def __init__(self, origin: str, where: str, table: dict, kind: str):
         if not isinstance(table, dict):
-            raise ValueError(f"{origin}: {where} must be a table, got {table!r}")
+            raise InputError(f"{origin}: {where} must be a table, got {table!r}")
         self.origin, self.where, self.table = origin, where, table
         unknown = set(table) - _KEYS[kind]
         if unknown:
-            raise ValueError(
+            raise InputError(
                 f"{origin}: {where}: unknown key(s) {', '.join(sorted(unknown))}; "
                 f"allowed: {', '.join(sorted(_KEYS[kind]))}"
             )
 
     def fail(self, key: str, value, expected: str):
-        raise ValueError(f"{self.origin}: {self.where}.{key} = {value!r}: {expected}")
+        raise InputError(f"{self.origin}: {self.where}.{key} = {value!r}: {expected}")
 
     def has(self, key: str) -> bool:
         return key in self.table
@@ -79,13 +84,15 @@ class _Reader:
     def number(self, key: str, default=None, *, positive=False, nonnegative=False) -> float:
         if key not in self.table:
             if default is None:
-                raise ValueError(f"{self.origin}: {self.where}: missing required key {key!r}")
+                raise InputError(f"{self.origin}: {self.where}: missing required key {key!r}")
             return float(default)
         value = self.table[key]
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             self.fail(key, value, "expected a number")
         if not math.isfinite(value):
             self.fail(key, value, "expected a finite number")
+        if abs(value) > _MAGNITUDE:
+            self.fail(key, value, f"expected a physical value (|value| <= {_MAGNITUDE:g} in SI units)")
         if positive and value <= 0:
             self.fail(key, value, "expected a value > 0")
         if nonnegative and value < 0:
@@ -95,7 +102,7 @@ class _Reader:
     def vector(self, key: str, size: int, default=None) -> np.ndarray:
         if key not in self.table:
             if default is None:
-                raise ValueError(f"{self.origin}: {self.where}: missing required key {key!r}")
+                raise InputError(f"{self.origin}: {self.where}: missing required key {key!r}")
             return np.asarray(default, dtype=np.float64)
         value = self.table[key]
         ok = (
@@ -107,12 +114,14 @@ class _Reader:
             self.fail(key, value, f"expected a list of {size} numbers")
         if not all(math.isfinite(v) for v in value):
             self.fail(key, value, "expected finite numbers")
+        if any(abs(v) > _MAGNITUDE for v in value):
+            self.fail(key, value, f"expected physical values (|value| <= {_MAGNITUDE:g} in SI units)")
         return np.asarray(value, dtype=np.float64)
 
     def string(self, key: str, default=None) -> str:
         value = self.table.get(key, default)
         if value is None:
-            raise ValueError(f"{self.origin}: {self.where}: missing required key {key!r}")
+            raise InputError(f"{self.origin}: {self.where}: missing required key {key!r}")
         if not isinstance(value, str):
             self.fail(key, value, "expected a string")
         return value
@@ -130,11 +139,11 @@ def read_toml(path: str | Path, what: str) -> dict:
     try:
         text = path.read_text()
     except OSError as exc:
-        raise ValueError(f"{path}: cannot read {what}: {exc.strerror}") from None
+        raise InputError(f"{path}: cannot read {what}: {exc.strerror}") from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+        raise InputError(f"{path}: not valid TOML: {exc}") from None
 
 
 def load_model(path: str | Path) -> Model:
@@ -145,7 +154,7 @@ def load_model(path: str | Path) -> Model:
 def preset(name: str) -> Model:
     """A shipped model: ``paper`` (the seed paper's body, 11 muscles) or ``moco-squat``."""
     if name not in PRESETS:
-        raise ValueError(f"unknown model preset {name!r}; choose one of {', '.join(PRESETS)}")
+        raise InputError(f"unknown model preset {name!r}; choose one of {', '.join(PRESETS)}")
     return load_model(PRESET_DIR / PRESETS[name])
 
 
@@ -154,13 +163,13 @@ def _segment_inertia(seg: _Reader, mass: float, length: float | None) -> float:
         return seg.number("inertia", positive=True)
     shape = seg.string("shape", "")
     if shape == "":
-        raise ValueError(f"{seg.origin}: {seg.where}: give 'inertia' or a 'shape' to derive it from")
+        raise InputError(f"{seg.origin}: {seg.where}: give 'inertia' or a 'shape' to derive it from")
     radius = seg.number("radius", positive=True)
     if shape == "sphere":
         return 0.4 * mass * radius**2
     if shape == "cylinder":
         if length is None:
-            raise ValueError(f"{seg.origin}: {seg.where}: a cylinder needs 'length' or 'next_joint'")
+            raise InputError(f"{seg.origin}: {seg.where}: a cylinder needs 'length' or 'next_joint'")
         # Solid cylinder about a transverse axis through its centre.
         return mass * (3.0 * radius**2 + length**2) / 12.0
     seg.fail("shape", shape, "expected 'cylinder' or 'sphere'")
@@ -169,19 +178,29 @@ def _segment_inertia(seg: _Reader, mass: float, length: float | None) -> float:
 
 def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
     """Validate a parsed model file (the TOML's dict) and build the ``Model``."""
+    if not isinstance(data, dict):
+        raise InputError(f"{origin}: expected TOML tables at the top level")
     unknown = set(data) - _TOP
     if unknown:
-        raise ValueError(f"{origin}: unknown top-level table(s) {', '.join(sorted(unknown))}")
+        raise InputError(f"{origin}: unknown top-level table(s) {', '.join(sorted(unknown))}")
+    for key, value in data.items():
+        if key in _LISTS:
+            if not (isinstance(value, list) and all(isinstance(t, dict) for t in value)):
+                raise InputError(f"{origin}: {key} = {value!r}: expected [[{key}]] tables")
+        elif not isinstance(value, dict):
+            raise InputError(f"{origin}: {key} = {value!r}: expected a [{key}] table")
     sources: dict[str, str] = {}
     head = _Reader(origin, "model", data.get("model", {}), "model")
     name = head.string("name")
     gravity = head.number("gravity", positive=True)
+    if gravity > 100:
+        head.fail("gravity", gravity, "expected 0 < gravity <= 100 m/s^2 (Earth: 9.81)")
     sources["model"] = head.string("source")
 
     # Joints: exactly the chain's four, in order.
     joints = data.get("joint", [])
     if [j.get("name") for j in joints] != list(JOINT_NAMES):
-        raise ValueError(
+        raise InputError(
             f"{origin}: joint: expected [[joint]] tables named {list(JOINT_NAMES)} in "
             f"that order, got {[j.get('name') for j in joints]}"
         )
@@ -197,7 +216,7 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
         joint_damping[k] = jr.number("damping", 0.0, nonnegative=True)
         sources[f"joint.{JOINT_NAMES[k]}"] = jr.string("source")
     if joint_locked[0]:
-        raise ValueError(f"{origin}: joint.ankle.locked = true: the ankle cannot be locked")
+        raise InputError(f"{origin}: joint.ankle.locked = true: the ankle cannot be locked")
     lim = _Reader(origin, "limits", data.get("limits", {}), "limits")
     act = _Reader(origin, "activation", data.get("activation", {}), "activation")
 
@@ -219,7 +238,7 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
         if sname in segment_link or sname == "foot":
             seg.fail("name", sname, "duplicate segment name")
         if seg.has("joint") == seg.has("attached_to"):
-            raise ValueError(
+            raise InputError(
                 f"{origin}: segment.{sname}: give exactly one of 'joint' (a link) "
                 "or 'attached_to' (rigidly fixed to another segment)"
             )
@@ -253,7 +272,7 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
         segment_link[sname] = link
         sources[f"segment.{sname}"] = seg.string("source")
     if len(seen_links) != NJOINT + 1:
-        raise ValueError(
+        raise InputError(
             f"{origin}: segment: expected one link segment for each joint "
             f"{list(JOINT_NAMES)}, got links for {list(seen_links)[1:]}"
         )
@@ -262,7 +281,7 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
     defaults = _Reader(origin, "muscle_defaults", data.get("muscle_defaults", {}), "muscle_defaults")
     muscles = data.get("muscle", [])
     if not muscles:
-        raise ValueError(f"{origin}: muscle: a model needs at least one [[muscle]]")
+        raise InputError(f"{origin}: muscle: a model needs at least one [[muscle]]")
     cols: dict[str, list] = {
         k: []
         for k in (
@@ -317,7 +336,7 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
             r[JOINT_NAMES.index(jname)] = value
         for jname in spanned:
             if jname not in arms:
-                raise ValueError(
+                raise InputError(
                     f"{origin}: muscle.{mname}: missing moment_arm.{jname} (the muscle spans {list(spanned)})"
                 )
         rest = np.zeros(NJOINT)
@@ -353,11 +372,11 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
         cols["v_vm"].append(curve("v_vm_per_l_opt") * l_opt)
         sources[f"muscle.{mname}"] = mus.string("source")
     if cols["v_er"] and max(cols["v_er"]) >= 1.0:
-        raise ValueError(
+        raise InputError(
             f"{origin}: muscle v_er = {max(cols['v_er'])}: expected 0 < v_er < 1 (v_max must stay positive)"
         )
     if min(cols["v_ml"]) <= 1.0:
-        raise ValueError(
+        raise InputError(
             f"{origin}: muscle v_ml = {min(cols['v_ml'])}: expected v_ml > 1 (lengthening force exceeds isometric)"
         )
 
@@ -425,9 +444,9 @@ def validate(model: Model, *, origin: str = "<model>") -> Model:
     for field, shape in shapes.items():
         value = np.asarray(getattr(model, field))
         if value.shape != shape:
-            raise ValueError(f"{origin}: model.{field} has shape {value.shape}, expected {shape}")
+            raise InputError(f"{origin}: model.{field} has shape {value.shape}, expected {shape}")
         if value.dtype.kind == "f" and not np.all(np.isfinite(value)):
-            raise ValueError(f"{origin}: model.{field} = {value.tolist()}: contains NaN or inf")
+            raise InputError(f"{origin}: model.{field} = {value.tolist()}: contains NaN or inf")
     positive = (
         "body_mass",
         "body_inertia",
@@ -446,18 +465,18 @@ def validate(model: Model, *, origin: str = "<model>") -> Model:
         bad = np.flatnonzero(value <= 0)
         if bad.size:
             names = model.body_names if field.startswith("body") else model.muscle_names
-            raise ValueError(f"{origin}: {field} of {names[bad[0]]!r} = {value[bad[0]]}: expected a value > 0")
+            raise InputError(f"{origin}: {field} of {names[bad[0]]!r} = {value[bad[0]]}: expected a value > 0")
     for field in ("gravity", "ankle_height", "foot_mass", "limit_stiffness", "limit_angle_scale"):
         value = getattr(model, field)
         if not (math.isfinite(value) and value > 0):
-            raise ValueError(f"{origin}: model.{field} = {value}: expected a finite value > 0")
+            raise InputError(f"{origin}: model.{field} = {value}: expected a finite value > 0")
     if np.any(model.joint_min >= model.joint_max):
-        raise ValueError(
+        raise InputError(
             f"{origin}: joint ranges {np.degrees(model.joint_min)}..."
             f"{np.degrees(model.joint_max)} deg: expected min < max"
         )
     if set(np.unique(model.body_link)) != set(range(NJOINT)):
-        raise ValueError(f"{origin}: body_link = {model.body_link.tolist()}: every link needs a body")
+        raise InputError(f"{origin}: body_link = {model.body_link.tolist()}: every link needs a body")
     return model
 
 
@@ -499,14 +518,14 @@ def build_model(spec: BodySpec, base: Model) -> Model:
     names = set(base.body_names)
     for key in list(spec.segment_scale) + list(spec.segment_mass) + list(spec.segment_com) + list(spec.segment_inertia):
         if key not in names:
-            raise ValueError(f"body spec: unknown segment {key!r}; the model has {sorted(names)}")
+            raise InputError(f"body spec: unknown segment {key!r}; the model has {sorted(names)}")
     for key, value in {**spec.segment_scale, **spec.segment_mass}.items():
         if not (math.isfinite(value) and value > 0):
-            raise ValueError(f"body spec: segment {key!r} = {value}: expected a finite value > 0")
+            raise InputError(f"body spec: segment {key!r} = {value}: expected a finite value > 0")
     for key, value in spec.muscle_strength.items():
         base.muscle_index(key)
         if not (math.isfinite(value) and value >= 0):
-            raise ValueError(f"body spec: muscle_strength.{key} = {value}: expected a value >= 0")
+            raise InputError(f"body spec: muscle_strength.{key} = {value}: expected a value >= 0")
     scale = np.array([spec.segment_scale.get(n, 1.0) for n in base.body_names])
     mass = np.array([spec.segment_mass.get(n, m) for n, m in zip(base.body_names, base.body_mass)])
     # A link's own length scale is that of the body that defines it (the first on the link).
@@ -549,7 +568,7 @@ def build_model(spec: BodySpec, base: Model) -> Model:
         com[base.body_names.index(name)] = value
     for name, value in spec.segment_inertia.items():
         if not (math.isfinite(value) and value > 0):
-            raise ValueError(f"body spec: segment_inertia.{name} = {value}: expected a finite value > 0")
+            raise InputError(f"body spec: segment_inertia.{name} = {value}: expected a finite value > 0")
         inertia[base.body_names.index(name)] = value
     # Zero strength is allowed (a paralysed muscle); keep F_max positive for the curves.
     model = dataclasses.replace(model, f_max=np.maximum(model.f_max, 1e-9), body_com=com, body_inertia=inertia)

@@ -10,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-
 from muscleplan.sim.types import (
     FLAG_BALANCE,
     FLAG_JOINT_LIMIT,

@@ -6,7 +6,6 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
-
 from muscleplan.sim.types import NJOINT, Model, RolloutResult, Trajectory
 
 _F32 = np.float32
@@ -14,13 +13,35 @@ _CHUNKS_PER_THREAD = 4
 _MIN_CHUNK = 512  # candidates
 
 
-def _warp():
+_INITIALISED = False
+
+
+def _warp(device: str = "cpu"):
+    """Warp, initialised once. Its start-up banner and module-load lines stay off the user's
+    terminal; so does its "no CUDA driver" warning (printed by its C library on stderr) when
+    only the CPU was asked for. Asking for ``cuda`` shows it, since it then explains a failure."""
+    global _INITIALISED
     import warp as wp
 
-    # Keep Warp's start-up banner and module-load lines off the user's terminal.
+    if _INITIALISED:
+        return wp
     wp.config.quiet = True
     wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
-    wp.init()
+    if str(device).startswith("cuda"):
+        wp.init()
+    else:
+        import sys
+
+        sys.stderr.flush()
+        saved = os.dup(2)
+        try:
+            with open(os.devnull, "w") as null:
+                os.dup2(null.fileno(), 2)
+                wp.init()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+    _INITIALISED = True
     return wp
 
 
@@ -81,7 +102,7 @@ class Simulator:
     ):
         if not (np.isfinite(dt) and 0.0 < dt <= 0.01):
             raise ValueError(f"dt = {dt}: expected 0 < dt <= 0.01 s")
-        wp = _warp()
+        wp = _warp(device)
         from muscleplan.sim import kernels
         from muscleplan.sim import lanes as lane_kernels
 

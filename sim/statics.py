@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-
 from muscleplan.sim import reference
 from muscleplan.sim.types import Model
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from muscleplan.errors import InputError
 
 JOINT_NAMES: tuple[str, ...] = ("ankle", "knee", "hip", "lumbar")
 """The chain's joints, distal to proximal. Joint k rotates link k."""
@@ -147,7 +148,7 @@ class Model:
         try:
             return self.muscle_names.index(name)
         except ValueError:
-            raise ValueError(
+            raise InputError(
                 f"model {self.name!r}: unknown muscle {name!r}; it has {', '.join(self.muscle_names)}"
             ) from None
 

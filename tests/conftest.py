@@ -10,7 +10,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from muscleplan import sim
 from muscleplan.capture import models
 
@@ -48,6 +47,23 @@ def random_states(model, rng, nbatch, *, spread=0.2, speed=0.5, act=(0.02, 0.4))
 
 
 @pytest.fixture(scope="session")
+def registry():
+    """Skip (with the reason) when the package registry pip is configured for cannot be reached."""
+    import subprocess
+    import sys
+
+    try:
+        probe = subprocess.run(
+            [sys.executable, "-m", "pip", "index", "versions", "pip"], capture_output=True, text=True, timeout=60
+        )
+        ok = probe.returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        ok = False
+    if not ok:
+        pytest.skip("the package registry is not reachable (this test downloads from it)")
+
+
+@pytest.fixture(scope="session")
 def downloads(tmp_path_factory):
     folder = os.environ.get("MUSCLEPLAN_TEST_DOWNLOADS")
     if folder:
@@ -57,9 +73,12 @@ def downloads(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
-def mediapipe_wheel(downloads):
+def mediapipe_wheel(downloads, request):
     found = sorted(downloads.glob("mediapipe-0.10.21-*.whl"))
-    return found[0] if found else models.download_mediapipe_wheel(downloads)
+    if found:
+        return found[0]
+    request.getfixturevalue("registry")
+    return models.download_mediapipe_wheel(downloads)
 
 
 @pytest.fixture(scope="session")
@@ -70,5 +89,7 @@ def pose_cache(tmp_path_factory, mediapipe_wheel):
 
 
 @pytest.fixture(scope="session")
-def demo_video(downloads):
+def demo_video(downloads, request):
+    if not sorted(downloads.glob("sports2d-*.whl")):
+        request.getfixturevalue("registry")
     return models.sample_video(downloads)

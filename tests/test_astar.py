@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 import scipy.sparse
 import scipy.sparse.csgraph
-
 from muscleplan.plan import astar
 
 

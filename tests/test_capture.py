@@ -2,10 +2,7 @@
 
 import numpy as np
 import pytest
-
-from muscleplan import capture
-from muscleplan import sim
-from muscleplan.cli import demo
+from muscleplan import capture, demo, sim
 
 
 def marker_table(model, q, *, facing=1.0, scale=1.0):

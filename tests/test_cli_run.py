@@ -4,10 +4,9 @@ import json
 
 import numpy as np
 import pytest
-
-from muscleplan import sim
-from muscleplan.cli import demo
+from muscleplan import demo, sim
 from muscleplan.cli.main import main
+
 from tests.test_capture import marker_table, write_csv
 
 
@@ -56,7 +55,7 @@ def test_run_bad_inputs_exit_2(tmp_path, marker_csv, capsys):
     cases = [
         ([str(tmp_path / "missing.csv")], "no such file"),
         ([str(video)], "clip.mp4: cannot open the video"),
-        ([str(marker_csv), "--expert-height", "17"], "--expert-height 17.0: expected 0.5..2.5 m"),
+        ([str(marker_csv), "--expert-height", "17"], "--expert-height 17.0: expected a number in 0.5..2.5 m"),
         ([str(legs_only)], "missing marker(s) ['hip', 'shoulder']"),
         ([str(marker_csv), "--user", str(profile)], "user.mass_kg = -3"),
         ([str(marker_csv), "--device", "tpu"], "'tpu'"),

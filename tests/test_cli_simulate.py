@@ -4,7 +4,6 @@ import csv
 import json
 
 import numpy as np
-
 from muscleplan.cli.main import main
 
 
@@ -60,8 +59,7 @@ def test_simulate_bad_input_exit_2(tmp_path, capsys):
 def test_interrupted_write_leaves_nothing_half_written(tmp_path):
     """An error while the folder is being written: no new folder, the old one untouched."""
     import pytest
-
-    from muscleplan.cli.output import atomic_directory
+    from muscleplan.output import atomic_directory
 
     target = tmp_path / "out"
     with pytest.raises(KeyboardInterrupt):
@@ -69,11 +67,11 @@ def test_interrupted_write_leaves_nothing_half_written(tmp_path):
             (tmp / "half.csv").write_text("1,2")
             raise KeyboardInterrupt
     assert not target.exists() and list(tmp_path.iterdir()) == []
-    target.mkdir()
-    (target / "old.csv").write_text("kept")
+    with atomic_directory(target) as tmp:  # an earlier output of ours
+        (tmp / "motion.csv").write_text("kept")
     with pytest.raises(RuntimeError):
         with atomic_directory(target) as tmp:
-            (tmp / "new.csv").write_text("x")
+            (tmp / "motion.csv").write_text("x")
             raise RuntimeError("disk full")
-    assert (target / "old.csv").read_text() == "kept" and not (target / "new.csv").exists()
+    assert (target / "motion.csv").read_text() == "kept"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]

@@ -3,8 +3,8 @@
 import json
 
 import pytest
-
 from muscleplan.cli.main import main
+
 from tests.test_cli_run import marker_csv  # noqa: F401  (fixture)
 
 

@@ -3,9 +3,9 @@ Skipped where Warp sees no CUDA device (CI); run on the GPU machine."""
 
 import numpy as np
 import pytest
-
 from muscleplan import sim
 from muscleplan.sim import reference
+
 from tests.conftest import random_states
 
 wp = pytest.importorskip("warp")

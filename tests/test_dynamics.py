@@ -5,10 +5,10 @@ import math
 
 import numpy as np
 import pytest
-
 from muscleplan import sim
 from muscleplan.sim import reference
 from muscleplan.sim.mjcf import to_mjcf
+
 from tests.conftest import random_states
 
 mujoco = pytest.importorskip("mujoco")

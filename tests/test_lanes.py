@@ -4,9 +4,9 @@ rollouts against the one-candidate-per-thread kernel (``lanes=1``, the CUDA kern
 import numpy as np
 import pytest
 import warp as wp
-
 from muscleplan import sim
 from muscleplan.sim import lanes
+
 from tests.conftest import random_states
 
 WIDTHS = lanes.LANE_WIDTHS

@@ -2,11 +2,10 @@
 
 import copy
 import math
+import tomllib
 
 import numpy as np
 import pytest
-import tomllib
-
 from muscleplan import sim
 from muscleplan.sim.model_io import PRESET_DIR
 

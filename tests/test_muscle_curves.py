@@ -5,7 +5,6 @@ import math
 import numpy as np
 import pytest
 import warp as wp
-
 from muscleplan.sim import kernels, reference
 
 

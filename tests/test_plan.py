@@ -5,10 +5,8 @@ import math
 
 import numpy as np
 import pytest
-
-from muscleplan import plan
-from muscleplan import sim
-from muscleplan.cli import demo
+from muscleplan import demo, plan, sim
+from muscleplan.errors import InfeasibleError
 from muscleplan.plan import heuristics
 
 
@@ -17,24 +15,18 @@ def squat_keyframes():
 
 
 def squat_problem(model, **changes):
-    base = dict(
-        model=model,
-        start=plan.standing_start(model),
-        keyframes=squat_keyframes(),
-        actions=plan.ActionSet(steps=(0.02, 0.05), sample=256),
-        heuristic_weight=10.0,
-        batch=4,
-        children_per_expansion=32,
-        budgets=plan.Budgets(max_expansions=6000, max_seconds=90),
-    )
-    base.update(changes)
-    return plan.Problem(**base)
+    return plan.Problem(model=model, start=plan.standing_start(model), keyframes=squat_keyframes(), **changes)
+
+
+def squat_search(**changes):
+    """The production preset with the test's budget."""
+    return plan.search_preset("default", **{"budgets": plan.Budgets(max_expansions=6000, max_seconds=90), **changes})
 
 
 @pytest.fixture(scope="module")
 def squat_plans(paper):
     problem = squat_problem(paper)
-    return problem, plan.plan(problem), plan.plan(problem)
+    return problem, plan.plan(problem, squat_search()), plan.plan(problem, squat_search())
 
 
 def test_squat_reaches_keyframes(squat_plans, paper):
@@ -69,7 +61,7 @@ def test_weak_vasti_changes_the_plan(squat_plans, paper):
     or the diagnosis names the vasti."""
     _, strong, _ = squat_plans
     weak_model = sim.build_model(sim.BodySpec(segment_scale={}, segment_mass={}, muscle_strength={"vasti": 0.5}), paper)
-    weak = plan.plan(squat_problem(weak_model))
+    weak = plan.plan(squat_problem(weak_model), squat_search())
     if not weak.complete:
         assert "vasti" in weak.diagnosis
         return
@@ -90,7 +82,7 @@ def test_start_equals_goal_returns_empty_plan(paper):
 
 
 def test_small_budget_gives_partial_plan_with_diagnosis(paper):
-    result = plan.plan(squat_problem(paper, budgets=plan.Budgets(max_expansions=5)))
+    result = plan.plan(squat_problem(paper), squat_search(budgets=plan.Budgets(max_expansions=5), attempts=1))
     assert not result.complete and not result.feasible
     assert result.stats["expansions"] <= 5 + 4  # one batch may finish past the budget
     assert "keyframe 'squat' not reached" in result.diagnosis and "budget" in result.diagnosis
@@ -157,16 +149,15 @@ def test_paper_heuristic_can_overestimate(paper, rng):
 
 def test_problem_validation(paper):
     start = plan.standing_start(paper)
-    kf = plan.Keyframe(q=np.zeros(4))
     with pytest.raises(ValueError, match="heuristic"):
-        plan.Problem(model=paper, start=start, keyframes=(kf,), heuristic="magic")
+        plan.Search(heuristic="magic")
     with pytest.raises(ValueError, match="outside the model's joint ranges"):
         plan.Problem(model=paper, start=start, keyframes=(plan.Keyframe(q=np.radians([0, 170, 0, 0])),))
     with pytest.raises(ValueError, match="at least one keyframe"):
         plan.Problem(model=paper, start=start, keyframes=())
     with pytest.raises(ValueError, match="angle_tol"):
         plan.Keyframe(q=np.zeros(4), angle_tol=-1.0)
-    with pytest.raises(ValueError, match="cannot be held"):
+    with pytest.raises(InfeasibleError, match="cannot be held"):
         plan.standing_start(paper, np.radians([30, 140, 20, 0]))
     with pytest.raises(ValueError, match="too many to enumerate"):
         plan.action_matrix(11, (0.02, 0.05), None, np.random.default_rng(0))

@@ -9,10 +9,10 @@ import zipfile
 
 import numpy as np
 import pytest
-
 from muscleplan import capture
 from muscleplan.capture import models, pose
 from muscleplan.capture.video import kinematics_from_keypoints
+
 from tests.test_capture import marker_table
 
 
@@ -200,7 +200,7 @@ def _synthetic(paper, q, *, mpp=0.004, facing=-1.0, dim_right=True):
 
 
 def test_keypoints_to_kinematics_recovers_the_angles(paper):
-    from muscleplan.cli import demo
+    from muscleplan import demo
 
     _, q, _ = demo.expert_squat(duration=2.0, rate=50.0)
     q[:, 3] = 0.0  # no lumbar keypoint in a video: the trunk is one segment
@@ -216,7 +216,7 @@ def test_keypoints_to_kinematics_recovers_the_angles(paper):
 
 
 def test_keypoints_scale_from_height(paper):
-    from muscleplan.cli import demo
+    from muscleplan import demo
 
     _, q, _ = demo.expert_squat(duration=2.0, rate=50.0)
     q[:, 3] = 0.0
@@ -231,7 +231,7 @@ def test_keypoints_scale_from_height(paper):
 
 
 def test_keypoints_errors_name_the_problem(paper):
-    from muscleplan.cli import demo
+    from muscleplan import demo
 
     _, q, _ = demo.expert_squat(duration=2.0, rate=50.0)
     vk, _ = _synthetic(paper, q)

@@ -3,8 +3,8 @@
 import re
 from pathlib import Path
 
-from muscleplan import sim
-from muscleplan.cli import demo
+from muscleplan import demo, sim
+
 from tests.test_capture import marker_table, write_csv
 
 README = Path(__file__).resolve().parents[1] / "README.md"

@@ -4,10 +4,7 @@ import math
 
 import numpy as np
 import pytest
-
-from muscleplan import retarget
-from muscleplan import sim
-from muscleplan.cli import demo
+from muscleplan import demo, retarget, sim
 
 BASE = {"user": {"height_m": 1.70, "mass_kg": 65.0, "sex": "female"}}
 

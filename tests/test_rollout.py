@@ -4,9 +4,9 @@ import dataclasses
 
 import numpy as np
 import pytest
-
 from muscleplan import sim
 from muscleplan.sim import reference
+
 from tests.conftest import random_states
 
 OUT_NAMES = ("q_out", "qd_out", "act_out", "work_out", "margin_out", "flags_out")

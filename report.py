@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import csv
-import json
 import platform
 from pathlib import Path
 
 import numpy as np
-
 from muscleplan import sim
 
 JOINT_COLUMNS = {
@@ -41,11 +39,9 @@ def _storage(path: Path, name: str, header, table, *, degrees: bool):
     path.write_text("\n".join(lines) + "\n")
 
 
-def write_plan(folder: Path, result, problem, *, expert=None, inputs: dict | None = None, video: dict | None = None):
-    """Write every output file of a plan into ``folder`` (which must exist and be empty).
-
-    ``video``: the targets document's ``video`` block (input was a video): motion.mp4 is then
-    drawn over the input video."""
+def write_tables(folder: Path, result) -> None:
+    """motion.csv, activations.csv, muscle_forces.csv, torques.csv, grf.csv, plan.mot and
+    activations.sto of a plan into ``folder``."""
     t = result.time
     deg = np.degrees(result.q)
     joints = [JOINT_COLUMNS[j] for j in sim.JOINT_NAMES]
@@ -87,31 +83,124 @@ def write_plan(folder: Path, result, problem, *, expert=None, inputs: dict | Non
         np.column_stack([t, result.activation]),
         degrees=False,
     )
-    summary = plan_summary(result, problem, inputs or {})
-    (folder / "plan.json").write_text(json.dumps(summary, indent=2))
-    write_figures(folder, result, problem, expert=expert)
-    write_motion(folder / "motion.mp4", result, problem, expert=expert, video=video)
-    return summary
 
 
-def write_motion(path: Path, result, problem, *, expert=None, video: dict | None = None, log=None) -> int:
+def read_tables(folder: Path, summary: dict, problem):
+    """A ``plan.Plan`` back from a plan folder's tables and plan.json (what ``write_tables`` and
+    ``plan_summary`` wrote); every missing file or column raises ``InputError``."""
+    import pandas as pd
+    from muscleplan import plan
+    from muscleplan.errors import InputError
+
+    folder = Path(folder)
+    joints = [JOINT_COLUMNS[j] for j in sim.JOINT_NAMES]
+    model = problem.model
+
+    def table(name, columns):
+        path = folder / name
+        try:
+            frame = pd.read_csv(path)
+        except FileNotFoundError:
+            raise InputError(
+                f"{path}: missing from the plan folder (written by 'muscleplan plan', 'run' or 'demo')"
+            ) from None
+        except (OSError, ValueError, pd.errors.ParserError) as exc:
+            raise InputError(f"{path}: cannot read: {exc}") from None
+        missing = [c for c in columns if c not in frame.columns]
+        if missing:
+            raise InputError(f"{path}: missing column(s) {missing}")
+        values = frame[columns].to_numpy(float)
+        if not np.all(np.isfinite(values)):
+            row, col = np.argwhere(~np.isfinite(values))[0]
+            raise InputError(
+                f"{path}: row {row + 2}, column {columns[col]!r}: {values[row, col]} is not a finite number"
+            )
+        return values
+
+    bodies = list(model.body_names)
+    motion = table(
+        "motion.csv",
+        ["time_s", *[f"{j}_deg" for j in joints], *[f"{j}_vel_deg_s" for j in joints]]
+        + [f"{b}_com_{a}_m" for b in bodies for a in ("x", "y")],
+    )
+    muscles = list(model.muscle_names)
+    acts = table("activations.csv", ["time_s", *muscles])
+    forces = table("muscle_forces.csv", [f"{m}_N" for m in muscles])
+    torques = table("torques.csv", [f"{j}_moment_Nm" for j in joints])
+    grf = table("grf.csv", ["grf_x_N", "grf_y_N", "cop_x_m"])
+    rows = len(motion)
+    if not all(len(x) == rows for x in (acts, forces, torques, grf)) or rows == 0:
+        raise InputError(f"{folder}: the tables have different numbers of rows (a damaged plan folder)")
+    keyframes = []
+    for k in summary.get("keyframes", []):
+        velocity = k.get("velocity_error_rad_s")
+        keyframes.append(
+            plan.KeyframeResult(
+                k["name"],
+                bool(k["reached"]),
+                float(k["time_s"]),
+                np.radians([k["angle_error_deg"][j] for j in sim.JOINT_NAMES]),
+                np.array([k["com_error_m"][b] for b in bodies]),
+                None if velocity is None else np.asarray(velocity, float),
+            )
+        )
+    terms = summary.get("cost_terms", {})
+    return plan.Plan(
+        time=motion[:, 0],
+        q=np.radians(motion[:, 1:5]),
+        qd=np.radians(motion[:, 5:9]),
+        activation=acts[:, 1:],
+        muscle_force=forces,
+        joint_torque=torques,
+        grf=grf[:, :2],
+        cop=grf[:, 2],
+        segment_com=motion[:, 9:].reshape(rows, len(bodies), 2),
+        keyframes=tuple(keyframes),
+        cost=float(summary.get("cost_J") or 0.0),
+        cost_terms={
+            "torque_work": terms.get("joint_torque_work_J"),
+            "segment_work": terms.get("segment_force_work_J"),
+            "muscle_work": terms.get("muscle_work_J"),
+            "effort": terms.get("effort_s"),
+            "time": float(motion[-1, 0]),
+        },
+        feasible=bool(summary.get("feasible")),
+        complete=bool(summary.get("complete")),
+        diagnosis=str(summary.get("diagnosis", "")),
+        stats=dict(summary.get("search") or {}),
+        muscle_names=tuple(muscles),
+        body_names=tuple(bodies),
+    )
+
+
+def write_motion(path: Path, record, *, log=None) -> int:
     """motion.mp4 over the input video when there is one and it can be read, else the stick
     figures on white. Returns the number of frames."""
+    video = record.targets.video
     if video is not None:
         if Path(video.get("path", "")).exists():
-            return write_video_overlay(path, result, problem, video)
+            return write_video_overlay(path, record.result, record.problem, video)
         if log:
             log(f"input video {video.get('path')} not found: motion.mp4 drawn without it")
-    return write_video(path, result, problem, expert=expert)
+    return write_video(path, record.result, record.problem, expert=_expert(record))
 
 
-def plan_summary(result, problem, inputs: dict) -> dict:
+def _expert(record):
+    return (record.targets.expert.time, record.targets.expert.q)
+
+
+def plan_summary(record) -> dict:
+    """plan.json's content: inputs, versions, keyframe errors, feasibility, costs, search."""
     import warp
+    from muscleplan.pipeline import PLAN_FORMAT
 
+    result, problem, search = record.result, record.problem, record.search
     model = problem.model
-    return {
+    margin = np.minimum(result.cop - model.heel_x, model.toe_x - result.cop).min() if len(result.time) > 1 else None
+    summary = {
+        "format": PLAN_FORMAT,
         "inputs": {
-            **inputs,
+            **record.inputs,
             "model": model.name,
             "keyframes": [
                 {
@@ -124,10 +213,16 @@ def plan_summary(result, problem, inputs: dict) -> dict:
                 }
                 for kf in problem.keyframes
             ],
-            "actions": {"steps": list(problem.actions.steps), "sample": problem.actions.sample},
             "control_interval_s": problem.control_steps * problem.dt,
-            "heuristic": problem.heuristic,
-            "heuristic_weight": problem.heuristic_weight,
+            "search": None
+            if search is None
+            else {
+                "actions": {"steps": list(search.actions.steps), "sample": search.actions.sample},
+                "heuristic": search.heuristic,
+                "heuristic_weight": search.heuristic_weight,
+                "max_expansions": search.budgets.max_expansions,
+                "max_seconds": search.budgets.max_seconds,
+            },
         },
         "versions": {
             "muscleplan": _version(),
@@ -158,19 +253,46 @@ def plan_summary(result, problem, inputs: dict) -> dict:
         },
         "duration_s": float(result.time[-1]),
         "rows": len(result.time),
-        "min_cop_margin_m": float(np.minimum(result.cop - model.heel_x, model.toe_x - result.cop).min()),
+        "min_cop_margin_m": None if margin is None else float(margin),
         "peak_activation": dict(zip(result.muscle_names, result.activation.max(0).round(4).tolist())),
         "search": {k: v for k, v in result.stats.items() if k != "pruned"} | {"pruned": result.stats.get("pruned")},
     }
+    return summary
 
 
 def _version():
-    from importlib.metadata import PackageNotFoundError, version
+    import muscleplan
 
+    return muscleplan.__version__
+
+
+def write_figures(folder: Path, record) -> None:
+    """activations.png, angles.png, filmstrip.png and balance.png (matplotlib, Agg backend)."""
+    _figures(folder, record.result, record.problem, expert=_expert(record))
+
+
+def redraw(folder: Path, log=None) -> list[str]:
+    """Redraw the figures and motion.mp4 of a plan folder from its files (``PlanRecord.read``).
+    Each file is written to a temporary name and renamed into place."""
+    import os
+    import tempfile
+
+    from muscleplan.pipeline import PlanRecord
+
+    folder = Path(folder)
+    record = PlanRecord.read(folder)
+    tmp = Path(tempfile.mkdtemp(prefix=".report.", dir=folder))
     try:
-        return version("muscleplan")
-    except PackageNotFoundError:
-        return "unknown"
+        write_figures(tmp, record)
+        write_motion(tmp / "motion.mp4", record, log=log)
+        names = sorted(p.name for p in tmp.iterdir())
+        for name in names:
+            os.replace(tmp / name, folder / name)
+    finally:
+        for leftover in tmp.iterdir():
+            leftover.unlink()
+        tmp.rmdir()
+    return names
 
 
 def _stick(model, q):
@@ -183,8 +305,7 @@ def _stick(model, q):
     return np.vstack([joints, top]), head
 
 
-def write_figures(folder: Path, result, problem, *, expert=None):
-    """activations.png, angles.png, filmstrip.png and balance.png (matplotlib, Agg backend)."""
+def _figures(folder: Path, result, problem, *, expert=None):
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -275,54 +396,6 @@ def write_figures(folder: Path, result, problem, *, expert=None):
     plt.close(fig)
 
 
-def redraw(folder: Path, log=None) -> list[str]:
-    """Redraw the figures of a plan folder from motion.csv, activations.csv, grf.csv,
-    plan.json and targets.json. Each figure is written to a temporary name and renamed."""
-    import os
-    import tempfile
-    import types
-
-    import pandas as pd
-
-    from muscleplan.cli import pipeline
-
-    folder = Path(folder)
-    summary = json.loads((folder / "plan.json").read_text())
-    document = pipeline.read_document(folder / "targets.json")
-    model = pipeline.user_model(document)
-    motion = pd.read_csv(folder / "motion.csv")
-    acts = pd.read_csv(folder / "activations.csv")
-    grf = pd.read_csv(folder / "grf.csv")
-    joints = [JOINT_COLUMNS[j] for j in sim.JOINT_NAMES]
-    muscles = tuple(c for c in acts.columns if c != "time_s")
-    result = types.SimpleNamespace(
-        time=motion["time_s"].to_numpy(float),
-        q=np.radians(motion[[f"{j}_deg" for j in joints]].to_numpy(float)),
-        activation=acts[list(muscles)].to_numpy(float),
-        muscle_names=muscles,
-        cop=grf["cop_x_m"].to_numpy(float),
-        grf=grf[["grf_x_N", "grf_y_N"]].to_numpy(float),
-        keyframes=[types.SimpleNamespace(reached=k["reached"], time=k["time_s"]) for k in summary["keyframes"]],
-    )
-    problem = types.SimpleNamespace(
-        model=model, keyframes=[types.SimpleNamespace(q=np.radians(k["angles_deg"])) for k in document["keyframes"][1:]]
-    )
-    motion_doc = document["expert_motion"]
-    expert = (np.asarray(motion_doc["time_s"]), np.radians(np.asarray(motion_doc["angles_deg"])))
-    tmp = Path(tempfile.mkdtemp(prefix=".report.", dir=folder))
-    try:
-        write_figures(tmp, result, problem, expert=expert)
-        write_motion(tmp / "motion.mp4", result, problem, expert=expert, video=document.get("video"), log=log)
-        names = sorted(p.name for p in tmp.iterdir())
-        for name in names:
-            os.replace(tmp / name, folder / name)
-    finally:
-        for leftover in tmp.iterdir():
-            leftover.unlink()
-        tmp.rmdir()
-    return names
-
-
 def write_video(path: Path, result, problem, *, expert=None, fps: float = 30.0, size=(960, 540)) -> int:
     """motion.mp4: the plan's stick figure (blue), the expert's beside it (orange), with time,
     floor, foot and the centre of pressure (red dot). Returns the number of frames."""
@@ -392,7 +465,6 @@ def write_video_overlay(path: Path, result, problem, video: dict, *, max_width: 
     ``time_s`` and ``points`` of the expert in metres). Both start at the first keyframe; the
     last input frame is held if the plan runs longer than the recording."""
     import cv2
-
     from muscleplan.capture.video import VideoFrame
 
     mapping = VideoFrame.from_dict(video)

@@ -1,0 +1,266 @@
+"""Output that never loses a user's data: checked targets, atomic replacement, finite JSON.
+
+The rule for ``--out`` (``check_output_folder``): it may name a path that does not exist yet,
+an empty folder, or a folder that muscleplan wrote before (it holds our marker file and only
+files muscleplan writes). Anything else is refused before any work starts: a file, a folder
+with anything of the user's in it, the current folder, the home folder, a folder that holds
+the input. Replacement (``atomic_directory``) writes a temporary sibling, then swaps it in under
+a lock, so the earlier output stays until the new one is complete and two runs to the same
+target never collide. Temporary folders left by killed runs are removed by the next run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import math
+import os
+import re
+import shutil
+import tempfile
+from pathlib import Path
+
+from muscleplan.errors import OutputError
+
+MARKER = ".muscleplan"
+"""The marker file in every folder muscleplan writes: JSON with ``format`` = ``MARKER_FORMAT``."""
+MARKER_FORMAT = "muscleplan-output/1"
+
+PLAN_FILES = frozenset(
+    {
+        "plan.json",
+        "targets.json",
+        "motion.csv",
+        "activations.csv",
+        "muscle_forces.csv",
+        "torques.csv",
+        "grf.csv",
+        "plan.mot",
+        "activations.sto",
+        "activations.png",
+        "angles.png",
+        "filmstrip.png",
+        "balance.png",
+        "motion.mp4",
+    }
+)
+SIMULATE_FILES = frozenset({"motion.csv", "activations.csv", "summary.json"})
+OUTPUT_FILES = PLAN_FILES | SIMULATE_FILES | {MARKER}
+
+_TEMP = re.compile(r"^\.(?P<name>.+)\.(?P<kind>tmp|old)-(?P<pid>\d+)-[A-Za-z0-9_]+$")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _describe(path: Path) -> str:
+    return str(path)
+
+
+def check_output_folder(out, *, inputs=()) -> Path:
+    """Refuse (``OutputError``) an output folder whose replacement could delete a user's data.
+
+    ``inputs``: the files this run reads; the output may neither be one of them nor contain one.
+    Returns the absolute path. Also checks that the folder can be created where it is asked for.
+    """
+    out = Path(out).expanduser()
+    target = Path(os.path.abspath(out))
+    home = Path(os.path.abspath(Path.home()))
+    cwd = Path(os.path.abspath(Path.cwd()))
+    if target == Path(target.anchor):
+        raise OutputError(f"--out {out}: is the file system's root; give a new folder, e.g. --out out/plan")
+    if target == home or target in home.parents:
+        raise OutputError(f"--out {out}: is your home folder (or above it); give a new folder, e.g. --out out/plan")
+    if target == cwd or target in cwd.parents:
+        raise OutputError(
+            f"--out {out}: is the current folder (or above it); replacing it would delete it. Give a new "
+            "folder, e.g. --out out/plan"
+        )
+    for source in inputs:
+        source = Path(os.path.abspath(Path(source).expanduser()))
+        if source == target:
+            raise OutputError(f"--out {out}: is the input file itself; give another path")
+        if target in source.parents:
+            raise OutputError(
+                f"--out {out}: holds the input {source.name}; replacing the folder would delete it. Give a new folder"
+            )
+    if target.is_symlink():
+        raise OutputError(f"--out {out}: is a symbolic link; give a real folder")
+    if target.exists():
+        if not target.is_dir():
+            raise OutputError(f"--out {out}: is an existing file, not a folder; give a folder path")
+        foreign = foreign_entries(target)
+        if foreign is not None and foreign:
+            shown = ", ".join(sorted(foreign)[:3]) + (", ..." if len(foreign) > 3 else "")
+            raise OutputError(
+                f"--out {out}: an existing folder muscleplan did not write (it holds {shown}); "
+                "give a new or empty folder"
+            )
+    _check_parent_writable(target, out)
+    return target
+
+
+def foreign_entries(folder: Path) -> set[str] | None:
+    """Names in ``folder`` that muscleplan did not write: None if the folder is empty; the
+    whole listing if it lacks our marker; else the entries that are not output files."""
+    names = set(os.listdir(folder))
+    if not names:
+        return None
+    if not is_ours(folder):
+        return names
+    return {n for n in names if n not in OUTPUT_FILES or not (folder / n).is_file() or (folder / n).is_symlink()}
+
+
+def is_ours(folder: Path) -> bool:
+    marker = Path(folder) / MARKER
+    try:
+        return json.loads(marker.read_text()).get("format") == MARKER_FORMAT
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def _check_parent_writable(target: Path, shown) -> None:
+    parent = target.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise OutputError(f"--out {shown}: {parent} is a file, so the folder cannot be created there")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise OutputError(f"--out {shown}: cannot write in {parent} (permission denied)")
+
+
+def check_output_file(out, *, inputs=(), formats=()) -> Path:
+    """Refuse (``OutputError``) an output file that would overwrite something a user made: a
+    folder, the input, or an existing file that is not one muscleplan wrote (``formats``:
+    predicates that recognise our files)."""
+    out = Path(out).expanduser()
+    target = Path(os.path.abspath(out))
+    for source in inputs:
+        if Path(os.path.abspath(Path(source).expanduser())) == target:
+            raise OutputError(f"--out {out}: is the input file itself; give another file name")
+    if target.is_dir():
+        raise OutputError(f"--out {out}: is a folder; give a file name, e.g. {Path(out) / 'kinematics.csv'}")
+    if target.exists() and not any(recognise(target) for recognise in formats):
+        raise OutputError(f"--out {out}: an existing file muscleplan did not write; give a new file name")
+    _check_parent_writable(target, out)
+    return target
+
+
+def _clean_stale(target: Path) -> None:
+    """Remove temporaries of earlier runs on ``target`` whose process is gone (killed runs)."""
+    parent = target.parent
+    if not parent.is_dir():
+        return
+    for entry in parent.iterdir():
+        match = _TEMP.match(entry.name)
+        if match and match["name"] == target.name and not _pid_alive(int(match["pid"])):
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry, ignore_errors=True)
+            else:
+                entry.unlink(missing_ok=True)
+
+
+@contextlib.contextmanager
+def _locked(folder: Path):
+    """An exclusive lock on ``folder`` (flock on the folder itself: nothing is left behind)."""
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def atomic_directory(target, *, inputs=()):
+    """Yield a fresh temporary folder; when the block succeeds it replaces ``target``.
+
+    On any error or signal inside the block, the temporary folder is removed and ``target`` is
+    untouched. The swap is done under a lock on the parent folder, after checking again that
+    ``target`` is still safe to replace; the earlier output is kept until the new one is in place.
+    """
+    target = check_output_folder(target, inputs=inputs)
+    parent = target.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"--out {target}: cannot create {parent}: {exc.strerror}") from None
+    _clean_stale(target)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-{os.getpid()}-", dir=parent))
+    try:
+        (tmp / MARKER).write_text(json.dumps({"format": MARKER_FORMAT}) + "\n")
+        yield tmp
+        with _locked(parent):
+            check_output_folder(target, inputs=inputs)
+            old = None
+            if target.exists():
+                old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-{os.getpid()}-", dir=parent))
+                os.replace(target, old / "previous")
+            os.replace(tmp, target)
+            if old is not None:
+                shutil.rmtree(old, ignore_errors=True)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def atomic_file(target, write, *, inputs=(), formats=()) -> None:
+    """Write one file through a temporary sibling renamed into place (after ``check_output_file``)."""
+    target = check_output_file(target, inputs=inputs, formats=formats)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    _clean_stale(target)
+    handle, tmp = tempfile.mkstemp(prefix=f".{target.name}.tmp-{os.getpid()}-", dir=target.parent)
+    os.close(handle)
+    try:
+        write(Path(tmp))
+        with _locked(target.parent):
+            check_output_file(target, inputs=inputs, formats=formats)
+            os.replace(tmp, target)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+
+
+def finite_json(value):
+    """``value`` with every non-finite float replaced by None (JSON has no inf or NaN)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: finite_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite_json(v) for v in value]
+    if hasattr(value, "tolist") and not isinstance(value, str):  # numpy scalars and arrays
+        return finite_json(value.tolist())
+    return value
+
+
+def write_json(path: Path, value, *, atomic: bool = True) -> None:
+    """JSON with finite numbers only (``null`` where a value does not exist)."""
+    text = json.dumps(finite_json(value), indent=1, allow_nan=False) + "\n"
+    path = Path(path)
+    if not atomic:
+        path.write_text(text)
+        return
+    handle, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-{os.getpid()}-", dir=path.parent)
+    os.close(handle)
+    try:
+        Path(tmp).write_text(text)
+        os.replace(tmp, path)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+
+
+def json_format_of(path: Path):
+    """The ``format`` field of a JSON file, or None."""
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8-sig")).get("format")
+    except (OSError, ValueError, AttributeError):
+        return None

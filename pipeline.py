@@ -1,0 +1,444 @@
+"""The stages as library code, and the typed records passed between them.
+
+    capture ─► Kinematics ─► retarget ─► Targets ─► plan ─► PlanRecord ─► report
+              (kinematics.csv)         (targets.json)      (the plan folder)
+
+Each record has one writer and one reader of its file form: ``Kinematics.to_csv`` /
+``capture.read_kinematics``; ``Targets.write`` / ``Targets.read``; ``PlanRecord.write`` /
+``PlanRecord.read``. The command line only parses options and calls these.
+
+``targets.json`` (format ``muscleplan-targets/1``) holds everything the plan stage needs to
+rebuild both bodies and the keyframes exactly: the base preset, the expert's and the user's
+profiles (or null), the keyframes (degrees, metres; the first is the start), the adaptations
+with their reasons, the expert motion and, for a video, how to draw over it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from muscleplan import plan, retarget, sim
+from muscleplan.errors import InputError
+from muscleplan.output import write_json
+
+TARGETS_FORMAT = "muscleplan-targets/1"
+PLAN_FORMAT = "muscleplan-plan/1"
+
+START_VELOCITY_TOL = 0.3
+"""Velocity tolerance of an intermediate keyframe [rad/s]: the plan passes through it moving."""
+END_VELOCITY_TOL = 0.1
+"""Velocity tolerance of the last keyframe [rad/s]: the plan ends at rest."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ExpertMotion:
+    """The expert's motion on the expert's body: time [s] (T,), joint angles [rad] (T, 4)."""
+
+    time: np.ndarray
+    q: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class Targets:
+    """What retarget hands to plan: both bodies, the keyframes on the user's body (the first is
+    the start), the adaptations made, and the expert motion for the report."""
+
+    source: str
+    base_preset: str
+    expert_profile: dict | None
+    """The expert's profile (``retarget.profile_to_dict``), or None: the base preset's body."""
+    user_profile: dict | None
+    """The user's profile, or None: the user is planned on the expert's body."""
+    keyframes: tuple[retarget.Target, ...]
+    changes: tuple[retarget.Change, ...]
+    expert: ExpertMotion
+    user_profile_path: str | None = None
+    capture_notes: tuple[str, ...] = ()
+    video: dict | None = None
+    """For a video input: the mapping onto its pixels and the expert's tracked points."""
+
+    def expert_model(self) -> sim.Model:
+        return _model(self.base_preset, self.expert_profile)
+
+    def user_model(self) -> sim.Model:
+        return _model(self.base_preset, self.user_profile if self.user_profile is not None else self.expert_profile)
+
+    def problem(self, model: sim.Model | None = None) -> plan.Problem:
+        """The planning task: from the first keyframe at rest through the others."""
+        model = self.user_model() if model is None else model
+        start = plan.standing_start(model, self.keyframes[0].q)
+        goals = tuple(
+            keyframe_from_target(t, last=i == len(self.keyframes) - 2) for i, t in enumerate(self.keyframes[1:])
+        )
+        return plan.Problem(model=model, start=start, keyframes=goals)
+
+    # -- file form ---------------------------------------------------------------------------
+
+    def to_dict(self) -> dict:
+        return {
+            "format": TARGETS_FORMAT,
+            "source": self.source,
+            "base_preset": self.base_preset,
+            "expert_profile": self.expert_profile,
+            "user_profile": self.user_profile,
+            "user_profile_path": self.user_profile_path,
+            "keyframes": [
+                {
+                    "name": t.name,
+                    "time_s": t.time,
+                    "frame": t.frame,
+                    "angles_deg": np.degrees(t.q).tolist(),
+                    "velocities_deg_s": np.degrees(t.qd).tolist(),
+                    "com_m": np.asarray(t.com).tolist(),
+                }
+                for t in self.keyframes
+            ],
+            "changes": change_dicts(self.changes),
+            "expert_motion": {"time_s": self.expert.time.tolist(), "angles_deg": np.degrees(self.expert.q).tolist()},
+            "capture_notes": list(self.capture_notes),
+            "video": self.video,
+        }
+
+    def write(self, path) -> None:
+        """targets.json, through a temporary name (see ``output.write_json``)."""
+        write_json(Path(path), self.to_dict())
+
+    @classmethod
+    def read(cls, path) -> Targets:
+        path = Path(path)
+        if path.is_dir():
+            raise InputError(f"{path}: is a folder; expected a targets.json file written by 'muscleplan retarget'")
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8-sig"))
+        except FileNotFoundError:
+            raise InputError(f"{path}: no such file") from None
+        except OSError as exc:
+            raise InputError(f"{path}: cannot read targets file: {exc.strerror}") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise InputError(f"{path}: not valid JSON: {exc}") from None
+        return cls.from_dict(doc, origin=str(path))
+
+    @classmethod
+    def from_dict(cls, doc, *, origin: str = "<targets>") -> Targets:
+        """Validate a parsed targets document; every problem raises ``InputError`` naming the field."""
+        if not isinstance(doc, dict) or doc.get("format") != TARGETS_FORMAT:
+            raise InputError(
+                f"{origin}: format = {doc.get('format') if isinstance(doc, dict) else None!r}: expected "
+                f"{TARGETS_FORMAT!r} (a file written by 'muscleplan retarget')"
+            )
+        for key in ("base_preset", "keyframes", "expert_motion"):
+            if key not in doc:
+                raise InputError(f"{origin}: missing field {key!r}")
+        base = doc["base_preset"]
+        if base not in sim.PRESETS:
+            raise InputError(f"{origin}: base_preset = {base!r}: expected one of {', '.join(sim.PRESETS)}")
+        profiles = {}
+        for key in ("expert_profile", "user_profile"):
+            value = doc.get(key)
+            if value is not None and not isinstance(value, dict):
+                raise InputError(f"{origin}: {key} = {value!r}: expected a profile table or null")
+            profiles[key] = value
+        frames = doc["keyframes"]
+        if not isinstance(frames, list) or len(frames) < 2:
+            raise InputError(f"{origin}: keyframes: need a list of at least two (a start and a goal)")
+        keyframes = tuple(_target(k, f"{origin}: keyframes[{i}]") for i, k in enumerate(frames))
+        times = [k.time for k in keyframes]
+        if any(b <= a for a, b in zip(times, times[1:])):
+            raise InputError(f"{origin}: keyframes: time_s = {times}: must increase strictly")
+        motion = doc["expert_motion"]
+        if not isinstance(motion, dict):
+            raise InputError(f"{origin}: expert_motion: expected a table with time_s and angles_deg")
+        t = _array(motion.get("time_s"), f"{origin}: expert_motion.time_s", ndim=1)
+        q = _array(motion.get("angles_deg"), f"{origin}: expert_motion.angles_deg", ndim=2, columns=4)
+        if len(t) < 2 or len(q) != len(t):
+            raise InputError(
+                f"{origin}: expert_motion: {len(t)} times and {len(q)} rows of angles: expected two or more of each"
+            )
+        if np.any(np.diff(t) <= 0):
+            raise InputError(f"{origin}: expert_motion.time_s must increase strictly")
+        changes = []
+        for i, c in enumerate(doc.get("changes") or []):
+            where = f"{origin}: changes[{i}]"
+            if not isinstance(c, dict):
+                raise InputError(f"{where}: expected a table")
+            try:
+                changes.append(
+                    retarget.Change(
+                        str(c["keyframe"]),
+                        str(c["joint"]),
+                        math.radians(_finite(c["before_deg"], f"{where}.before_deg")),
+                        math.radians(_finite(c["after_deg"], f"{where}.after_deg")),
+                        str(c["reason"]),
+                    )
+                )
+            except KeyError as exc:
+                raise InputError(f"{where}: missing field {exc.args[0]!r}") from None
+        targets = cls(
+            source=str(doc.get("source", origin)),
+            base_preset=base,
+            expert_profile=profiles["expert_profile"],
+            user_profile=profiles["user_profile"],
+            keyframes=keyframes,
+            changes=tuple(changes),
+            expert=ExpertMotion(t, np.radians(q)),
+            user_profile_path=doc.get("user_profile_path"),
+            capture_notes=tuple(str(n) for n in doc.get("capture_notes") or ()),
+            video=doc.get("video"),
+        )
+        for key in ("expert_profile", "user_profile"):  # the profiles must build a body
+            if profiles[key] is not None:
+                _model(base, profiles[key], origin=f"{origin}: {key}")
+        return targets
+
+
+def _finite(value, where) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise InputError(f"{where} = {value!r}: expected a finite number")
+    return float(value)
+
+
+def _array(value, where, *, ndim, columns=None) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: expected {'a list' if ndim == 1 else 'rows'} of numbers") from None
+    if arr.ndim != ndim or (columns is not None and arr.shape[-1] != columns):
+        shape = "(T,)" if ndim == 1 else f"(T, {columns})"
+        raise InputError(f"{where}: shape {arr.shape}, expected {shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))[0].tolist()
+        raise InputError(f"{where}[{', '.join(map(str, bad))}] = {arr[tuple(bad)]}: expected a finite number")
+    return arr
+
+
+def _target(doc, where) -> retarget.Target:
+    if not isinstance(doc, dict):
+        raise InputError(f"{where}: expected a table")
+    for key in ("angles_deg", "time_s"):
+        if key not in doc:
+            raise InputError(f"{where}: missing field {key!r}")
+    q = np.radians(_array(doc["angles_deg"], f"{where}.angles_deg", ndim=1))
+    if q.shape != (4,):
+        raise InputError(f"{where}.angles_deg: {len(q)} values, expected 4 (ankle, knee, hip, lumbar)")
+    qd = np.radians(_array(doc.get("velocities_deg_s", [0.0] * 4), f"{where}.velocities_deg_s", ndim=1))
+    if qd.shape != (4,):
+        raise InputError(f"{where}.velocities_deg_s: {len(qd)} values, expected 4")
+    com = doc.get("com_m") or None
+    if com is not None:
+        com = _array(com, f"{where}.com_m", ndim=2, columns=2)
+    frame = doc.get("frame")
+    return retarget.Target(
+        str(doc.get("name", "")),
+        _finite(doc["time_s"], f"{where}.time_s"),
+        None if frame is None else int(frame),
+        q,
+        qd,
+        com,
+    )
+
+
+def change_dicts(changes) -> list[dict]:
+    """retarget.Change records as JSON-ready dicts (degrees)."""
+    return [
+        {
+            "keyframe": c.target,
+            "joint": c.joint,
+            "before_deg": float(np.degrees(c.before)),
+            "after_deg": float(np.degrees(c.after)),
+            "reason": c.reason,
+        }
+        for c in changes
+    ]
+
+
+def _model(base_name: str, profile: dict | None, *, origin: str = "profile") -> sim.Model:
+    base = sim.preset(base_name)
+    if profile is None:
+        return base
+    parsed = retarget.profile_from_dict(profile, muscles=base.muscle_names, origin=origin)
+    return retarget.build_user_model(parsed, base)
+
+
+def keyframe_from_target(target: retarget.Target, *, last: bool) -> plan.Keyframe:
+    """The one Target -> Keyframe policy: the last keyframe is reached at rest; the others are
+    passed through with the expert's velocity."""
+    return plan.Keyframe(
+        q=target.q,
+        qd=np.zeros(4) if last else target.qd,
+        com=None if target.com is None or np.size(target.com) == 0 else np.asarray(target.com),
+        time=target.time,
+        name=target.name,
+        velocity_tol=END_VELOCITY_TOL if last else START_VELOCITY_TOL,
+    )
+
+
+def retarget_kinematics(
+    kin,
+    *,
+    source: str,
+    user_profile=None,
+    user_profile_path=None,
+    keyframes="auto",
+    energy_ratio=False,
+    expert_mass=70.0,
+    base_name="paper",
+) -> Targets:
+    """Stage 2: identify the keyframes of ``kin`` on the expert's body and adapt them to the user."""
+    angles_only = set(kin.points) == {"ankle", "knee", "hip", "lumbar"} and Path(source).suffix.lower() in (
+        ".mot",
+        ".sto",
+    )
+    expert_profile = (
+        None if angles_only else retarget.profile_to_dict(retarget.expert_profile(kin.points, mass=expert_mass))
+    )
+    expert = _model(base_name, expert_profile)
+    user_dict = None if user_profile is None else retarget.profile_to_dict(user_profile)
+    user = expert if user_dict is None else _model(base_name, user_dict)
+    times = None if keyframes == "auto" else list(keyframes)
+    q = np.clip(kin.q, expert.joint_min, expert.joint_max)
+    clipped = []
+    for j, name in enumerate(sim.JOINT_NAMES):
+        low, high = kin.q[:, j] < expert.joint_min[j], kin.q[:, j] > expert.joint_max[j]
+        for mask, limit, word in ((low, expert.joint_min[j], "below"), (high, expert.joint_max[j], "above")):
+            if mask.any():
+                worst = kin.q[mask, j].min() if word == "below" else kin.q[mask, j].max()
+                clipped.append(
+                    retarget.Change(
+                        "expert motion",
+                        name,
+                        float(worst),
+                        float(limit),
+                        f"{int(mask.sum())} frame(s) {word} the expert body's range "
+                        f"{math.degrees(expert.joint_min[j]):.0f}..{math.degrees(expert.joint_max[j]):.0f} deg: "
+                        "clipped to it",
+                    )
+                )
+    found = retarget.identify_keyframes(kin.time, q, expert, times=times)
+    distinct = [found[0]]
+    for target in found[1:]:  # e.g. a recording that starts at its lowest point
+        if target.frame != distinct[-1].frame:
+            distinct.append(target)
+    if len(distinct) < 2 or distinct[-1].time - distinct[0].time <= 0:
+        raise InputError(
+            f"{source}: the keyframes {[t.name for t in found]} all fall on frame {found[0].frame}: no movement "
+            "to plan (a plan with zero duration); give keyframe times that differ, e.g. --keyframes 0,1.5,3"
+        )
+    found = distinct
+    adapted = retarget.adapt(found, user, energy_ratio=energy_ratio, expert=expert)
+    return Targets(
+        source=source,
+        base_preset=base_name,
+        expert_profile=expert_profile,
+        user_profile=user_dict,
+        user_profile_path=user_profile_path,
+        keyframes=tuple(adapted.targets),
+        changes=tuple(clipped) + tuple(adapted.changes),
+        expert=ExpertMotion(kin.time, kin.q),
+        capture_notes=tuple(kin.notes),
+        video=None if kin.video is None else video_block(kin, adapted.targets[0].time),
+    )
+
+
+def video_block(kin, start_time: float) -> dict:
+    """What motion.mp4 needs to draw over the input video: the mapping, the expert's points."""
+    names = [k for k in ("toe", "heel", "ankle", "knee", "hip", "shoulder", "ear") if k in kin.points]
+    return {
+        **kin.video,
+        "start_time_s": float(start_time),
+        "time_s": kin.time.tolist(),
+        "points": {k: np.round(kin.points[k], 5).tolist() for k in names},
+    }
+
+
+def targets_from_problem(
+    problem: plan.Problem, expert: ExpertMotion, changes, *, source: str, user_profile=None, base_name="paper"
+) -> Targets:
+    """Targets for a problem built in code (the demo), so that ``report`` can redraw its folder."""
+    start = retarget.Target("start", 0.0, 0, problem.start.q.copy(), np.zeros(4), None)
+    goals = tuple(
+        retarget.Target(
+            k.name,
+            k.time if k.time is not None else math.nan,
+            None,
+            k.q,
+            np.zeros(4) if k.qd is None else k.qd,
+            None if k.com is None else np.asarray(k.com),
+        )
+        for k in problem.keyframes
+    )
+    return Targets(
+        source=source,
+        base_preset=base_name,
+        expert_profile=None,
+        user_profile=None if user_profile is None else retarget.profile_to_dict(user_profile),
+        keyframes=(start, *goals),
+        changes=tuple(changes),
+        expert=expert,
+    )
+
+
+# -- the plan folder --------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanRecord:
+    """What the plan stage hands to the report stage, and what a plan folder holds: the plan,
+    its task and search settings, the targets it came from and the run's inputs."""
+
+    result: plan.Plan
+    problem: plan.Problem
+    search: plan.Search | None
+    """The settings it was planned with (None when read back from a folder)."""
+    targets: Targets
+    inputs: dict
+
+    def write(self, folder: Path) -> dict:
+        """Every file of the plan folder into ``folder`` (existing, empty); returns plan.json's content."""
+        from muscleplan import report
+
+        folder = Path(folder)
+        summary = report.plan_summary(self)
+        write_json(folder / "plan.json", summary, atomic=False)
+        self.targets.write(folder / "targets.json")
+        report.write_tables(folder, self.result)
+        report.write_figures(folder, self)
+        report.write_motion(folder / "motion.mp4", self)
+        return summary
+
+    @classmethod
+    def read(cls, folder: Path) -> PlanRecord:
+        """A plan folder back into its record: the tables, plan.json and targets.json."""
+        from muscleplan import report
+
+        folder = Path(folder)
+        if not folder.is_dir():
+            raise InputError(
+                f"{folder}: not a folder; expected a plan folder written by 'muscleplan plan', 'run' or 'demo'"
+            )
+        summary = read_plan_json(folder / "plan.json")
+        targets = Targets.read(folder / "targets.json")
+        problem = targets.problem()
+        result = report.read_tables(folder, summary, problem)
+        return cls(result, problem, None, targets, summary.get("inputs", {}))
+
+
+def read_plan_json(path: Path) -> dict:
+    """plan.json, checked to be one that muscleplan wrote."""
+    try:
+        summary = json.loads(Path(path).read_text(encoding="utf-8-sig"))
+    except FileNotFoundError:
+        raise InputError(
+            f"{path}: no such file (not a plan folder written by 'muscleplan plan', 'run' or 'demo')"
+        ) from None
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read plan summary: {exc}") from None
+    if not isinstance(summary, dict) or summary.get("format") != PLAN_FORMAT:
+        raise InputError(
+            f"{path}: format = {summary.get('format') if isinstance(summary, dict) else None!r}: "
+            f"expected {PLAN_FORMAT!r} (written by muscleplan 0.2 or later)"
+        )
+    return summary
