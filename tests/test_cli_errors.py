@@ -68,7 +68,10 @@ def files(tmp_path_factory):
     (root / "time_back.csv").write_text("\n".join([lines[0]] + [",".join(r) for r in back]) + "\n")
     deg = np.degrees(q)
     mot_rows = "\n".join("\t".join(f"{v:.5f}" for v in (ti, *d)) for ti, d in zip(t, deg))
-    mot = "name\nversion=1\nnRows={}\nnColumns=5\ninDegrees={}\nendheader\ntime\tankle_angle_r\tknee_angle_r\thip_flexion_r\tlumbar_extension\n"
+    mot = (
+        "name\nversion=1\nnRows={}\nnColumns=5\ninDegrees={}\nendheader\n"
+        "time\tankle_angle_r\tknee_angle_r\thip_flexion_r\tlumbar_extension\n"
+    )
     (root / "radians_lie.mot").write_text(mot.format(len(t), "no") + mot_rows + "\n")
     (root / "x.csv").mkdir()
     (root / "profile_bad.toml").write_text('[user]\nheight_m = 1.8\nmass_kg = "heavy"\nsex = "male"\n')
