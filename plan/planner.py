@@ -19,7 +19,6 @@ from muscleplan import sim
 from muscleplan.errors import InfeasibleError
 from muscleplan.plan import heuristics
 from muscleplan.plan.astar import SearchNode, astar
-from muscleplan.plan.presets import SEARCH_PRESETS
 from muscleplan.plan.types import KeyframeResult, Plan, PlanState, Problem, Search
 
 _MAX_ENUMERATED = 200_000
@@ -225,8 +224,16 @@ def plan(problem: Problem, search: Search | str = "default", *, progress=None) -
     budget clock starts once the simulator is built (its kernels compiled), and the first
     attempt always runs, however small the budget.
     """
-    settings = SEARCH_PRESETS[search] if isinstance(search, str) else search
+    if isinstance(search, str):
+        from muscleplan.plan.presets import search_preset
+
+        settings = search_preset(search)
+    else:
+        settings = search
     state = _Search(problem, settings)
+    start = problem.start
+    # compile the kernels (first use on this machine) before the budget clock starts
+    state.simulator.rollout(start.q[None], start.qd[None], start.a[None], start.a[None], 1)
     t0 = time.perf_counter()
     best, total = None, 0
     budgets = settings.budgets
@@ -380,7 +387,7 @@ def _assemble(problem, search, goals, path_nodes: list[SearchNode], reached_at, 
     complete = all(r.reached for r in results)
     feasible_flags = flags if problem.balance else flags & ~sim.FLAG_BALANCE
     feasible = complete and feasible_flags == 0 and np.all((act >= 0) & (act <= 1))
-    diagnosis = "" if complete else _diagnose(problem, search, results, act, status)
+    diagnosis = "" if complete else _diagnose(problem, search, results, act, status, expansions, t0)
     stats = dict(
         expansions=expansions,
         successors=search.successors_simulated,
@@ -415,14 +422,25 @@ def _assemble(problem, search, goals, path_nodes: list[SearchNode], reached_at, 
     )
 
 
-def _diagnose(problem, search, results, act, status) -> str:
+def _diagnose(problem, search, results, act, status, expansions, t0) -> str:
     model = problem.model
+    budgets = search.settings.budgets
+    if status == "budget":
+        spent = time.perf_counter() - t0
+        which = "time" if spent >= 0.95 * budgets.max_seconds / max(search.settings.attempts, 1) else "expansions"
+        reason = (
+            f"search budget ran out ({which}: this attempt used {expansions} expansions and the plan "
+            f"{spent:.1f} s, of {budgets.max_expansions} expansions and {budgets.max_seconds:g} s in all; "
+            "raise --max-seconds)"
+        )
+    else:
+        reason = "no feasible successor left"
     missed = next(r for r in results if not r.reached)
     worst_joint = int(np.argmax(missed.angle_error))
     worst_body = int(np.argmax(missed.com_error))
     lines = [
         f"keyframe {missed.name or results.index(missed)!r} not reached "
-        f"({'search budget ran out' if status == 'budget' else 'no feasible successor left'}); closest at "
+        f"({reason}); closest at "
         f"t = {missed.time:.2f} s: worst joint {sim.JOINT_NAMES[worst_joint]} off by "
         f"{math.degrees(missed.angle_error[worst_joint]):.1f} deg, worst segment COM {model.body_names[worst_body]} "
         f"off by {100 * missed.com_error[worst_body]:.1f} cm"

@@ -262,3 +262,14 @@ def test_version_and_quiet(tmp_path):
     assert result.returncode == 0 and result.stdout.strip() == f"muscleplan {muscleplan.__version__}"
     result = _cli("simulate", "--seconds", "0.05", "--out", str(tmp_path / "s"), "--quiet", cwd=tmp_path)
     assert result.returncode == 0 and result.stdout == "" and result.stderr == ""
+
+
+def test_tiny_budget_gives_partial_plan_exit_3(tmp_path):
+    """--max-seconds 0.01: the first attempt still runs (after the kernels compile), and the
+    partial plan is written with a diagnosis naming the limit."""
+    out = tmp_path / "tiny"
+    result = _cli("demo", "--max-seconds", "0.01", "--out", str(out), "--quiet", cwd=tmp_path)
+    assert result.returncode == 3, result.stderr
+    assert "search budget ran out (time" in result.stderr and "Traceback" not in result.stderr
+    summary = json.loads((out / "plan.json").read_text())
+    assert summary["complete"] is False and summary["format"] == "muscleplan-plan/1"
