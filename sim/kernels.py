@@ -30,8 +30,10 @@ MAX_BODIES = 8
 """Bodies per model the kernel holds (``Simulator`` checks the limit)."""
 
 # Columns of ModelArrays.muscle_par: one row per muscle (units: sim.types.Model).
-M_ARM = wp.constant(0)  # moment arms r_i0..r_i3 [m], columns 0..3
-M_OFFSET = wp.constant(4)  # l_rest + r . theta_rest - l_tendon: then l_ce = offset - r . q [m]
+M_PENN_W = wp.constant(0)  # fibre width l_opt sin(alpha_0) [m] (0: no pennation)
+M_FL_SCALE = wp.constant(1)  # DeGroote-Fregly: 1 / active force-length width scale
+M_DAMPING = wp.constant(2)  # DeGroote-Fregly: fibre damping
+M_LTENDON = wp.constant(4)  # rigid tendon length [m]: the fibre's projection is L(q) - l_tendon
 M_LOPT = wp.constant(5)
 M_INV_WIDTH = wp.constant(6)  # 1 / l_cesh [1/m]
 M_FMAX = wp.constant(7)
@@ -85,6 +87,12 @@ class ModelArrays:
     tau_activation: float
     tau_deactivation: float
     activation_min: float
+    dgf: int
+    """1: DeGroote-Fregly curves; 0: Hill-Stroeve."""
+    path_coef: wp.array2d(dtype=float)
+    """Each muscle's length polynomial in ``sim.paths``' fixed layout, one row per muscle."""
+    path_info: wp.array(dtype=wp.vec3)
+    """Per muscle: joint of x0, joint of x1, polynomial order (as floats)."""
 
 
 # --- muscle curves (method.md section 4) ---------------------------------------------------
@@ -132,6 +140,66 @@ def limit_torque(q: float, qd: float, lo: float, hi: float, k: float, s: float, 
     if q < lo:
         return k * (wp.exp((lo - q) / s) - 1.0) - c * qd
     return 0.0
+
+
+_PATH_STRIDE = wp.constant(7)  # sim.paths.MAX_ORDER + 1: slots of the p0 = 0 row
+
+
+@wp.func
+def path_length(coef: wp.array2d(dtype=float), i: int, order: int, x0: float, x1: float):
+    """Muscle i's length polynomial L(x0, x1) and its partials (sim.paths layout), by Horner's
+    rule in x1 inside each power of x0: returns (L, dL/dx0, dL/dx1)."""
+    length = float(0.0)
+    d0 = float(0.0)
+    d1 = float(0.0)
+    power = float(1.0)  # x0^p0
+    dpower = float(0.0)  # d(x0^p0)/dx0
+    slot = int(0)
+    for p0 in range(order + 1):
+        top = order - p0
+        g = float(0.0)
+        gd = float(0.0)
+        for k in range(top + 1):
+            gd = gd * x1 + g
+            g = g * x1 + coef[i, slot + top - k]
+        length += power * g
+        d1 += power * gd
+        d0 += dpower * g
+        dpower = dpower * x0 + power
+        power = power * x0
+        slot += _PATH_STRIDE - p0
+    return wp.vec3(length, d0, d1)
+
+
+# DeGroote et al. (2016) curve constants, as OpenSim's DeGrooteFregly2016Muscle (sim.reference).
+@wp.func
+def dgf_bump(x: float, b1: float, b2: float, b3: float, b4: float):
+    s = b3 + b4 * x
+    d = x - b2
+    return b1 * wp.exp(-0.5 * d * d / (s * s))
+
+
+@wp.func
+def dgf_active(norm_length: float, inv_scale: float):
+    """Active force-length multiplier, widened about its peak by 1 / inv_scale."""
+    x = (norm_length - 1.0) * inv_scale + 1.0
+    return (
+        dgf_bump(x, 0.8150671134243542, 1.055033428970575, 0.162384573599574, 0.063303448465465)
+        + dgf_bump(x, 0.433004984392647, 0.716775413397760, -0.029947116970696, 0.200356847296188)
+        + dgf_bump(x, 0.1, 1.0, 0.353553390593274, 0.0)
+    )
+
+
+@wp.func
+def dgf_velocity(norm_velocity: float):
+    """Force-velocity multiplier d1 asinh(d2 v + d3) + d4 (asinh by its odd symmetry, so that
+    float32 keeps its precision for large negative arguments)."""
+    y = -8.149 * norm_velocity - 0.374
+    ay = wp.abs(y)
+    magnitude = wp.log(ay + wp.sqrt(ay * ay + 1.0))
+    if y < 0.0:
+        magnitude = -magnitude
+    return -0.3211346127989808 * magnitude + 0.8825327733249912
 
 
 # --- rigid chain ---------------------------------------------------------------------------
@@ -343,17 +411,40 @@ def _make_rollout(nmuscle: int, nbody: int, by_value: bool):
                 else:
                     act[i] = a
                 effort += a * a
-                # parameters read where they are used (see muscle_param_by_value)
-                r = wp.vec4(
-                    par(model, i, M_ARM), par(model, i, M_ARM + 1), par(model, i, M_ARM + 2), par(model, i, M_ARM + 3)
-                )
-                l_ce = par(model, i, M_OFFSET) - wp.dot(r, q)
+                # path: length L(q) and moment arms r = -dL/dq from the polynomial
+                info = model.path_info[i]
+                j0 = int(info[0])
+                j1 = int(info[1])
+                geometry = path_length(model.path_coef, i, int(info[2]), q[j0], q[j1])
+                r = wp.vec4(0.0)
+                r[j0] = r[j0] - geometry[1]
+                r[j1] = r[j1] - geometry[2]
                 rate = -wp.dot(r, qd)
-                f_lce = force_length(l_ce, par(model, i, M_LOPT), par(model, i, M_INV_WIDTH))
-                v_max = max_velocity(a, f_lce, par(model, i, M_VVM), par(model, i, M_VER))
-                f_vce = force_velocity(rate, v_max, par(model, i, M_VSH), par(model, i, M_VSHL), par(model, i, M_VML))
+                # rigid tendon: the fibre keeps its width l_opt sin(alpha_0) (parameters read
+                # where they are used, see muscle_param_by_value)
+                along = geometry[0] - par(model, i, M_LTENDON)
+                width = par(model, i, M_PENN_W)
+                l_ce = along
+                cos_alpha = float(1.0)
+                if width > 0.0:
+                    l_ce = wp.sqrt(along * along + width * width)
+                    cos_alpha = along / l_ce
+                v_ce = rate * cos_alpha
                 f_pe = passive_force(l_ce, par(model, i, M_LOPT), par(model, i, M_PE_RATE), par(model, i, M_PE_NORM))
-                f = par(model, i, M_FMAX) * (a * f_lce * f_vce + f_pe)
+                f = float(0.0)
+                if model.dgf != 0:
+                    v_norm = v_ce / par(model, i, M_VVM)
+                    f_act = (
+                        a * dgf_active(l_ce / par(model, i, M_LOPT), par(model, i, M_FL_SCALE)) * dgf_velocity(v_norm)
+                    )
+                    f = par(model, i, M_FMAX) * (f_act + f_pe + par(model, i, M_DAMPING) * v_norm) * cos_alpha
+                else:
+                    f_lce = force_length(l_ce, par(model, i, M_LOPT), par(model, i, M_INV_WIDTH))
+                    v_max = max_velocity(a, f_lce, par(model, i, M_VVM), par(model, i, M_VER))
+                    f_vce = force_velocity(
+                        v_ce, v_max, par(model, i, M_VSH), par(model, i, M_VSHL), par(model, i, M_VML)
+                    )
+                    f = par(model, i, M_FMAX) * (a * f_lce * f_vce + f_pe) * cos_alpha
                 torque += r * f
                 muscle_power += wp.abs(f * rate)
             passive = wp.vec4(0.0)

@@ -24,13 +24,15 @@ import functools
 
 import warp as wp
 from muscleplan.sim.kernels import (
-    M_ARM,
+    M_DAMPING,
+    M_FL_SCALE,
     M_FMAX,
     M_INV_WIDTH,
     M_LOPT,
-    M_OFFSET,
+    M_LTENDON,
     M_PE_NORM,
     M_PE_RATE,
+    M_PENN_W,
     M_VER,
     M_VML,
     M_VSH,
@@ -108,6 +110,39 @@ _TRIG = """
 _SIN = "const float v = odd ? c : s; out[l] = m >= 2.0f ? -v : v;"
 _COS = "const float v = odd ? s : c; out[l] = (m == 1.0f || m == 2.0f) ? -v : v;"
 
+# log: x = m 2^e with m in [sqrt(1/2), sqrt(2)), log(m) by Cephes logf's polynomial in m - 1.
+_LOG = """
+    auto out = x;
+    for (unsigned l = 0; l < {n}u; ++l) {{
+        const float v = x[l];
+        int bits;
+        __builtin_memcpy(&bits, &v, sizeof(float));
+        int e = ((bits >> 23) & 0xff) - 126;
+        const int mbits = (bits & 0x807fffff) | 0x3f000000;  // mantissa in [0.5, 1)
+        float m;
+        __builtin_memcpy(&m, &mbits, sizeof(float));
+        const bool low = m < 0.707106781186547524f;
+        e = low ? e - 1 : e;
+        m = low ? m + m - 1.0f : m - 1.0f;
+        const float z = m * m;
+        float p = 7.0376836292e-2f;
+        p = p * m - 1.1514610310e-1f;
+        p = p * m + 1.1676998740e-1f;
+        p = p * m - 1.2420140846e-1f;
+        p = p * m + 1.4249322787e-1f;
+        p = p * m - 1.6668057665e-1f;
+        p = p * m + 2.0000714765e-1f;
+        p = p * m - 2.4999993993e-1f;
+        p = p * m + 3.3333331174e-1f;
+        const float fe = (float)e;
+        float r = p * m * z - 2.12194440e-4f * fe - 0.5f * z + m + 0.693359375f * fe;
+        r = v > 0.0f ? r : (v == 0.0f ? -__builtin_inff() : __builtin_nanf(""));
+        r = v == __builtin_inff() ? v : r;
+        out[l] = v == v ? r : v;
+    }}
+    return out;
+"""
+
 _WHERE = """
     auto out = a;
     for (unsigned l = 0; l < {n}u; ++l) out[l] = c[l] > 0.0f ? a[l] : b[l];
@@ -170,6 +205,9 @@ def primitives(lanes: int) -> dict:
     @wp.func_native(_SQRT.format(n=lanes))
     def vsqrt(x: vl) -> vl: ...
 
+    @wp.func_native(_LOG.format(n=lanes))
+    def vlog(x: vl) -> vl: ...
+
     @wp.func_native(_WHERE.format(n=lanes))
     def vwhere(c: vl, a: vl, b: vl) -> vl: ...
 
@@ -191,6 +229,7 @@ def primitives(lanes: int) -> dict:
         "vsin": vsin,
         "vcos": vcos,
         "vsqrt": vsqrt,
+        "vlog": vlog,
         "vwhere": vwhere,
         "vfinite": vfinite,
         "vunbalanced": vunbalanced,
@@ -204,7 +243,7 @@ def _make_rollout(nmuscle: int, nbody: int, lanes: int):
     counts, unrolled as in ``sim.kernels``). Thread t simulates candidates
     offset + t * lanes + l for l < lanes, those below ``end``."""
     p = primitives(lanes)
-    vl, vexp, vsin, vcos, vsqrt = p["vl"], p["vexp"], p["vsin"], p["vcos"], p["vsqrt"]
+    vl, vexp, vsin, vcos, vsqrt, vlog = p["vl"], p["vexp"], p["vsin"], p["vcos"], p["vsqrt"], p["vlog"]
     vwhere, vfinite, vunbalanced, voutside, vnan_to = (
         p["vwhere"], p["vfinite"], p["vunbalanced"], p["voutside"], p["vnan_to"]
     )  # fmt: skip
@@ -247,6 +286,55 @@ def _make_rollout(nmuscle: int, nbody: int, lanes: int):
     @wp.func
     def cross_lanes(ax: vl, ay: vl, bx: vl, by: vl):
         return wp.cw_mul(ax, by) - wp.cw_mul(ay, bx)
+
+    @wp.func
+    def path_lanes(coef: wp.array2d(dtype=float), i: int, order: int, x0: vl, x1: vl):
+        """``sim.kernels.path_length`` per lane: (L, dL/dx0, dL/dx1)."""
+        length = vl(0.0)
+        d0 = vl(0.0)
+        d1 = vl(0.0)
+        power = vl(1.0)
+        dpower = vl(0.0)
+        slot = int(0)
+        for p0 in range(order + 1):
+            top = order - p0
+            g = vl(0.0)
+            gd = vl(0.0)
+            for k in range(top + 1):
+                gd = wp.cw_mul(gd, x1) + g
+                g = wp.cw_mul(g, x1) + vl(coef[i, slot + top - k])
+            length += wp.cw_mul(power, g)
+            d1 += wp.cw_mul(power, gd)
+            d0 += wp.cw_mul(dpower, g)
+            dpower = wp.cw_mul(dpower, x0) + power
+            power = wp.cw_mul(power, x0)
+            slot += 7 - p0
+        return length, d0, d1
+
+    @wp.func
+    def dgf_bump_lanes(x: vl, b1: float, b2: float, b3: float, b4: float):
+        s = x * b4 + vl(b3)
+        d = x - vl(b2)
+        return vexp(wp.cw_div(wp.cw_mul(d, d), wp.cw_mul(s, s)) * -0.5) * b1
+
+    @wp.func
+    def dgf_active_lanes(norm_length: vl, inv_scale: float):
+        """``sim.kernels.dgf_active`` per lane."""
+        x = (norm_length - vl(1.0)) * inv_scale + vl(1.0)
+        return (
+            dgf_bump_lanes(x, 0.8150671134243542, 1.055033428970575, 0.162384573599574, 0.063303448465465)
+            + dgf_bump_lanes(x, 0.433004984392647, 0.716775413397760, -0.029947116970696, 0.200356847296188)
+            + dgf_bump_lanes(x, 0.1, 1.0, 0.353553390593274, 0.0)
+        )
+
+    @wp.func
+    def dgf_velocity_lanes(norm_velocity: vl):
+        """``sim.kernels.dgf_velocity`` per lane (asinh through its odd symmetry)."""
+        y = norm_velocity * -8.149 - vl(0.374)
+        ay = wp.abs(y)
+        magnitude = vlog(ay + vsqrt(wp.cw_mul(ay, ay) + vl(1.0)))
+        signed = vwhere(-y, -magnitude, magnitude)
+        return signed * -0.3211346127989808 + vl(0.8825327733249912)
 
     @wp.func
     def pick(k: int, v0: vl, v1: vl, v2: vl, v3: vl):
@@ -337,19 +425,44 @@ def _make_rollout(nmuscle: int, nbody: int, lanes: int):
                     act[i] = vwhere(alive, e, act[i])
                 effort += wp.cw_mul(a, a)
                 prm = model.muscle_rows[i]
-                r0, r1, r2, r3 = prm[M_ARM], prm[M_ARM + 1], prm[M_ARM + 2], prm[M_ARM + 3]
-                l_ce = vl(prm[M_OFFSET]) - (q0 * r0 + q1 * r1 + q2 * r2 + q3 * r3)
-                rate = -(qd0 * r0 + qd1 * r1 + qd2 * r2 + qd3 * r3)
-                x = (l_ce - vl(prm[M_LOPT])) * prm[M_INV_WIDTH]
-                f_lce = vexp(-wp.cw_mul(x, x))
-                v_max = (one - (one - wp.cw_mul(a, f_lce)) * prm[M_VER]) * prm[M_VVM]
-                f_vce = force_velocity_lanes(rate, v_max, prm[M_VSH], prm[M_VSHL], prm[M_VML])
+                # path: L(q) and r = -dL/dq (sim.kernels, steps 2-3); the joints are uniform
+                info = model.path_info[i]
+                j0 = int(info[0])
+                j1 = int(info[1])
+                length, d0, d1 = path_lanes(
+                    model.path_coef, i, int(info[2]), pick(j0, q0, q1, q2, q3), pick(j1, q0, q1, q2, q3)
+                )
+                r0 = -(d0 * wp.where(j0 == 0, 1.0, 0.0) + d1 * wp.where(j1 == 0, 1.0, 0.0))
+                r1 = -(d0 * wp.where(j0 == 1, 1.0, 0.0) + d1 * wp.where(j1 == 1, 1.0, 0.0))
+                r2 = -(d0 * wp.where(j0 == 2, 1.0, 0.0) + d1 * wp.where(j1 == 2, 1.0, 0.0))
+                r3 = -(d0 * wp.where(j0 == 3, 1.0, 0.0) + d1 * wp.where(j1 == 3, 1.0, 0.0))
+                rate = -(wp.cw_mul(qd0, r0) + wp.cw_mul(qd1, r1) + wp.cw_mul(qd2, r2) + wp.cw_mul(qd3, r3))
+                along = length - vl(prm[M_LTENDON])
+                width = prm[M_PENN_W]
+                l_ce = along
+                cos_alpha = one
+                if width > 0.0:
+                    l_ce = vsqrt(wp.cw_mul(along, along) + vl(width * width))
+                    cos_alpha = wp.cw_div(along, l_ce)
+                v_ce = wp.cw_mul(rate, cos_alpha)
                 f_pe = passive_lanes(l_ce, prm[M_LOPT], prm[M_PE_RATE], prm[M_PE_NORM])
-                f = (wp.cw_mul(wp.cw_mul(a, f_lce), f_vce) + f_pe) * prm[M_FMAX]
-                tq0 += f * r0
-                tq1 += f * r1
-                tq2 += f * r2
-                tq3 += f * r3
+                f = vl(0.0)
+                if model.dgf != 0:
+                    v_norm = v_ce / prm[M_VVM]
+                    f_act = wp.cw_mul(
+                        wp.cw_mul(a, dgf_active_lanes(l_ce / prm[M_LOPT], prm[M_FL_SCALE])), dgf_velocity_lanes(v_norm)
+                    )
+                    f = wp.cw_mul((f_act + f_pe + v_norm * prm[M_DAMPING]) * prm[M_FMAX], cos_alpha)
+                else:
+                    x = (l_ce - vl(prm[M_LOPT])) * prm[M_INV_WIDTH]
+                    f_lce = vexp(-wp.cw_mul(x, x))
+                    v_max = (one - (one - wp.cw_mul(a, f_lce)) * prm[M_VER]) * prm[M_VVM]
+                    f_vce = force_velocity_lanes(v_ce, v_max, prm[M_VSH], prm[M_VSHL], prm[M_VML])
+                    f = wp.cw_mul((wp.cw_mul(wp.cw_mul(a, f_lce), f_vce) + f_pe) * prm[M_FMAX], cos_alpha)
+                tq0 += wp.cw_mul(f, r0)
+                tq1 += wp.cw_mul(f, r1)
+                tq2 += wp.cw_mul(f, r2)
+                tq3 += wp.cw_mul(f, r3)
                 muscle_power += wp.abs(wp.cw_mul(f, rate))
             k_lim, s_lim, c_lim = model.limit_stiffness, model.limit_angle_scale, model.limit_damping
             lo, hi, damping = model.joint_min, model.joint_max, model.joint_damping

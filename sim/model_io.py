@@ -13,14 +13,19 @@ from pathlib import Path
 
 import numpy as np
 from muscleplan.errors import InputError
+from muscleplan.sim import paths
 from muscleplan.sim.types import JOINT_NAMES, LINK_NAMES, NJOINT, Model
 
 PRESET_DIR = Path(__file__).parent / "presets"
 PRESETS = {"paper": "paper.toml", "moco-squat": "moco_squat.toml"}
 
-_MUSCLE_CURVE_KEYS = ("v_sh", "v_shl", "v_ml", "v_vm_per_l_opt", "v_er", "pe_shape", "pe_strain", "fl_width_per_l_opt")
+_MUSCLE_CURVE_KEYS = (
+    "v_sh", "v_shl", "v_ml", "v_vm_per_l_opt", "v_er", "pe_shape", "pe_strain", "fl_width_per_l_opt",
+    "fl_width_scale", "fiber_damping",
+)  # fmt: skip
+MUSCLE_MODELS = ("hill-stroeve", "degroote-fregly")
 _KEYS = {
-    "model": {"name", "description", "gravity", "source"},
+    "model": {"name", "description", "gravity", "source", "muscle_model", "passive_fibres"},
     "foot": {"ankle_height", "heel_x", "toe_x", "mass", "com", "source"},
     "joint": {"name", "range_deg", "locked", "damping", "source"},
     "limits": {"stiffness", "angle_scale", "damping", "source"},
@@ -49,9 +54,12 @@ _KEYS = {
         "l_rest",
         "rest_angle_deg",
         "moment_arm",
+        "path",
+        "pennation_deg",
         "source",
     }
     | set(_MUSCLE_CURVE_KEYS),
+    "path": {"joints", "order", "coefficients", "source", "fit_range_deg", "fit_error"},
 }
 _TOP = {"model", "foot", "joint", "limits", "activation", "segment", "muscle_defaults", "muscle"}
 _LISTS = {"joint", "segment", "muscle"}
@@ -133,6 +141,72 @@ class _Reader:
         return value
 
 
+def _read_pulley(origin, mname, mus, table, spanned):
+    """Constant moment arms and rest angles of a [[muscle]] without a path."""
+    arms = table.get("moment_arm")
+    if not isinstance(arms, dict):
+        mus.fail("moment_arm", arms, "expected a table {joint = r [m]} (or give a [muscle.path])")
+    r = np.zeros(NJOINT)
+    for jname, value in arms.items():
+        if jname not in JOINT_NAMES:
+            mus.fail(f"moment_arm.{jname}", value, f"unknown joint; expected one of {list(JOINT_NAMES)}")
+        if jname not in spanned:
+            mus.fail(f"moment_arm.{jname}", value, f"the muscle does not span this joint (it spans {list(spanned)})")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            mus.fail(f"moment_arm.{jname}", value, "expected a finite number [m]")
+        if not 0.0 < abs(value) < 0.3:
+            mus.fail(f"moment_arm.{jname}", value, "expected 0 < |r| < 0.3 m")
+        r[JOINT_NAMES.index(jname)] = value
+    for jname in spanned:
+        if jname not in arms:
+            raise InputError(f"{origin}: muscle.{mname}: missing moment_arm.{jname} (the muscle spans {list(spanned)})")
+    if len(spanned) > 2:
+        raise InputError(f"{origin}: muscle.{mname}: spans {list(spanned)}; at most two joints are supported")
+    rest = np.zeros(NJOINT)
+    rest_table = table.get("rest_angle_deg", {})
+    if not isinstance(rest_table, dict):
+        mus.fail("rest_angle_deg", rest_table, "expected a table {joint = angle [deg]}")
+    for jname, value in rest_table.items():
+        if jname not in spanned:
+            mus.fail(f"rest_angle_deg.{jname}", value, f"not a joint the muscle spans ({list(spanned)})")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            mus.fail(f"rest_angle_deg.{jname}", value, "expected a finite number [deg]")
+        rest[JOINT_NAMES.index(jname)] = math.radians(value)
+    return r, rest
+
+
+def _read_path(origin, mname, table, spanned):
+    """A [muscle.path] table: a length polynomial of one or two spanned joints (``sim.paths``)."""
+    path = _Reader(origin, f"muscle.{mname}.path", table, "path")
+    joints = path.table.get("joints")
+    if not (isinstance(joints, list) and 1 <= len(joints) <= 2 and all(isinstance(j, str) for j in joints)):
+        path.fail("joints", joints, "expected one or two joint names")
+    for jname in joints:
+        if jname not in spanned:
+            path.fail("joints", joints, f"{jname!r} is not a joint the muscle spans ({list(spanned)})")
+    if set(joints) != set(spanned):
+        path.fail("joints", joints, f"the path must depend on every joint the muscle spans ({list(spanned)})")
+    order = path.table.get("order")
+    if isinstance(order, bool) or not isinstance(order, int) or not 1 <= order <= paths.MAX_ORDER:
+        path.fail("order", order, f"expected a whole number 1..{paths.MAX_ORDER}")
+    coefficients = path.table.get("coefficients")
+    expected = len(paths.monomials(order, len(joints)))
+    if not (
+        isinstance(coefficients, list)
+        and len(coefficients) == expected
+        and all(isinstance(c, int | float) and not isinstance(c, bool) and math.isfinite(c) for c in coefficients)
+    ):
+        path.fail(
+            "coefficients", coefficients, f"expected {expected} finite numbers (order {order}, {len(joints)} joint(s))"
+        )
+    if max(abs(c) for c in coefficients) > 100:
+        path.fail("coefficients", coefficients, "expected |coefficient| <= 100 m/rad^k")
+    index = [JOINT_NAMES.index(j) for j in joints]
+    layout = paths.from_coefficients(coefficients, order, len(joints))
+    joint_pair = np.array([index[0], index[-1]], dtype=np.int32)
+    return joint_pair, layout, order, path.string("source")
+
+
 def read_toml(path: str | Path, what: str) -> dict:
     """Parse a TOML file; ``ValueError`` naming the file if it cannot be read or parsed."""
     path = Path(path)
@@ -196,6 +270,10 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
     if gravity > 100:
         head.fail("gravity", gravity, "expected 0 < gravity <= 100 m/s^2 (Earth: 9.81)")
     sources["model"] = head.string("source")
+    muscle_model = head.string("muscle_model", "hill-stroeve")
+    if muscle_model not in MUSCLE_MODELS:
+        head.fail("muscle_model", muscle_model, f"expected one of {list(MUSCLE_MODELS)}")
+    passive_fibres = head.boolean("passive_fibres", True)
 
     # Joints: exactly the chain's four, in order.
     joints = data.get("joint", [])
@@ -299,6 +377,12 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
             "v_er",
             "pe_shape",
             "pe_strain",
+            "path_joints",
+            "path_order",
+            "path_coef",
+            "pennation",
+            "fl_width_scale",
+            "fiber_damping",
         )
     }
     muscle_names: list[str] = []
@@ -318,42 +402,28 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
         spanned = JOINT_NAMES[lo + 1 : hi + 1]
         if not spanned:
             mus.fail("insertion", table["insertion"], "origin and insertion are on one link; the muscle spans no joint")
-        arms = table.get("moment_arm")
-        if not isinstance(arms, dict):
-            mus.fail("moment_arm", arms, "expected a table {joint = r [m]}")
-        r = np.zeros(NJOINT)
-        for jname, value in arms.items():
-            if jname not in JOINT_NAMES:
-                mus.fail(f"moment_arm.{jname}", value, f"unknown joint; expected one of {list(JOINT_NAMES)}")
-            if jname not in spanned:
-                mus.fail(
-                    f"moment_arm.{jname}", value, f"the muscle does not span this joint (it spans {list(spanned)})"
-                )
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                mus.fail(f"moment_arm.{jname}", value, "expected a finite number [m]")
-            if not 0.0 < abs(value) < 0.3:
-                mus.fail(f"moment_arm.{jname}", value, "expected 0 < |r| < 0.3 m")
-            r[JOINT_NAMES.index(jname)] = value
-        for jname in spanned:
-            if jname not in arms:
+        if mus.has("path"):
+            if mus.has("moment_arm") or mus.has("l_rest") or mus.has("rest_angle_deg"):
                 raise InputError(
-                    f"{origin}: muscle.{mname}: missing moment_arm.{jname} (the muscle spans {list(spanned)})"
+                    f"{origin}: muscle.{mname}: give either 'path' or 'moment_arm' with 'l_rest' (constant moment "
+                    "arms), not both"
                 )
-        rest = np.zeros(NJOINT)
-        rest_table = table.get("rest_angle_deg", {})
-        if not isinstance(rest_table, dict):
-            mus.fail("rest_angle_deg", rest_table, "expected a table {joint = angle [deg]}")
-        for jname, value in rest_table.items():
-            if jname not in spanned:
-                mus.fail(f"rest_angle_deg.{jname}", value, f"not a joint the muscle spans ({list(spanned)})")
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                mus.fail(f"rest_angle_deg.{jname}", value, "expected a finite number [deg]")
-            rest[JOINT_NAMES.index(jname)] = math.radians(value)
+            joints, layout, order, source = _read_path(origin, mname, table["path"], spanned)
+            length, arm = paths.evaluate(joints[None], layout[None], [order], np.zeros((1, NJOINT)))
+            r, rest, l_rest = arm[0, 0], np.zeros(NJOINT), float(length[0, 0])
+            sources[f"muscle.{mname}.path"] = source
+        else:
+            r, rest = _read_pulley(origin, mname, mus, table, spanned)
+            l_rest = mus.number("l_rest", positive=True)
+            joints, layout, order = paths.pulley(l_rest, r, rest)
         l_opt = mus.number("l_opt", positive=True)
         l_tendon = mus.number("l_tendon", nonnegative=True)
-        l_rest = mus.number("l_rest", positive=True)
+        pennation = math.radians(mus.number("pennation_deg", 0.0, nonnegative=True))
+        if pennation >= math.radians(60):
+            mus.fail("pennation_deg", math.degrees(pennation), "expected 0 <= pennation < 60 deg")
         if l_rest <= l_tendon:
-            mus.fail("l_rest", l_rest, f"expected l_rest > l_tendon = {l_tendon} (fibres need length)")
+            what = "l_rest (the path's length standing)" if mus.has("path") else "l_rest"
+            mus.fail("l_rest", l_rest, f"expected {what} > l_tendon = {l_tendon} (fibres need length)")
 
         def curve(key, mus=mus):
             return mus.number(
@@ -367,8 +437,19 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
         cols["l_rest"].append(l_rest)
         cols["rest_angle"].append(rest)
         cols["moment_arm"].append(r)
+        cols["path_joints"].append(joints)
+        cols["path_order"].append(order)
+        cols["path_coef"].append(layout)
+        cols["pennation"].append(pennation)
         for key in ("v_sh", "v_shl", "v_ml", "v_er", "pe_shape", "pe_strain"):
             cols[key].append(curve(key))
+        for key, default in (("fl_width_scale", 1.0), ("fiber_damping", 0.0)):
+            value = mus.number(key, defaults.number(key, default, nonnegative=True), nonnegative=True)
+            if key == "fl_width_scale" and not 0.2 <= value <= 5:
+                mus.fail(key, value, "expected 0.2 <= fl_width_scale <= 5")
+            if key == "fiber_damping" and value > 1:
+                mus.fail(key, value, "expected 0 <= fiber_damping <= 1")
+            cols[key].append(value)
         cols["v_vm"].append(curve("v_vm_per_l_opt") * l_opt)
         sources[f"muscle.{mname}"] = mus.string("source")
     if cols["v_er"] and max(cols["v_er"]) >= 1.0:
@@ -402,10 +483,15 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
         foot_mass=foot.number("mass", positive=True),
         foot_com=foot.vector("com", 2),
         muscle_names=tuple(muscle_names),
-        **{k: np.asarray(v, dtype=np.float64) for k, v in cols.items()},
+        **{
+            k: np.asarray(v, dtype=np.int32 if k in ("path_joints", "path_order") else np.float64)
+            for k, v in cols.items()
+        },
         tau_activation=act.number("tau_activation", positive=True),
         tau_deactivation=act.number("tau_deactivation", positive=True),
         activation_min=act.number("activation_min", nonnegative=True),
+        muscle_model=muscle_model,
+        passive_fibres=passive_fibres,
         sources=sources,
     )
     validate(model, origin=origin)
@@ -440,6 +526,12 @@ def validate(model: Model, *, origin: str = "<model>") -> Model:
         "v_er": (nm,),
         "pe_shape": (nm,),
         "pe_strain": (nm,),
+        "path_joints": (nm, 2),
+        "path_order": (nm,),
+        "path_coef": (nm, paths.NCOEF),
+        "pennation": (nm,),
+        "fl_width_scale": (nm,),
+        "fiber_damping": (nm,),
     }
     for field, shape in shapes.items():
         value = np.asarray(getattr(model, field))
@@ -474,6 +566,14 @@ def validate(model: Model, *, origin: str = "<model>") -> Model:
         raise InputError(
             f"{origin}: joint ranges {np.degrees(model.joint_min)}..."
             f"{np.degrees(model.joint_max)} deg: expected min < max"
+        )
+    length, _ = paths.evaluate(model.path_joints, model.path_coef, model.path_order, np.zeros((1, NJOINT)))
+    fibre = length[0] - model.l_tendon
+    if np.any(fibre <= 0):
+        i = int(np.argmin(fibre))
+        raise InputError(
+            f"{origin}: muscle {model.muscle_names[i]!r}: path length standing {length[0, i]:.4f} m is not longer "
+            f"than its tendon ({model.l_tendon[i]:.4f} m)"
         )
     if set(np.unique(model.body_link)) != set(range(NJOINT)):
         raise InputError(f"{origin}: body_link = {model.body_link.tolist()}: every link needs a body")
@@ -534,10 +634,9 @@ def build_model(spec: BodySpec, base: Model) -> Model:
         link_scale[k] = scale[np.flatnonzero(base.body_link == k)[0]]
     inertia = base.body_inertia * (mass / base.body_mass) * scale**2
     # Muscle geometry follows the links either side of the joints it spans.
-    spanned = base.moment_arm != 0.0
     muscle_scale = np.ones(base.nmuscle)
     for i in range(base.nmuscle):
-        joints = np.flatnonzero(spanned[i])
+        joints = np.unique(base.path_joints[i])
         links = set(joints.tolist()) | {j - 1 for j in joints if j > 0}
         muscle_scale[i] = np.mean([link_scale[k] for k in links])
     strength = np.array([spec.muscle_strength.get(n, 1.0) for n in base.muscle_names])
@@ -560,6 +659,7 @@ def build_model(spec: BodySpec, base: Model) -> Model:
         l_tendon=base.l_tendon * muscle_scale,
         l_rest=base.l_rest * muscle_scale,
         moment_arm=base.moment_arm * muscle_scale[:, None],
+        path_coef=base.path_coef * muscle_scale[:, None],
         v_vm=base.v_vm * muscle_scale,
         sources={**base.sources, "build": f"built from {base.name!r} by sim.build_model"},
     )

@@ -54,23 +54,78 @@ def passive_force(l_ce, l_opt, pe_shape, pe_strain):
     return (np.exp(pe_shape * strain / pe_strain) - 1.0) / (np.exp(pe_shape) - 1.0)
 
 
+# DeGroote et al. (2016) curves as OpenSim's DeGrooteFregly2016Muscle evaluates them.
+DGF_ACTIVE = (
+    (0.8150671134243542, 1.055033428970575, 0.162384573599574, 0.063303448465465),
+    (0.433004984392647, 0.716775413397760, -0.029947116970696, 0.200356847296188),
+    (0.1, 1.0, 0.353553390593274, 0.0),
+)
+"""(b1, b2, b3, b4) of the three Gaussian-like terms of the active force-length curve."""
+DGF_VELOCITY = (-0.3211346127989808, -8.149, -0.374, 0.8825327733249912)
+"""(d1, d2, d3, d4) of the force-velocity curve."""
+
+
+def dgf_active_force_length(norm_length, width_scale=1.0):
+    """DeGroote-Fregly active force-length multiplier of the normalised fibre length, the
+    curve widened about its peak at 1 by ``width_scale``."""
+    x = (np.asarray(norm_length, dtype=np.float64) - 1.0) / width_scale + 1.0
+    return sum(b1 * np.exp(-0.5 * (x - b2) ** 2 / (b3 + b4 * x) ** 2) for b1, b2, b3, b4 in DGF_ACTIVE)
+
+
+def dgf_force_velocity(norm_velocity):
+    """DeGroote-Fregly force-velocity multiplier of v / v_max (v > 0 lengthening):
+    d1 asinh(d2 v + d3) + d4."""
+    d1, d2, d3, d4 = DGF_VELOCITY
+    return d1 * np.arcsinh(d2 * np.asarray(norm_velocity, dtype=np.float64) + d3) + d4
+
+
+def muscle_geometry(model: Model, q):
+    """Musculotendon length L [m] (nbatch, nmuscle) and moment arms r = -dL/dq [m]
+    (nbatch, nmuscle, 4) from each muscle's path polynomial (``sim.paths``)."""
+    from muscleplan.sim import paths
+
+    return paths.evaluate(model.path_joints, model.path_coef, model.path_order, q)
+
+
 def muscle_state(model: Model, q, qd):
     """Muscle-tendon length l [m] and lengthening rate dl [m/s], shapes (nbatch, nmuscle)."""
-    length = model.l_rest - np.einsum("mj,bmj->bm", model.moment_arm, q[:, None, :] - model.rest_angle[None])
-    rate = -qd @ model.moment_arm.T
+    length, arm = muscle_geometry(model, q)
+    rate = -np.einsum("bmj,bj->bm", arm, np.atleast_2d(qd))
     return length, rate
 
 
-def muscle_force(model: Model, q, qd, a):
-    """Muscle force f_i = a F_lce F_vce F_max + F_pe [N], shape (nbatch, nmuscle)."""
+def fibre_state(model: Model, q, qd):
+    """Rigid tendon: fibre length l_m [m], its lengthening rate [m/s] and cos(pennation)
+    (nbatch, nmuscle). The fibre keeps its width l_opt sin(alpha_0); its projection along the
+    tendon is L - l_tendon."""
     length, rate = muscle_state(model, q, qd)
-    l_ce = length - model.l_tendon
-    f_lce = force_length(l_ce, model.l_opt, model.fl_width)
+    along = length - model.l_tendon
+    width = model.l_opt * np.sin(model.pennation)
+    fibre = np.sqrt(along**2 + width**2)
+    cos_alpha = np.where(width > 0, along / fibre, 1.0)
+    fibre = np.where(width > 0, fibre, along)
+    return fibre, rate * cos_alpha, cos_alpha
+
+
+def muscle_force(model: Model, q, qd, a):
+    """Tendon force of each muscle [N], shape (nbatch, nmuscle): F_max (a f_L f_V + f_PE
+    [+ beta v / v_max]) cos(alpha), by the model's ``muscle_model``."""
+    l_m, v_m, cos_alpha = fibre_state(model, q, qd)
+    passive = passive_force(l_m, model.l_opt, model.pe_shape, model.pe_strain) if model.passive_fibres else 0.0
+    if model.muscle_model == "degroote-fregly":
+        v_norm = v_m / model.v_vm
+        active = a * dgf_active_force_length(l_m / model.l_opt, model.fl_width_scale) * dgf_force_velocity(v_norm)
+        return model.f_max * (active + passive + model.fiber_damping * v_norm) * cos_alpha
+    f_lce = force_length(l_m, model.l_opt, model.fl_width)
     v_max = max_velocity(a, f_lce, model.v_vm, model.v_er)
-    f_vce = force_velocity(rate, v_max, model.v_sh, model.v_shl, model.v_ml)
-    active = a * f_lce * f_vce
-    passive = passive_force(l_ce, model.l_opt, model.pe_shape, model.pe_strain)
-    return model.f_max * (active + passive)
+    f_vce = force_velocity(v_m, v_max, model.v_sh, model.v_shl, model.v_ml)
+    return model.f_max * (a * f_lce * f_vce + passive) * cos_alpha
+
+
+def muscle_torque(model: Model, q, force):
+    """Joint torques of muscle forces [N·m], (nbatch, 4): tau_j = sum_i r_ij(q) f_i."""
+    _, arm = muscle_geometry(model, q)
+    return np.einsum("bm,bmj->bj", force, arm)
 
 
 def limit_torque(model: Model, q, qd):
@@ -202,7 +257,7 @@ def dynamics(model: Model, q, qd, a) -> Dynamics:
     q, qd, a = (np.asarray(x, dtype=np.float64) for x in (q, qd, a))
     force = muscle_force(model, q, qd, a)
     _, rate = muscle_state(model, q, qd)
-    torque = force @ model.moment_arm
+    torque = muscle_torque(model, q, force)
     passive = limit_torque(model, q, qd)
     qdd, kin = forward_dynamics(model, q, qd, torque + passive)
     vel = np.einsum("nbcj,nj->nbc", kin.jacobian, qd)

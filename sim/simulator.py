@@ -179,22 +179,27 @@ class Simulator:
         bodies[: model.nbody, 2:4] = model.body_com
         arr.body_par = kernels.mat_bodies(*bodies.astype(np.float32).ravel())
         arr.body_rows = wp.array(bodies[: model.nbody].astype(np.float32), dtype=wp.vec4, device=self._device)
-        length_offset = model.l_rest + np.einsum("ij,ij->i", model.moment_arm, model.rest_angle) - model.l_tendon
         par = np.zeros((kernels.MAX_MUSCLES, 16))
         n = model.nmuscle
-        par[:n, kernels.M_ARM : kernels.M_ARM + 4] = model.moment_arm
-        par[:n, kernels.M_OFFSET] = length_offset
+        par[:n, kernels.M_PENN_W] = model.l_opt * np.sin(model.pennation)
+        par[:n, kernels.M_FL_SCALE] = 1.0 / model.fl_width_scale
+        par[:n, kernels.M_DAMPING] = model.fiber_damping
+        par[:n, kernels.M_LTENDON] = model.l_tendon
         par[:n, kernels.M_LOPT] = model.l_opt
         par[:n, kernels.M_INV_WIDTH] = 1.0 / model.fl_width
         par[:n, kernels.M_FMAX] = model.f_max
         par[:n, kernels.M_VSH], par[:n, kernels.M_VSHL], par[:n, kernels.M_VML] = model.v_sh, model.v_shl, model.v_ml
         par[:n, kernels.M_VVM], par[:n, kernels.M_VER] = model.v_vm, model.v_er
         par[:n, kernels.M_PE_RATE] = model.pe_shape / (model.pe_strain * model.l_opt)
-        par[:n, kernels.M_PE_NORM] = 1.0 / np.expm1(model.pe_shape)
+        par[:n, kernels.M_PE_NORM] = 1.0 / np.expm1(model.pe_shape) if model.passive_fibres else 0.0
         arr.muscle_par = kernels.mat_muscles(*par.astype(np.float32).ravel())
         arr.muscle_rows = wp.array(par[:n].astype(np.float32), dtype=kernels.vec_muscle_row, device=self._device)
         arr.tau_activation, arr.tau_deactivation = model.tau_activation, model.tau_deactivation
         arr.activation_min = model.activation_min
+        arr.dgf = int(model.muscle_model == "degroote-fregly")
+        arr.path_coef = wp.array(model.path_coef.astype(np.float32), dtype=wp.float32, device=self._device)
+        info = np.column_stack([model.path_joints, model.path_order]).astype(np.float32)
+        arr.path_info = wp.array(info, dtype=wp.vec3, device=self._device)
         return arr
 
     def buffers(self, nbatch: int, nsegment: int = 1, nrecord: int = 0) -> dict:

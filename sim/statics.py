@@ -35,8 +35,9 @@ def hold_activations(model: Model, q, *, preference: float = 0.05, weight: float
     zero = reference.muscle_force(model, q, qd, np.zeros((1, model.nmuscle)))[0]
     unit = reference.muscle_force(model, q, qd, np.ones((1, model.nmuscle)))[0] - zero
     free = ~model.joint_locked
-    gain = (model.moment_arm * unit[:, None]).T[free]  # torque per unit activation
-    target = (need - zero @ model.moment_arm)[free]
+    _, arm = reference.muscle_geometry(model, q)
+    gain = (arm[0] * unit[:, None]).T[free]  # torque per unit activation at this pose
+    target = (need - zero @ arm[0])[free]
     lhs = np.vstack([gain, weight * np.eye(model.nmuscle)])
     rhs = np.concatenate([target, np.full(model.nmuscle, weight * preference)])
     act = scipy.optimize.lsq_linear(lhs, rhs, bounds=(0.0, 1.0), tol=1e-12).x

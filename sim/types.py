@@ -105,7 +105,8 @@ class Model:
     rest_angle: np.ndarray
     """Joint angles theta_r at which the length is l_r [rad], shape (nmuscle, 4)."""
     moment_arm: np.ndarray
-    """Constant (pulley) moment arms r_ij [m], shape (nmuscle, 4); zero on joints not spanned."""
+    """Moment arms r_ij standing (q = 0) [m], shape (nmuscle, 4); zero on joints not spanned.
+    For pulley muscles they are constant; the physics uses the path (``path_*``) everywhere."""
     v_sh: np.ndarray
     """Force-velocity shortening curvature V_sh [-], shape (nmuscle,)."""
     v_shl: np.ndarray
@@ -120,6 +121,21 @@ class Model:
     """Passive fibre exponential shape k_pe [-], shape (nmuscle,)."""
     pe_strain: np.ndarray
     """Passive fibre strain at F_max, eps_0 [-], shape (nmuscle,)."""
+    path_joints: np.ndarray
+    """The joints (x0, x1) of each muscle's length polynomial, shape (nmuscle, 2), int; a
+    one-joint path names its joint twice (``sim.paths``)."""
+    path_order: np.ndarray
+    """Order of each length polynomial (1: constant moment arms), shape (nmuscle,), int."""
+    path_coef: np.ndarray
+    """Length polynomial coefficients [m per rad^k] in ``sim.paths``' fixed layout, of our
+    angles, shape (nmuscle, sim.paths.NCOEF)."""
+    pennation: np.ndarray
+    """Pennation angle at optimal fibre length [rad], shape (nmuscle,) (rigid tendon: the
+    fibre's width l_opt sin(alpha_0) stays constant)."""
+    fl_width_scale: np.ndarray
+    """DeGroote-Fregly: active force-length width factor (Moco's squat example: 1.5)."""
+    fiber_damping: np.ndarray
+    """DeGroote-Fregly: fibre damping beta, force += F_max beta v / v_max [-], shape (nmuscle,)."""
 
     tau_activation: float
     """Activation time constant [s] (first-order activation dynamics)."""
@@ -127,6 +143,12 @@ class Model:
     """Deactivation time constant [s]."""
     activation_min: float
     """Lowest activation under activation dynamics [-]."""
+
+    muscle_model: str = "hill-stroeve"
+    """'hill-stroeve' (the paper's) or 'degroote-fregly' (DeGroote et al. 2016, as OpenSim's
+    DeGrooteFregly2016Muscle with a rigid tendon)."""
+    passive_fibres: bool = True
+    """Parallel-elastic fibre force on (Moco's squat example turns it off)."""
 
     sources: dict = dataclasses.field(default_factory=dict, compare=False)
     """Citation of every number, keyed like the model file ("muscle.vasti", "segment.head")."""

@@ -56,6 +56,20 @@ def test_exp_sin_cos_match_float64(width):
 
 
 @pytest.mark.parametrize("width", WIDTHS)
+def test_log_matches_float64(width):
+    """vlog (the DeGroote-Fregly force-velocity curve's asinh) over 1e-30..1e30 and near 1."""
+    x = np.concatenate([np.geomspace(1e-30, 1e30, 4000), np.linspace(0.5, 2.0, 96)])
+    x = x[: len(x) // width * width]
+    x32 = x.astype(np.float32).astype(np.float64)
+    got = _apply(width, "vlog", x)
+    assert np.all(np.abs(got - np.log(x32)) <= 6e-7 * np.maximum(1.0, np.abs(np.log(x32))))  # about 1 ulp
+    special = np.array([0.0, -1.0, np.inf, np.nan] * (width // 4), np.float32)
+    out = _apply(width, "vlog", special).reshape(-1, 4)
+    assert np.all(out[:, 0] == -np.inf) and np.isnan(out[:, 1]).all()
+    assert np.all(out[:, 2] == np.inf) and np.isnan(out[:, 3]).all()
+
+
+@pytest.mark.parametrize("width", WIDTHS)
 def test_primitives_special_values(width):
     inf, nan = np.inf, np.nan
     x = np.resize([0.0, 100.0, -100.0, inf, -inf, nan, 88.0, -87.0], width)
