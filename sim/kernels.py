@@ -33,6 +33,7 @@ MAX_BODIES = 8
 M_PENN_W = wp.constant(0)  # fibre width l_opt sin(alpha_0) [m] (0: no pennation)
 M_FL_SCALE = wp.constant(1)  # DeGroote-Fregly: 1 / active force-length width scale
 M_DAMPING = wp.constant(2)  # DeGroote-Fregly: fibre damping
+M_L0 = wp.constant(3)  # linear paths: L(0) [m], then L(q) = L(0) - r . q
 M_LTENDON = wp.constant(4)  # rigid tendon length [m]: the fibre's projection is L(q) - l_tendon
 M_LOPT = wp.constant(5)
 M_INV_WIDTH = wp.constant(6)  # 1 / l_cesh [1/m]
@@ -44,8 +45,10 @@ M_VVM = wp.constant(11)
 M_VER = wp.constant(12)
 M_PE_RATE = wp.constant(13)  # k_pe / (eps0 l_opt) [1/m]
 M_PE_NORM = wp.constant(14)  # 1 / (exp(k_pe) - 1)
-vec_muscle_row = wp.types.vector(length=16, dtype=wp.float32)
-mat_muscles = wp.types.matrix(shape=(MAX_MUSCLES, 16), dtype=wp.float32)
+M_ARM = wp.constant(16)  # linear paths: the constant moment arms r_i0..r_i3 [m], columns 16..19
+MUSCLE_COLUMNS = 20
+vec_muscle_row = wp.types.vector(length=MUSCLE_COLUMNS, dtype=wp.float32)
+mat_muscles = wp.types.matrix(shape=(MAX_MUSCLES, MUSCLE_COLUMNS), dtype=wp.float32)
 # Columns of a body row: link index (as a float), mass [kg], COM x, y in the link frame [m].
 mat_bodies = wp.types.matrix(shape=(MAX_BODIES, 4), dtype=wp.float32)
 
@@ -344,9 +347,11 @@ def body_param_array(model: ModelArrays, b: int, column: int):
     return model.body_rows[b][column]
 
 
-def _make_rollout(nmuscle: int, nbody: int, by_value: bool):
+def _make_rollout(nmuscle: int, nbody: int, by_value: bool, linear: bool = False):
     """The rollout kernel function for a model with ``nmuscle`` muscles and ``nbody`` bodies;
     ``by_value``: read muscle and body rows from the by-value matrices (CUDA) or the arrays (CPU).
+    ``linear``: every path is of order 1 (constant moment arms, the paper's pulleys), read as
+    L(q) = L(0) - r . q from the muscle rows instead of evaluating the polynomials.
 
     The counts are compile-time constants (closure values), so the muscle and body loops are
     unrolled: the independent per-muscle chains then overlap, and per-thread activations live
@@ -412,17 +417,28 @@ def _make_rollout(nmuscle: int, nbody: int, by_value: bool):
                     act[i] = a
                 effort += a * a
                 # path: length L(q) and moment arms r = -dL/dq from the polynomial
-                info = model.path_info[i]
-                j0 = int(info[0])
-                j1 = int(info[1])
-                geometry = path_length(model.path_coef, i, int(info[2]), q[j0], q[j1])
                 r = wp.vec4(0.0)
-                r[j0] = r[j0] - geometry[1]
-                r[j1] = r[j1] - geometry[2]
+                length = float(0.0)
+                if wp.static(linear):
+                    r = wp.vec4(
+                        par(model, i, M_ARM),
+                        par(model, i, M_ARM + 1),
+                        par(model, i, M_ARM + 2),
+                        par(model, i, M_ARM + 3),
+                    )
+                    length = par(model, i, M_L0) - wp.dot(r, q)
+                else:
+                    info = model.path_info[i]
+                    j0 = int(info[0])
+                    j1 = int(info[1])
+                    geometry = path_length(model.path_coef, i, int(info[2]), q[j0], q[j1])
+                    r[j0] = r[j0] - geometry[1]
+                    r[j1] = r[j1] - geometry[2]
+                    length = geometry[0]
                 rate = -wp.dot(r, qd)
                 # rigid tendon: the fibre keeps its width l_opt sin(alpha_0) (parameters read
                 # where they are used, see muscle_param_by_value)
-                along = geometry[0] - par(model, i, M_LTENDON)
+                along = length - par(model, i, M_LTENDON)
                 width = par(model, i, M_PENN_W)
                 l_ce = along
                 cos_alpha = float(1.0)
@@ -559,7 +575,13 @@ _VARIANTS: dict = {}
 
 
 def rollout_kernel(
-    nmuscle: int, nbody: int, *, fast_math: bool = False, max_registers: int | None = None, by_value: bool = False
+    nmuscle: int,
+    nbody: int,
+    *,
+    fast_math: bool = False,
+    max_registers: int | None = None,
+    by_value: bool = False,
+    linear: bool = False,
 ):
     """The rollout kernel specialised to a model's muscle and body counts (cached).
 
@@ -568,7 +590,7 @@ def rollout_kernel(
     ``max_registers`` caps registers per thread on CUDA. ``by_value``: see ``_make_rollout``
     (the simulator sets it on CUDA).
     """
-    key = (nmuscle, nbody, fast_math, max_registers, by_value)
+    key = (nmuscle, nbody, fast_math, max_registers, by_value, linear)
     if key not in _VARIANTS:
         # CPU: let clang fuse multiply-adds across Warp's one-operation statements (FMA is
         # exact-rounding per operation pair, so the NaN checks stay): 1.15x measured on a Xeon.
@@ -578,7 +600,7 @@ def rollout_kernel(
             "cpu_compiler_flags": "-march=native -ffp-contract=fast",
         }
         _VARIANTS[key] = wp.kernel(
-            _make_rollout(nmuscle, nbody, by_value),
+            _make_rollout(nmuscle, nbody, by_value, linear),
             module="unique",
             cuda_max_registers=max_registers,
             module_options=options,

@@ -24,10 +24,12 @@ import functools
 
 import warp as wp
 from muscleplan.sim.kernels import (
+    M_ARM,
     M_DAMPING,
     M_FL_SCALE,
     M_FMAX,
     M_INV_WIDTH,
+    M_L0,
     M_LOPT,
     M_LTENDON,
     M_PE_NORM,
@@ -238,7 +240,7 @@ def primitives(lanes: int) -> dict:
     }
 
 
-def _make_rollout(nmuscle: int, nbody: int, lanes: int):
+def _make_rollout(nmuscle: int, nbody: int, lanes: int, linear: bool = False):
     """The lane rollout kernel for ``nmuscle`` muscles and ``nbody`` bodies (compile-time
     counts, unrolled as in ``sim.kernels``). Thread t simulates candidates
     offset + t * lanes + l for l < lanes, those below ``end``."""
@@ -426,16 +428,24 @@ def _make_rollout(nmuscle: int, nbody: int, lanes: int):
                 effort += wp.cw_mul(a, a)
                 prm = model.muscle_rows[i]
                 # path: L(q) and r = -dL/dq (sim.kernels, steps 2-3); the joints are uniform
-                info = model.path_info[i]
-                j0 = int(info[0])
-                j1 = int(info[1])
-                length, d0, d1 = path_lanes(
-                    model.path_coef, i, int(info[2]), pick(j0, q0, q1, q2, q3), pick(j1, q0, q1, q2, q3)
-                )
-                r0 = -(d0 * wp.where(j0 == 0, 1.0, 0.0) + d1 * wp.where(j1 == 0, 1.0, 0.0))
-                r1 = -(d0 * wp.where(j0 == 1, 1.0, 0.0) + d1 * wp.where(j1 == 1, 1.0, 0.0))
-                r2 = -(d0 * wp.where(j0 == 2, 1.0, 0.0) + d1 * wp.where(j1 == 2, 1.0, 0.0))
-                r3 = -(d0 * wp.where(j0 == 3, 1.0, 0.0) + d1 * wp.where(j1 == 3, 1.0, 0.0))
+                r0, r1, r2, r3 = vl(0.0), vl(0.0), vl(0.0), vl(0.0)
+                length = vl(0.0)
+                if wp.static(linear):
+                    r0, r1, r2, r3 = vl(prm[M_ARM]), vl(prm[M_ARM + 1]), vl(prm[M_ARM + 2]), vl(prm[M_ARM + 3])
+                    length = vl(prm[M_L0]) - (
+                        q0 * prm[M_ARM] + q1 * prm[M_ARM + 1] + q2 * prm[M_ARM + 2] + q3 * prm[M_ARM + 3]
+                    )
+                else:
+                    info = model.path_info[i]
+                    j0 = int(info[0])
+                    j1 = int(info[1])
+                    length, d0, d1 = path_lanes(
+                        model.path_coef, i, int(info[2]), pick(j0, q0, q1, q2, q3), pick(j1, q0, q1, q2, q3)
+                    )
+                    r0 = -(d0 * wp.where(j0 == 0, 1.0, 0.0) + d1 * wp.where(j1 == 0, 1.0, 0.0))
+                    r1 = -(d0 * wp.where(j0 == 1, 1.0, 0.0) + d1 * wp.where(j1 == 1, 1.0, 0.0))
+                    r2 = -(d0 * wp.where(j0 == 2, 1.0, 0.0) + d1 * wp.where(j1 == 2, 1.0, 0.0))
+                    r3 = -(d0 * wp.where(j0 == 3, 1.0, 0.0) + d1 * wp.where(j1 == 3, 1.0, 0.0))
                 rate = -(wp.cw_mul(qd0, r0) + wp.cw_mul(qd1, r1) + wp.cw_mul(qd2, r2) + wp.cw_mul(qd3, r3))
                 along = length - vl(prm[M_LTENDON])
                 width = prm[M_PENN_W]
@@ -668,9 +678,10 @@ def _make_rollout(nmuscle: int, nbody: int, lanes: int):
 _VARIANTS: dict = {}
 
 
-def rollout_kernel(nmuscle: int, nbody: int, lanes: int):
-    """The lane rollout kernel for a model's muscle and body counts (cached, CPU only)."""
-    key = (nmuscle, nbody, lanes)
+def rollout_kernel(nmuscle: int, nbody: int, lanes: int, linear: bool = False):
+    """The lane rollout kernel for a model's muscle and body counts (cached, CPU only);
+    ``linear``: every path is of order 1 (see ``sim.kernels._make_rollout``)."""
+    key = (nmuscle, nbody, lanes, linear)
     if key not in _VARIANTS:
         # -ffp-contract=fast: FMA across Warp's one-operation statements, as in sim.kernels.
         # -fno-unroll-loops: clang otherwise unrolls each fixed-length lane loop of Warp's vector
@@ -681,5 +692,7 @@ def rollout_kernel(nmuscle: int, nbody: int, lanes: int):
         if lanes == 16:
             flags += " -mprefer-vector-width=512"
         options = {"enable_backward": False, "cpu_compiler_flags": flags}
-        _VARIANTS[key] = wp.kernel(_make_rollout(nmuscle, nbody, lanes), module="unique", module_options=options)
+        _VARIANTS[key] = wp.kernel(
+            _make_rollout(nmuscle, nbody, lanes, linear), module="unique", module_options=options
+        )
     return _VARIANTS[key]

@@ -6,6 +6,7 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+from muscleplan.sim import reference
 from muscleplan.sim.types import NJOINT, Model, RolloutResult, Trajectory
 
 _F32 = np.float32
@@ -137,12 +138,14 @@ class Simulator:
                 f"not of lanes = {lanes}"
             )
         self.lanes = int(lanes)
+        # pulley models (every path of order 1) get the kernel with constant moment arms
+        self._linear = bool(np.all(model.path_order == 1))
         if self.lanes > 1:
-            self._kernel = lane_kernels.rollout_kernel(model.nmuscle, model.nbody, self.lanes)
+            self._kernel = lane_kernels.rollout_kernel(model.nmuscle, model.nbody, self.lanes, self._linear)
         else:
             self._kernel = kernels.rollout_kernel(
                 model.nmuscle, model.nbody, fast_math=self.fast_math, max_registers=max_registers,
-                by_value=self._device.is_cuda if by_value is None else bool(by_value),
+                by_value=self._device.is_cuda if by_value is None else bool(by_value), linear=self._linear,
             )  # fmt: skip
         self.model, self.dt, self.activation_dynamics = model, float(dt), bool(activation_dynamics)
         self.device = str(self._device)
@@ -179,7 +182,11 @@ class Simulator:
         bodies[: model.nbody, 2:4] = model.body_com
         arr.body_par = kernels.mat_bodies(*bodies.astype(np.float32).ravel())
         arr.body_rows = wp.array(bodies[: model.nbody].astype(np.float32), dtype=wp.vec4, device=self._device)
-        par = np.zeros((kernels.MAX_MUSCLES, 16))
+        par = np.zeros((kernels.MAX_MUSCLES, kernels.MUSCLE_COLUMNS))
+        if self._linear:
+            length, arm = reference.muscle_geometry(model, np.zeros((1, 4)))
+            par[: model.nmuscle, kernels.M_L0] = length[0]
+            par[: model.nmuscle, kernels.M_ARM : kernels.M_ARM + 4] = arm[0]
         n = model.nmuscle
         par[:n, kernels.M_PENN_W] = model.l_opt * np.sin(model.pennation)
         par[:n, kernels.M_FL_SCALE] = 1.0 / model.fl_width_scale

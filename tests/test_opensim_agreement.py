@@ -127,6 +127,33 @@ def test_inverse_dynamics_of_moco_motion_matches_its_muscle_moments(moco):
     assert rms[1] <= 7.0 and rms[0] <= 8.5, rms  # knee, ankle: target 3 N m missed (pin knee)
 
 
+def test_rigid_chain_against_opensim_inverse_dynamics(moco):
+    """Our inverse dynamics of Moco's rise against OpenSim's InverseDynamicsSolver on the same
+    motion and accelerations. Standing geometry agrees (segment COMs within 2 mm while the knee is
+    nearly straight); at the squat the knee centre of Moco's CustomJoint has moved 13.6 mm,
+    which our pin does not do: static moments at Moco's squat pose differ by 16 / 5 / 1.5 N m
+    (ankle / knee / hip), RMS over the rise 24 / 11.6 / 8.0 N m (the issue's 3 N m: missed).
+    The bounds guard what is reached."""
+    ref = DATA["inverse_dynamics_moco_rise"]
+    t, q, qd, _ = _moco_solution()
+    qdd = _ours(ref["acceleration_rad_s2"])
+    free_acc, _ = reference.forward_dynamics(moco, q, qd, np.zeros_like(q))
+    ours = np.einsum("nij,nj->ni", reference.mass_matrix(moco, q), qdd - free_acc)[:, :3]
+    opensim = -np.asarray(ref["net_moment_Nm"])
+    static = np.abs(ours[0] - opensim[0])
+    assert static[2] <= 2.0 and static[1] <= 6.0 and static[0] <= 17.0, static
+    rms = np.sqrt(np.mean((ours - opensim) ** 2, axis=0))
+    assert rms[0] <= 25.0 and rms[1] <= 12.5 and rms[2] <= 8.5, rms
+    # the knee translation is the cause: body COMs agree where the knee is nearly straight
+    poses = np.asarray(DATA["poses_rad"][:60])
+    kin = reference.kinematics(moco, _ours(poses))
+    ankle_x = DATA["bodies_standing"]["joint_centres"]["ankle_r"][0][0]
+    thigh = np.asarray(DATA["bodies_at_poses"]["bodies"]["femur_r"]["com"]) - [ankle_x, 0.0]
+    error = np.linalg.norm(kin.body_pos[:, moco.body_names.index("thigh")] - thigh, axis=1)
+    straight = np.abs(poses[:, 1]) < 0.2  # knee within 11 deg of straight: the centre moved <= 2 mm
+    assert straight.any() and error[straight].max() < 2.5e-3 and error.max() < 15e-3
+
+
 def test_minimum_effort_activations_for_moco_motion_correlate_with_moco(moco):
     """Static optimisation on our model (min sum a^2 with the muscle moments matching our
     inverse dynamics of Moco's motion) recovers Moco's activations: correlation >= 0.9."""

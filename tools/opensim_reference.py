@@ -117,6 +117,63 @@ def forward(osim, folder: Path, name: str, times, controls, seconds: float):
     return {"name": name, "control_time_s": list(map(float, times)), "controls": controls.tolist(), **samples}
 
 
+BODIES = ("tibia_r", "femur_r", "patella_r", "pelvis", "torso", "calcn_r", "toes_r", "talus_r")
+
+
+def body_positions(osim, model, poses):
+    """Each body's COM and origin in the ground frame (x forward, y up) at each pose, and the
+    joint centres (the child frames of ankle_r, knee_r, hip_r and back), (T, 2) each."""
+    state = model.initSystem()
+    out = {b: {"com": [], "origin": []} for b in BODIES}
+    centres = {j: [] for j in ("ankle_r", "knee_r", "hip_r", "back")}
+    for q in poses:
+        set_pose(model, state, q)
+        model.realizePosition(state)
+        for b in BODIES:
+            body = model.getBodySet().get(b)
+            com = body.findStationLocationInGround(state, body.getMassCenter())
+            origin = body.getPositionInGround(state)
+            out[b]["com"].append([com.get(0), com.get(1)])
+            out[b]["origin"].append([origin.get(0), origin.get(1)])
+        for j in centres:
+            frame = model.getJointSet().get(j).getChildFrame()
+            p = frame.getPositionInGround(state)
+            centres[j].append([p.get(0), p.get(1)])
+    return {"bodies": out, "joint_centres": centres}
+
+
+def inverse_dynamics(osim, model, times, q, qd, qdd):
+    """OpenSim's net joint moments of a motion (InverseDynamicsSolver, no muscles acting), and
+    the moments of the muscles under given activations, at each time: both (T, 3) in OpenSim's
+    coordinate order and signs."""
+    state = model.initSystem()
+    solver = osim.InverseDynamicsSolver(model)
+    index = {}  # each coordinate's place in u (the order of udot and of the result), by probing
+    for c in (*COORDS, "knee_angle_r_beta"):
+        for other in (*COORDS, "knee_angle_r_beta"):
+            model.getCoordinateSet().get(other).setSpeedValue(state, 0.0)
+        model.getCoordinateSet().get(c).setSpeedValue(state, 1.0)
+        u = state.getU()
+        index[c] = next(i for i in range(u.size()) if u.get(i) == 1.0)
+    moments = []
+    for k in range(len(times)):
+        state.setTime(float(times[k]))
+        set_pose(model, state, q[k])
+        for c, v in zip(COORDS, qd[k]):
+            model.getCoordinateSet().get(c).setSpeedValue(state, float(v))
+        model.getCoordinateSet().get("knee_angle_r_beta").setSpeedValue(state, float(-qd[k][1]))
+        model.realizeAcceleration(state)
+        udot = osim.Vector(state.getNU(), 0.0)
+        for c, v in zip(COORDS, qdd[k]):
+            udot.set(index[c], float(v))
+        udot.set(index["knee_angle_r_beta"], float(-qdd[k][1]))
+        tau = solver.solve(state, udot)
+        # the patella's coupler (beta = -knee angle) folds beta's generalised force into the knee's
+        knee = tau.get(index["knee_angle_r"]) - tau.get(index["knee_angle_r_beta"])
+        moments.append([tau.get(index["ankle_angle_r"]), knee, tau.get(index["hip_flexion_r"])])
+    return np.array(moments)
+
+
 def main():
     import opensim as osim
 
@@ -153,7 +210,22 @@ def main():
             for m, value in (("vas_int_r", 0.7), ("glut_max2_r", 0.5), ("soleus_r", 0.2), ("tib_ant_r", 0.6)):
                 extensors[:, MUSCLES.index(m)] = value
             ramp = moco * np.clip(times / 0.5, 0.0, 1.2)[:, None]
+            from scipy.interpolate import CubicSpline
+
+            joints = {"ankle_angle_r": "ankle_r", "knee_angle_r": "knee_r", "hip_flexion_r": "hip_r"}
+            q_moco = np.column_stack([table[:, header.index(f"/jointset/{joints[c]}/{c}/value")] for c in COORDS])
+            qd_moco = np.column_stack([table[:, header.index(f"/jointset/{joints[c]}/{c}/speed")] for c in COORDS])
+            qdd_moco = CubicSpline(times, qd_moco, axis=0)(times, 1)
+            id_model = processed_model(osim, folder, fbp=True)
+            id_model.updForceSet().clearAndDestroy()  # net moments: the motion's own dynamics
+            doc_id = {
+                "time_s": times.tolist(),
+                "speed_derivative": "cubic spline of the solution's speeds",
+                "acceleration_rad_s2": qdd_moco.tolist(),
+                "net_moment_Nm": inverse_dynamics(osim, id_model, times, q_moco, qd_moco, qdd_moco).tolist(),
+            }
             doc = {
+                "inverse_dynamics_moco_rise": doc_id,
                 "source": (
                     "OpenSim 4.6: squatToStand_3dof9musc.osim processed as Moco's muscle-driven squat-to-stand "
                     "(tools/opensim_reference.py)"
@@ -164,6 +236,8 @@ def main():
                 "poses_rad": poses.tolist(),
                 "paths": geometry(osim, fbp, poses),
                 "paths_geometry": geometry(osim, geo, poses),
+                "bodies_standing": body_positions(osim, fbp, np.zeros((1, 3))),
+                "bodies_at_poses": body_positions(osim, fbp, poses[:60]),
                 "forward": [
                     forward(osim, folder, "moco_optimal_1s", times, moco, 1.0),
                     forward(osim, folder, "all_minimum_falls", times, low, 0.6),
