@@ -79,11 +79,14 @@ def main() -> int:
         if nmuscle is not None and (nmuscle, nbody) != (model.nmuscle, model.nbody):
             simulator = sim.Simulator(model, device=args.device, threads=1, lanes=lanes)
             if simulator.lanes > 1:
-                simulator._kernel = lane_kernels.rollout_kernel(nmuscle, nbody, simulator.lanes)
+                simulator._kernel = lane_kernels.rollout_kernel(
+                    nmuscle, nbody, simulator.lanes, **kernels.model_variant(model)
+                )
             else:
                 simulator._kernel = kernels.rollout_kernel(
-                    nmuscle, nbody, fast_math=simulator.fast_math, by_value=simulator._device.is_cuda
-                )
+                    nmuscle, nbody, fast_math=simulator.fast_math, by_value=simulator._device.is_cuda,
+                    **kernels.model_variant(model),
+                )  # fmt: skip
             wp.load_module(simulator._kernel.module, device=simulator._device, block_dim=simulator.block_dim)
         buf = _fill(simulator, model, args.batch)
         seconds = _time(simulator, buf, steps, args.repeats)

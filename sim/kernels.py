@@ -90,8 +90,6 @@ class ModelArrays:
     tau_activation: float
     tau_deactivation: float
     activation_min: float
-    dgf: int
-    """1: DeGroote-Fregly curves; 0: Hill-Stroeve."""
     path_coef: wp.array2d(dtype=float)
     """Each muscle's length polynomial in ``sim.paths``' fixed layout, one row per muscle."""
     path_info: wp.array(dtype=wp.vec3)
@@ -347,11 +345,16 @@ def body_param_array(model: ModelArrays, b: int, column: int):
     return model.body_rows[b][column]
 
 
-def _make_rollout(nmuscle: int, nbody: int, by_value: bool, linear: bool = False):
+def _make_rollout(
+    nmuscle: int, nbody: int, by_value: bool, linear: bool = False, dgf: bool = False, pennated: bool = False
+):
     """The rollout kernel function for a model with ``nmuscle`` muscles and ``nbody`` bodies;
     ``by_value``: read muscle and body rows from the by-value matrices (CUDA) or the arrays (CPU).
     ``linear``: every path is of order 1 (constant moment arms, the paper's pulleys), read as
-    L(q) = L(0) - r . q from the muscle rows instead of evaluating the polynomials.
+    L(q) = L(0) - r . q from the muscle rows instead of evaluating the polynomials. ``dgf``: the
+    DeGroote-Fregly curves instead of Hill-Stroeve's. ``pennated``: some muscle has a pennation
+    angle (otherwise the fibre is the path minus the tendon). All three are compile-time (``wp.static``), so a
+    model pays only for what it uses (registers on the GPU).
 
     The counts are compile-time constants (closure values), so the muscle and body loops are
     unrolled: the independent per-muscle chains then overlap, and per-thread activations live
@@ -442,13 +445,14 @@ def _make_rollout(nmuscle: int, nbody: int, by_value: bool, linear: bool = False
                 width = par(model, i, M_PENN_W)
                 l_ce = along
                 cos_alpha = float(1.0)
-                if width > 0.0:
-                    l_ce = wp.sqrt(along * along + width * width)
-                    cos_alpha = along / l_ce
+                if wp.static(pennated):
+                    if width > 0.0:
+                        l_ce = wp.sqrt(along * along + width * width)
+                        cos_alpha = along / l_ce
                 v_ce = rate * cos_alpha
                 f_pe = passive_force(l_ce, par(model, i, M_LOPT), par(model, i, M_PE_RATE), par(model, i, M_PE_NORM))
                 f = float(0.0)
-                if model.dgf != 0:
+                if wp.static(dgf):
                     v_norm = v_ce / par(model, i, M_VVM)
                     f_act = (
                         a * dgf_active(l_ce / par(model, i, M_LOPT), par(model, i, M_FL_SCALE)) * dgf_velocity(v_norm)
@@ -574,6 +578,18 @@ def _make_rollout(nmuscle: int, nbody: int, by_value: bool, linear: bool = False
 _VARIANTS: dict = {}
 
 
+def model_variant(model) -> dict:
+    """The compile-time options a model's kernel is specialised for: ``linear`` (every path of
+    order 1), ``dgf`` (DeGroote-Fregly muscles) and ``pennated`` (some pennation angle > 0)."""
+    import numpy as np
+
+    return {
+        "linear": bool(np.all(model.path_order == 1)),
+        "dgf": model.muscle_model == "degroote-fregly",
+        "pennated": bool(np.any(model.pennation > 0)),
+    }
+
+
 def rollout_kernel(
     nmuscle: int,
     nbody: int,
@@ -582,6 +598,8 @@ def rollout_kernel(
     max_registers: int | None = None,
     by_value: bool = False,
     linear: bool = False,
+    dgf: bool = False,
+    pennated: bool = False,
 ):
     """The rollout kernel specialised to a model's muscle and body counts (cached).
 
@@ -590,7 +608,7 @@ def rollout_kernel(
     ``max_registers`` caps registers per thread on CUDA. ``by_value``: see ``_make_rollout``
     (the simulator sets it on CUDA).
     """
-    key = (nmuscle, nbody, fast_math, max_registers, by_value, linear)
+    key = (nmuscle, nbody, fast_math, max_registers, by_value, linear, dgf, pennated)
     if key not in _VARIANTS:
         # CPU: let clang fuse multiply-adds across Warp's one-operation statements (FMA is
         # exact-rounding per operation pair, so the NaN checks stay): 1.15x measured on a Xeon.
@@ -600,7 +618,7 @@ def rollout_kernel(
             "cpu_compiler_flags": "-march=native -ffp-contract=fast",
         }
         _VARIANTS[key] = wp.kernel(
-            _make_rollout(nmuscle, nbody, by_value, linear),
+            _make_rollout(nmuscle, nbody, by_value, linear, dgf, pennated),
             module="unique",
             cuda_max_registers=max_registers,
             module_options=options,

@@ -240,7 +240,9 @@ def primitives(lanes: int) -> dict:
     }
 
 
-def _make_rollout(nmuscle: int, nbody: int, lanes: int, linear: bool = False):
+def _make_rollout(
+    nmuscle: int, nbody: int, lanes: int, linear: bool = False, dgf: bool = False, pennated: bool = False
+):
     """The lane rollout kernel for ``nmuscle`` muscles and ``nbody`` bodies (compile-time
     counts, unrolled as in ``sim.kernels``). Thread t simulates candidates
     offset + t * lanes + l for l < lanes, those below ``end``."""
@@ -451,13 +453,14 @@ def _make_rollout(nmuscle: int, nbody: int, lanes: int, linear: bool = False):
                 width = prm[M_PENN_W]
                 l_ce = along
                 cos_alpha = one
-                if width > 0.0:
-                    l_ce = vsqrt(wp.cw_mul(along, along) + vl(width * width))
-                    cos_alpha = wp.cw_div(along, l_ce)
+                if wp.static(pennated):
+                    if width > 0.0:
+                        l_ce = vsqrt(wp.cw_mul(along, along) + vl(width * width))
+                        cos_alpha = wp.cw_div(along, l_ce)
                 v_ce = wp.cw_mul(rate, cos_alpha)
                 f_pe = passive_lanes(l_ce, prm[M_LOPT], prm[M_PE_RATE], prm[M_PE_NORM])
                 f = vl(0.0)
-                if model.dgf != 0:
+                if wp.static(dgf):
                     v_norm = v_ce / prm[M_VVM]
                     f_act = wp.cw_mul(
                         wp.cw_mul(a, dgf_active_lanes(l_ce / prm[M_LOPT], prm[M_FL_SCALE])), dgf_velocity_lanes(v_norm)
@@ -678,10 +681,12 @@ def _make_rollout(nmuscle: int, nbody: int, lanes: int, linear: bool = False):
 _VARIANTS: dict = {}
 
 
-def rollout_kernel(nmuscle: int, nbody: int, lanes: int, linear: bool = False):
+def rollout_kernel(
+    nmuscle: int, nbody: int, lanes: int, linear: bool = False, dgf: bool = False, pennated: bool = False
+):
     """The lane rollout kernel for a model's muscle and body counts (cached, CPU only);
-    ``linear``: every path is of order 1 (see ``sim.kernels._make_rollout``)."""
-    key = (nmuscle, nbody, lanes, linear)
+    ``linear``, ``dgf``, ``pennated``: see ``sim.kernels._make_rollout``."""
+    key = (nmuscle, nbody, lanes, linear, dgf, pennated)
     if key not in _VARIANTS:
         # -ffp-contract=fast: FMA across Warp's one-operation statements, as in sim.kernels.
         # -fno-unroll-loops: clang otherwise unrolls each fixed-length lane loop of Warp's vector
@@ -693,6 +698,6 @@ def rollout_kernel(nmuscle: int, nbody: int, lanes: int, linear: bool = False):
             flags += " -mprefer-vector-width=512"
         options = {"enable_backward": False, "cpu_compiler_flags": flags}
         _VARIANTS[key] = wp.kernel(
-            _make_rollout(nmuscle, nbody, lanes, linear), module="unique", module_options=options
+            _make_rollout(nmuscle, nbody, lanes, linear, dgf, pennated), module="unique", module_options=options
         )
     return _VARIANTS[key]

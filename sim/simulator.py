@@ -139,13 +139,14 @@ class Simulator:
             )
         self.lanes = int(lanes)
         # pulley models (every path of order 1) get the kernel with constant moment arms
-        self._linear = bool(np.all(model.path_order == 1))
+        variant = kernels.model_variant(model)
+        self._linear = variant["linear"]
         if self.lanes > 1:
-            self._kernel = lane_kernels.rollout_kernel(model.nmuscle, model.nbody, self.lanes, self._linear)
+            self._kernel = lane_kernels.rollout_kernel(model.nmuscle, model.nbody, self.lanes, **variant)
         else:
             self._kernel = kernels.rollout_kernel(
                 model.nmuscle, model.nbody, fast_math=self.fast_math, max_registers=max_registers,
-                by_value=self._device.is_cuda if by_value is None else bool(by_value), linear=self._linear,
+                by_value=self._device.is_cuda if by_value is None else bool(by_value), **variant,
             )  # fmt: skip
         self.model, self.dt, self.activation_dynamics = model, float(dt), bool(activation_dynamics)
         self.device = str(self._device)
@@ -203,7 +204,6 @@ class Simulator:
         arr.muscle_rows = wp.array(par[:n].astype(np.float32), dtype=kernels.vec_muscle_row, device=self._device)
         arr.tau_activation, arr.tau_deactivation = model.tau_activation, model.tau_deactivation
         arr.activation_min = model.activation_min
-        arr.dgf = int(model.muscle_model == "degroote-fregly")
         arr.path_coef = wp.array(model.path_coef.astype(np.float32), dtype=wp.float32, device=self._device)
         info = np.column_stack([model.path_joints, model.path_order]).astype(np.float32)
         arr.path_info = wp.array(info, dtype=wp.vec3, device=self._device)
