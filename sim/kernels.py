@@ -91,9 +91,9 @@ class ModelArrays:
     tau_deactivation: float
     activation_min: float
     path_coef: wp.array2d(dtype=float)
-    """Each muscle's length polynomial in ``sim.paths``' fixed layout, one row per muscle."""
+    """Each muscle's length polynomial, 7 x 7 square layout (``sim.paths.square``), one row per muscle."""
     path_info: wp.array(dtype=wp.vec3)
-    """Per muscle: joint of x0, joint of x1, polynomial order (as floats)."""
+    """Per muscle: joint of x0, joint of x1, 1 if the path depends on two joints (as floats)."""
 
 
 # --- muscle curves (method.md section 4) ---------------------------------------------------
@@ -143,33 +143,44 @@ def limit_torque(q: float, qd: float, lo: float, hi: float, k: float, s: float, 
     return 0.0
 
 
-_PATH_STRIDE = wp.constant(7)  # sim.paths.MAX_ORDER + 1: slots of the p0 = 0 row
+@wp.func
+def horner7(coef: wp.array2d(dtype=float), i: int, row: int, x: float):
+    """sum_k coef[i, 7 row + k] x^k and its derivative in x (Horner's rule, unrolled)."""
+    g = float(0.0)
+    gd = float(0.0)
+    for k in range(7):
+        gd = gd * x + g
+        g = g * x + coef[i, 7 * row + 6 - k]
+    return g, gd
 
 
 @wp.func
-def path_length(coef: wp.array2d(dtype=float), i: int, order: int, x0: float, x1: float):
-    """Muscle i's length polynomial L(x0, x1) and its partials (sim.paths layout), by Horner's
-    rule in x1 inside each power of x0: returns (L, dL/dx0, dL/dx1)."""
-    length = float(0.0)
+def path_length(coef: wp.array2d(dtype=float), i: int, two_joints: int, x0: float, x1: float):
+    """Muscle i's length polynomial L(x0, x1) and its partials: returns (L, dL/dx0, dL/dx1).
+
+    ``coef`` holds each polynomial in a square 7 x 7 layout (row p0, column p1, zero-padded:
+    ``sim.paths.square``), so every loop has a constant length and unrolls. One-joint paths
+    (``two_joints`` = 0, the same for every thread) need row 0 only."""
+    length, d1 = horner7(coef, i, 0, x1)
     d0 = float(0.0)
-    d1 = float(0.0)
-    power = float(1.0)  # x0^p0
-    dpower = float(0.0)  # d(x0^p0)/dx0
-    slot = int(0)
-    for p0 in range(order + 1):
-        top = order - p0
-        g = float(0.0)
-        gd = float(0.0)
-        for k in range(top + 1):
-            gd = gd * x1 + g
-            g = g * x1 + coef[i, slot + top - k]
-        length += power * g
-        d1 += power * gd
-        d0 += dpower * g
-        dpower = dpower * x0 + power
-        power = power * x0
-        slot += _PATH_STRIDE - p0
+    if two_joints != 0:
+        power = float(1.0)  # x0^p0
+        dpower = float(0.0)  # d(x0^p0)/dx0
+        for p0 in range(1, 7):
+            dpower = dpower * x0 + power
+            power = power * x0
+            g, gd = horner7(coef, i, p0, x1)
+            length += power * g
+            d1 += power * gd
+            d0 += dpower * g
     return wp.vec3(length, d0, d1)
+
+
+@wp.func
+def unit(j: int, k: int):
+    """1 where joint index j is k, else 0 (moment arms without indexing a vector by a variable,
+    which would put it in local memory on the GPU)."""
+    return wp.where(j == k, 1.0, 0.0)
 
 
 # DeGroote et al. (2016) curve constants, as OpenSim's DeGrooteFregly2016Muscle (sim.reference).
@@ -434,9 +445,17 @@ def _make_rollout(
                     info = model.path_info[i]
                     j0 = int(info[0])
                     j1 = int(info[1])
-                    geometry = path_length(model.path_coef, i, int(info[2]), q[j0], q[j1])
-                    r[j0] = r[j0] - geometry[1]
-                    r[j1] = r[j1] - geometry[2]
+                    x0 = q[0] * unit(j0, 0) + q[1] * unit(j0, 1) + q[2] * unit(j0, 2) + q[3] * unit(j0, 3)
+                    x1 = q[0] * unit(j1, 0) + q[1] * unit(j1, 1) + q[2] * unit(j1, 2) + q[3] * unit(j1, 3)
+                    geometry = path_length(model.path_coef, i, int(info[2]), x0, x1)
+                    d0 = geometry[1]
+                    d1 = geometry[2]
+                    r = -wp.vec4(
+                        d0 * unit(j0, 0) + d1 * unit(j1, 0),
+                        d0 * unit(j0, 1) + d1 * unit(j1, 1),
+                        d0 * unit(j0, 2) + d1 * unit(j1, 2),
+                        d0 * unit(j0, 3) + d1 * unit(j1, 3),
+                    )
                     length = geometry[0]
                 rate = -wp.dot(r, qd)
                 # rigid tendon: the fibre keeps its width l_opt sin(alpha_0) (parameters read

@@ -292,27 +292,30 @@ def _make_rollout(
         return wp.cw_mul(ax, by) - wp.cw_mul(ay, bx)
 
     @wp.func
-    def path_lanes(coef: wp.array2d(dtype=float), i: int, order: int, x0: vl, x1: vl):
+    def horner7_lanes(coef: wp.array2d(dtype=float), i: int, row: int, x: vl):
+        """``sim.kernels.horner7`` per lane."""
+        g = vl(0.0)
+        gd = vl(0.0)
+        for k in range(7):
+            gd = wp.cw_mul(gd, x) + g
+            g = wp.cw_mul(g, x) + vl(coef[i, 7 * row + 6 - k])
+        return g, gd
+
+    @wp.func
+    def path_lanes(coef: wp.array2d(dtype=float), i: int, two_joints: int, x0: vl, x1: vl):
         """``sim.kernels.path_length`` per lane: (L, dL/dx0, dL/dx1)."""
-        length = vl(0.0)
+        length, d1 = horner7_lanes(coef, i, 0, x1)
         d0 = vl(0.0)
-        d1 = vl(0.0)
-        power = vl(1.0)
-        dpower = vl(0.0)
-        slot = int(0)
-        for p0 in range(order + 1):
-            top = order - p0
-            g = vl(0.0)
-            gd = vl(0.0)
-            for k in range(top + 1):
-                gd = wp.cw_mul(gd, x1) + g
-                g = wp.cw_mul(g, x1) + vl(coef[i, slot + top - k])
-            length += wp.cw_mul(power, g)
-            d1 += wp.cw_mul(power, gd)
-            d0 += wp.cw_mul(dpower, g)
-            dpower = wp.cw_mul(dpower, x0) + power
-            power = wp.cw_mul(power, x0)
-            slot += 7 - p0
+        if two_joints != 0:
+            power = vl(1.0)
+            dpower = vl(0.0)
+            for p0 in range(1, 7):
+                dpower = wp.cw_mul(dpower, x0) + power
+                power = wp.cw_mul(power, x0)
+                g, gd = horner7_lanes(coef, i, p0, x1)
+                length += wp.cw_mul(power, g)
+                d1 += wp.cw_mul(power, gd)
+                d0 += wp.cw_mul(dpower, g)
         return length, d0, d1
 
     @wp.func

@@ -82,6 +82,17 @@ def pulley(l_rest: float, moment_arm, rest_angle) -> tuple[np.ndarray, np.ndarra
     return joints, layout, 1
 
 
+def square(layout) -> np.ndarray:
+    """The fixed layout (..., NCOEF) as the kernels' square one (..., 49): entry 7 p0 + p1
+    holds the coefficient of x0^p0 x1^p1, zero where p0 + p1 > 6."""
+    layout = np.asarray(layout, dtype=np.float64)
+    out = np.zeros(layout.shape[:-1] + ((MAX_ORDER + 1) ** 2,))
+    for p0 in range(MAX_ORDER + 1):
+        for p1 in range(MAX_ORDER + 1 - p0):
+            out[..., (MAX_ORDER + 1) * p0 + p1] = layout[..., slot(p0, p1)]
+    return out
+
+
 def evaluate(joints, layout, order, q):
     """Length L [m] (nbatch, nmuscle) and moment arms r = -dL/dq [m] (nbatch, nmuscle, 4) of
     every muscle at angles q (nbatch, 4), summing the monomials term by term (float64; the

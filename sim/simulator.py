@@ -204,8 +204,13 @@ class Simulator:
         arr.muscle_rows = wp.array(par[:n].astype(np.float32), dtype=kernels.vec_muscle_row, device=self._device)
         arr.tau_activation, arr.tau_deactivation = model.tau_activation, model.tau_deactivation
         arr.activation_min = model.activation_min
-        arr.path_coef = wp.array(model.path_coef.astype(np.float32), dtype=wp.float32, device=self._device)
-        info = np.column_stack([model.path_joints, model.path_order]).astype(np.float32)
+        from muscleplan.sim import paths
+
+        arr.path_coef = wp.array(
+            paths.square(model.path_coef).astype(np.float32), dtype=wp.float32, device=self._device
+        )
+        info = np.column_stack([model.path_joints, model.path_joints[:, 0] != model.path_joints[:, 1]])
+        info = info.astype(np.float32)
         arr.path_info = wp.array(info, dtype=wp.vec3, device=self._device)
         return arr
 
