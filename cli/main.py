@@ -28,7 +28,8 @@ EPILOG = (
     "exit codes: 0 success, 1 internal error (please report), 2 bad input or refused --out, "
     "3 plan incomplete (partial results written), 130 interrupted, 143 terminated. "
     "--out must be a new path, an empty folder or a folder muscleplan wrote before; anything else "
-    "is refused, and nothing of yours is deleted or overwritten."
+    "is refused, and nothing of yours is deleted or overwritten. The first run on a machine compiles the "
+    "simulator's kernels (about 20 s on 2 cores; cached afterwards)."
 )
 
 

@@ -22,6 +22,9 @@ from muscleplan.plan.astar import SearchNode, astar
 from muscleplan.plan.types import KeyframeResult, Plan, PlanState, Problem, Search
 
 _MAX_ENUMERATED = 200_000
+BALANCE_TOLERANCE = 1e-4
+"""[m] The search keeps the centre of pressure at least this far inside the foot (0.1 mm: far
+below anything physical, far above float32 rounding of the COP)."""
 
 
 def standing_start(model: sim.Model, q=None) -> PlanState:
@@ -183,8 +186,14 @@ class _Search:
         control = np.clip(a + np.tile(actions, (len(nodes), 1)), 0.0, 1.0)
         out = self.simulator.rollout(q, qd, a, control, p.control_steps)
         self.successors_simulated += len(control)
-        flags = out.flags if p.balance else out.flags & ~sim.FLAG_BALANCE
-        self.pruned["balance"] += int(np.count_nonzero(out.flags & sim.FLAG_BALANCE)) if p.balance else 0
+        flags = out.flags
+        if p.balance:
+            # float32 rounding: a COP within BALANCE_TOLERANCE of the heel or toe counts as outside,
+            # so that the float64 evaluation of the plan (the report) agrees that it stayed inside
+            flags = np.where(out.cop_margin < BALANCE_TOLERANCE, flags | sim.FLAG_BALANCE, flags)
+        else:
+            flags = flags & ~sim.FLAG_BALANCE
+        self.pruned["balance"] += int(np.count_nonzero(flags & sim.FLAG_BALANCE)) if p.balance else 0
         self.pruned["joint_limit"] += int(np.count_nonzero(out.flags & sim.FLAG_JOINT_LIMIT))
         self.pruned["non_finite"] += int(np.count_nonzero(out.flags & sim.FLAG_NONFINITE))
         cost = p.weights.total(out.torque_work, out.segment_work, out.muscle_work, out.effort, p.control_steps * p.dt)

@@ -33,7 +33,7 @@ MAX_BODIES = 8
 M_PENN_W = wp.constant(0)  # fibre width l_opt sin(alpha_0) [m] (0: no pennation)
 M_FL_SCALE = wp.constant(1)  # DeGroote-Fregly: 1 / active force-length width scale
 M_DAMPING = wp.constant(2)  # DeGroote-Fregly: fibre damping
-M_L0 = wp.constant(3)  # linear paths: L(0) [m], then L(q) = L(0) - r . q
+M_L0 = wp.constant(3)  # linear paths: L(0) - l_tendon [m], then the fibre's projection is M_L0 - r . q
 M_LTENDON = wp.constant(4)  # rigid tendon length [m]: the fibre's projection is L(q) - l_tendon
 M_LOPT = wp.constant(5)
 M_INV_WIDTH = wp.constant(6)  # 1 / l_cesh [1/m]
@@ -432,7 +432,7 @@ def _make_rollout(
                 effort += a * a
                 # path: length L(q) and moment arms r = -dL/dq from the polynomial
                 r = wp.vec4(0.0)
-                length = float(0.0)
+                along = float(0.0)  # the fibre's projection on the path, L(q) - l_tendon
                 if wp.static(linear):
                     r = wp.vec4(
                         par(model, i, M_ARM),
@@ -440,7 +440,7 @@ def _make_rollout(
                         par(model, i, M_ARM + 2),
                         par(model, i, M_ARM + 3),
                     )
-                    length = par(model, i, M_L0) - wp.dot(r, q)
+                    along = par(model, i, M_L0) - wp.dot(r, q)
                 else:
                     info = model.path_info[i]
                     j0 = int(info[0])
@@ -456,11 +456,10 @@ def _make_rollout(
                         d0 * unit(j0, 2) + d1 * unit(j1, 2),
                         d0 * unit(j0, 3) + d1 * unit(j1, 3),
                     )
-                    length = geometry[0]
+                    along = geometry[0] - par(model, i, M_LTENDON)
                 rate = -wp.dot(r, qd)
                 # rigid tendon: the fibre keeps its width l_opt sin(alpha_0) (parameters read
                 # where they are used, see muscle_param_by_value)
-                along = length - par(model, i, M_LTENDON)
                 width = par(model, i, M_PENN_W)
                 l_ce = along
                 cos_alpha = float(1.0)

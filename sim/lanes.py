@@ -434,10 +434,10 @@ def _make_rollout(
                 prm = model.muscle_rows[i]
                 # path: L(q) and r = -dL/dq (sim.kernels, steps 2-3); the joints are uniform
                 r0, r1, r2, r3 = vl(0.0), vl(0.0), vl(0.0), vl(0.0)
-                length = vl(0.0)
+                along = vl(0.0)  # the fibre's projection on the path, L(q) - l_tendon
                 if wp.static(linear):
                     r0, r1, r2, r3 = vl(prm[M_ARM]), vl(prm[M_ARM + 1]), vl(prm[M_ARM + 2]), vl(prm[M_ARM + 3])
-                    length = vl(prm[M_L0]) - (
+                    along = vl(prm[M_L0]) - (
                         q0 * prm[M_ARM] + q1 * prm[M_ARM + 1] + q2 * prm[M_ARM + 2] + q3 * prm[M_ARM + 3]
                     )
                 else:
@@ -451,8 +451,8 @@ def _make_rollout(
                     r1 = -(d0 * wp.where(j0 == 1, 1.0, 0.0) + d1 * wp.where(j1 == 1, 1.0, 0.0))
                     r2 = -(d0 * wp.where(j0 == 2, 1.0, 0.0) + d1 * wp.where(j1 == 2, 1.0, 0.0))
                     r3 = -(d0 * wp.where(j0 == 3, 1.0, 0.0) + d1 * wp.where(j1 == 3, 1.0, 0.0))
+                    along = length - vl(prm[M_LTENDON])
                 rate = -(wp.cw_mul(qd0, r0) + wp.cw_mul(qd1, r1) + wp.cw_mul(qd2, r2) + wp.cw_mul(qd3, r3))
-                along = length - vl(prm[M_LTENDON])
                 width = prm[M_PENN_W]
                 l_ce = along
                 cos_alpha = one

@@ -186,7 +186,7 @@ class Simulator:
         par = np.zeros((kernels.MAX_MUSCLES, kernels.MUSCLE_COLUMNS))
         if self._linear:
             length, arm = reference.muscle_geometry(model, np.zeros((1, 4)))
-            par[: model.nmuscle, kernels.M_L0] = length[0]
+            par[: model.nmuscle, kernels.M_L0] = length[0] - model.l_tendon
             par[: model.nmuscle, kernels.M_ARM : kernels.M_ARM + 4] = arm[0]
         n = model.nmuscle
         par[:n, kernels.M_PENN_W] = model.l_opt * np.sin(model.pennation)

@@ -19,8 +19,8 @@ def squat_problem(model, **changes):
 
 
 def squat_search(**changes):
-    """The production preset with the test's budget."""
-    return plan.search_preset("default", **{"budgets": plan.Budgets(max_expansions=6000, max_seconds=90), **changes})
+    """The production preset (its budgets: what `muscleplan demo` uses)."""
+    return plan.search_preset("default", **changes)
 
 
 @pytest.fixture(scope="module")
