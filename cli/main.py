@@ -245,18 +245,24 @@ def cmd_demo(args) -> int:
     settings = _search(args)
     inputs = [args.user] if args.user else []
     check_output_folder(args.out, inputs=inputs)
-    expert_body = sim.preset("paper")
+    if args.model not in sim.PRESETS:
+        raise InputError(f"--model {args.model!r}: expected one of {', '.join(sim.PRESETS)}")
+    base = sim.preset(args.model)
+    expert_body = sim.preset("paper")  # the built-in squat is the paper body's
     profile = None
     if args.user:
-        profile = retarget.load_profile(args.user, muscles=expert_body.muscle_names)
-        model = retarget.build_user_model(profile, expert_body)
+        profile = retarget.load_profile(args.user, muscles=base.muscle_names)
+        model = retarget.build_user_model(profile, base)
+        problem, expert, changes = demo.demo_problem(model, expert_body=expert_body)
+    elif args.model != "paper":  # carried over to the other body (its ranges, locked joints, balance)
+        model = base
         problem, expert, changes = demo.demo_problem(model, expert_body=expert_body)
     else:
         model, changes = expert_body, ()
         problem, expert, _ = demo.demo_problem(model)
     source = "built-in expert squat (muscleplan.demo.expert_squat)"
     targets = pipeline.targets_from_problem(
-        problem, pipeline.ExpertMotion(*expert), changes, source=source, user_profile=profile
+        problem, pipeline.ExpertMotion(*expert), changes, source=source, user_profile=profile, base_name=args.model
     )
     if not args.quiet:
         print(
@@ -371,8 +377,25 @@ def _check_input_options(args) -> None:
         _keyframe_times(args.keyframes)
 
 
+def _preset_option(args) -> str:
+    """--model: the base preset the expert and the user are built on. Only ``paper`` carries the
+    de Leva segments that marker and video input are fitted to; other presets take joint angles."""
+    from muscleplan import sim
+
+    preset = getattr(args, "model", "paper")
+    if preset not in sim.PRESETS:
+        raise InputError(f"--model {preset!r}: expected one of {', '.join(sim.PRESETS)}")
+    suffix = Path(args.input).suffix.lower()
+    if preset != "paper" and suffix not in (".mot", ".sto"):
+        raise InputError(
+            f"--model {preset}: takes joint-angle input (.mot, .sto); {args.input} has points, which are fitted "
+            "to the paper preset's segments (leave --model out)"
+        )
+    return preset
+
+
 def _read_input(args):
-    from muscleplan import capture
+    from muscleplan import capture, sim
 
     path = Path(args.input)
 
@@ -380,8 +403,10 @@ def _read_input(args):
         if not args.quiet:
             print(f"  {message}", file=sys.stderr, flush=True)
 
+    preset = _preset_option(args)
     kin = capture.read_kinematics(
         path,
+        model=sim.preset(preset),
         units=getattr(args, "units", None),
         cutoff_hz=args.cutoff_hz,
         height_m=args.expert_height,
@@ -399,9 +424,10 @@ def _read_input(args):
 def _targets(args, kin):
     from muscleplan import pipeline, retarget, sim
 
+    preset = _preset_option(args)
     profile = None
     if args.user:
-        profile = retarget.load_profile(args.user, muscles=sim.preset("paper").muscle_names)
+        profile = retarget.load_profile(args.user, muscles=sim.preset(preset).muscle_names)
     return pipeline.retarget_kinematics(
         kin,
         source=str(args.input),
@@ -410,6 +436,7 @@ def _targets(args, kin):
         keyframes=_keyframe_times(args.keyframes),
         energy_ratio=args.energy_ratio,
         expert_mass=args.expert_mass,
+        base_name=preset,
     )
 
 
@@ -637,6 +664,11 @@ def _retarget_options(parser) -> None:
         "(the paper's adaptation step)",
     )
     parser.add_argument("--expert-mass", type=float, default=70.0, help="expert body mass for marker input [kg] [70]")
+    parser.add_argument(
+        "--model",
+        default="paper",
+        help="base body and muscles: paper, or moco-squat (OpenSim Moco's squat model; joint-angle input) [paper]",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -687,6 +719,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG,
     )
     _plan_options(demo, "out/demo")
+    demo.add_argument("--model", default="paper", help="body and muscles to plan on: paper or moco-squat [paper]")
     demo.set_defaults(func=cmd_demo)
     run = sub.add_parser(
         "run",

@@ -342,10 +342,10 @@ def _plan_once(problem: Problem, search, budgets: _Share, progress, t0) -> Plan:
             break
         reached_at.append(len(path_nodes))
         origin = goal.q
-    return _assemble(problem, search, goals, path_nodes, reached_at, status, expansions, t0)
+    return _assemble(problem, search, goals, path_nodes, reached_at, status, expansions, t0, budgets)
 
 
-def _assemble(problem, search, goals, path_nodes: list[SearchNode], reached_at, status, expansions, t0):
+def _assemble(problem, search, goals, path_nodes: list[SearchNode], reached_at, status, expansions, t0, share=None):
     model, steps = problem.model, problem.control_steps
     start, settings = problem.start, search.settings
     if path_nodes:
@@ -396,7 +396,7 @@ def _assemble(problem, search, goals, path_nodes: list[SearchNode], reached_at, 
     complete = all(r.reached for r in results)
     feasible_flags = flags if problem.balance else flags & ~sim.FLAG_BALANCE
     feasible = complete and feasible_flags == 0 and np.all((act >= 0) & (act <= 1))
-    diagnosis = "" if complete else _diagnose(problem, search, results, act, status, expansions, t0)
+    diagnosis = "" if complete else _diagnose(problem, search, results, act, status, expansions, t0, share)
     stats = dict(
         expansions=expansions,
         successors=search.successors_simulated,
@@ -431,16 +431,17 @@ def _assemble(problem, search, goals, path_nodes: list[SearchNode], reached_at, 
     )
 
 
-def _diagnose(problem, search, results, act, status, expansions, t0) -> str:
+def _diagnose(problem, search, results, act, status, expansions, t0, share=None) -> str:
     model = problem.model
     budgets = search.settings.budgets
     if status == "budget":
         spent = time.perf_counter() - t0
-        which = "time" if spent >= 0.95 * budgets.max_seconds / max(search.settings.attempts, 1) else "expansions"
+        hit_expansions = share is not None and expansions >= share.max_expansions
+        which = "expansions" if hit_expansions else "time"
         reason = (
             f"search budget ran out ({which}: this attempt used {expansions} expansions and the plan "
-            f"{spent:.1f} s, of {budgets.max_expansions} expansions and {budgets.max_seconds:g} s in all; "
-            "raise --max-seconds)"
+            f"{spent:.1f} s, of {budgets.max_expansions} expansions and {budgets.max_seconds:g} s in all"
+            + ("; raise --max-seconds)" if which == "time" else "; each attempt gets its share of the expansions)")
         )
     else:
         reason = "no feasible successor left"

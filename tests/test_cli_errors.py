@@ -154,6 +154,16 @@ CASES = [
     ("activations inf", ["simulate", "--activations", "{root}/acts_inf.csv", "--out", "{root}/o"], "'inf'"),
     ("expert mass nan", ["run", "{root}/good.csv", "--expert-mass", "nan", "--out", "{root}/o"], "--expert-mass"),
     ("unknown device", ["demo", "--device", "tpu", "--out", "{root}/o"], "'tpu'"),
+    (
+        "--model with markers",
+        ["run", "{root}/good.csv", "--model", "moco-squat", "--out", "{root}/o"],
+        "takes joint-angle input",
+    ),  # fmt: skip
+    (
+        "--model unknown",
+        ["retarget", "{root}/radians_lie.mot", "--model", "opensim", "--out", "{root}/t.json"],
+        "--model 'opensim'",
+    ),  # fmt: skip
 ]
 
 

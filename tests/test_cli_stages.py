@@ -45,3 +45,32 @@ def test_stage_bad_inputs_exit_2(tmp_path, capsys):
     assert not (tmp_path / "k.csv").exists()
     err = capsys.readouterr().err
     assert "muscleplan-targets/1" in err and "not a plan folder" in err and "no such file" in err
+
+
+def test_retarget_angles_on_the_moco_model(tmp_path):
+    """--model moco-squat: Moco's own rise (OpenSim angles, the foot-first chain negated) is
+    retargeted on Moco's squat model; the targets name that preset and plan on it."""
+    from tests.test_opensim_agreement import SOLUTION
+
+    lines = SOLUTION.read_text().splitlines()
+    start = lines.index("endheader") + 1
+    header = lines[start].split("\t")
+    rows = [[float(v) for v in line.split("\t")] for line in lines[start + 1 :] if line.strip()]
+    names = {"ankle_angle_r": "ankle_r", "knee_angle_r": "knee_r", "hip_flexion_r": "hip_r"}
+    index = [header.index(f"/jointset/{j}/{c}/value") for c, j in names.items()]
+    mot = tmp_path / "rise.mot"
+    body = "\n".join("\t".join(f"{r[0]:.6f}" for _ in [0]) + "".join(f"\t{r[i]:.8f}" for i in index) for r in rows)
+    mot.write_text(
+        f"rise\nversion=1\nnRows={len(rows)}\nnColumns=4\ninDegrees=no\nendheader\n"
+        "time\t" + "\t".join(names) + "\n" + body + "\n"
+    )
+    out = tmp_path / "targets.json"
+    assert (
+        main(["retarget", str(mot), "--model", "moco-squat", "--keyframes", "0,1", "--out", str(out), "--quiet"]) == 0
+    )
+    doc = json.loads(out.read_text())
+    assert doc["base_preset"] == "moco-squat"
+    assert doc["keyframes"][0]["angles_deg"][1] == pytest.approx(114.6, abs=2.5)  # Moco's squat, flexion +
+    from muscleplan import pipeline
+
+    assert pipeline.Targets.read(out).user_model().name == "moco-squat"
