@@ -192,6 +192,7 @@ def _expert(record):
 def plan_summary(record) -> dict:
     """plan.json's content: inputs, versions, keyframe errors, feasibility, costs, search."""
     import warp
+    from muscleplan import plan
     from muscleplan.pipeline import PLAN_FORMAT
 
     result, problem, search = record.result, record.problem, record.search
@@ -208,7 +209,18 @@ def plan_summary(record) -> dict:
                     "time_s": kf.time,
                     "angles_deg": dict(zip(sim.JOINT_NAMES, np.degrees(kf.q).round(3).tolist())),
                     "angle_tol_deg": float(np.degrees(kf.angle_tol)),
-                    "com_tol_m": kf.com_tol,
+                    "com_tol_m": dict(
+                        zip(
+                            model.body_names,
+                            (
+                                plan.com_tolerance(model, kf.q, kf.angle_tol)
+                                if kf.com_tol is None
+                                else np.full(model.nbody, kf.com_tol)
+                            )
+                            .round(4)
+                            .tolist(),
+                        )
+                    ),
                     "velocity_tol_rad_s": kf.velocity_tol,
                 }
                 for kf in problem.keyframes

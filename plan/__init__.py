@@ -8,7 +8,7 @@ heuristic, budgets, device), by default the ``"default"`` preset of ``SEARCH_PRE
 
 from muscleplan.plan.astar import SearchNode, SearchResult, astar
 from muscleplan.plan.heuristics import energy_bound, mechanical_energy, paper_estimate
-from muscleplan.plan.planner import action_matrix, plan, standing_start
+from muscleplan.plan.planner import action_matrix, com_tolerance, plan, standing_start
 from muscleplan.plan.presets import SEARCH_PRESETS, search_preset
 from muscleplan.plan.types import (
     ActionSet,
@@ -37,6 +37,7 @@ __all__ = [
     "SearchResult",
     "action_matrix",
     "astar",
+    "com_tolerance",
     "energy_bound",
     "mechanical_energy",
     "paper_estimate",

@@ -69,6 +69,10 @@ def astar(
 ) -> SearchResult:
     """Search from ``start`` until ``is_goal``; never raises for budgets or dead ends.
 
+    The goal test is made when a node is popped (so an admissible heuristic with weight 1 gives
+    an optimal path); when a budget runs out, the node of lowest h generated so far is returned,
+    as found if it meets the goal.
+
     successors(nodes) returns, for each node, its children as (state, step_cost >= 0, info) or
     (state, step_cost, info, h) when it computes h itself (then ``heuristic`` is used for the
     start only).
@@ -89,6 +93,10 @@ def astar(
     expansions = generated = 0
 
     def finish(status, node, budget=None):
+        if status == "budget" and is_goal(node.state):
+            # the best node generated so far already meets the goal but was not popped before the
+            # budget ran out: a (bounded-suboptimal) solution, not a failure
+            status, budget = "found", None
         return SearchResult(status, _path(node), node.g, expansions, generated, time.perf_counter() - t0, budget)
 
     while open_heap:

@@ -36,7 +36,8 @@ class Goal:
     com: np.ndarray
     """(nbody, 2) [m]"""
     angle_tol: float
-    com_tol: float
+    com_tol: np.ndarray
+    """Per segment [m], (nbody,)."""
     velocity_tol: float
     gravity_torque: np.ndarray
     """|joint torque holding the goal pose| [N·m], (4,)."""
@@ -60,7 +61,9 @@ def energy_slack(model, goal_tol_com, goal_tol_vel, q):
     """Largest energy change that stays inside a goal's tolerances [J] (for admissibility
     with respect to the goal set, not only its centre)."""
     top = np.linalg.eigvalsh(sim.mass_matrix(model, q[None]))[0].max()
-    return model.body_mass.sum() * model.gravity * goal_tol_com + 0.5 * top * 4 * goal_tol_vel**2
+    # each segment's COM height may differ by its own tolerance
+    potential = model.gravity * float(np.sum(model.body_mass * np.broadcast_to(goal_tol_com, model.body_mass.shape)))
+    return potential + 0.5 * top * 4 * goal_tol_vel**2
 
 
 def energy_bound(model, weights, goal: Goal, q, qd, *, slack: float = 0.0):

@@ -60,6 +60,24 @@ def action_matrix(nmuscle: int, steps, sample: int | None, rng) -> np.ndarray:
     return np.unique(np.vstack([rows, drawn]), axis=0)[: max(sample, len(rows))]
 
 
+COM_TOL_MAX = 0.03
+"""[m] Largest derived COM tolerance (``com_tolerance``)."""
+
+
+def com_tolerance(model: sim.Model, q, angle_tol: float) -> np.ndarray:
+    """Per-segment COM tolerance [m], (nbody,), consistent with an angle tolerance at pose q: the
+    most a segment's COM moves when every free joint at or below it is off by ``angle_tol``
+    (the sum of its distances from those joints times the angle), capped at ``COM_TOL_MAX``."""
+    kin = sim.kinematics(model, np.asarray(q, float)[None])
+    joints, bodies = kin.joint_pos[0], kin.body_pos[0]
+    free = ~model.joint_locked
+    tol = np.zeros(model.nbody)
+    for b in range(model.nbody):
+        below = [k for k in range(model.body_link[b] + 1) if free[k]]
+        tol[b] = angle_tol * sum(np.linalg.norm(bodies[b] - joints[k]) for k in below)
+    return np.minimum(np.maximum(tol, 1e-4), COM_TOL_MAX)
+
+
 def _resolve(problem: Problem) -> list[heuristics.Goal]:
     model = problem.model
     goals = []
@@ -75,7 +93,7 @@ def _resolve(problem: Problem) -> list[heuristics.Goal]:
                 qd,
                 com,
                 kf.angle_tol,
-                kf.com_tol,
+                com_tolerance(model, q, kf.angle_tol) if kf.com_tol is None else np.full(model.nbody, kf.com_tol),
                 kf.velocity_tol,
                 np.abs(sim.gravity_torque(model, q))[0],
                 float(energy[0]),
@@ -114,7 +132,7 @@ def _via_goals(problem: Problem, origin: np.ndarray, goal: heuristics.Goal, sear
                 np.zeros(4),
                 sim.kinematics(model, q[None]).body_pos[0],
                 settings.via_tolerance[0],
-                settings.via_tolerance[1],
+                np.full(model.nbody, settings.via_tolerance[1]),
                 math.inf,
                 np.abs(sim.gravity_torque(model, q))[0],
                 float(energy[0]),
@@ -171,7 +189,7 @@ class _Search:
 
     def is_goal(self, goal, state: PlanState) -> bool:
         angle, com, vel = _errors(self.model, goal, state.q[None], state.qd[None])
-        ok = angle.max() <= goal.angle_tol and com.max() <= goal.com_tol
+        ok = angle.max() <= goal.angle_tol and np.all(com <= goal.com_tol)
         return bool(ok and (vel is None or vel.max() <= goal.velocity_tol))
 
     def successors(self, goal, nodes):
@@ -387,7 +405,7 @@ def _assemble(problem, search, goals, path_nodes: list[SearchNode], reached_at, 
             # worst error relative to the tolerances
             begin = (padded[index - 1] or 0) * steps if index > 0 else 0
             angle, com, _ = _errors(model, goal, q[begin:], qd[begin:])
-            score = np.maximum(angle.max(1) / goal.angle_tol, com.max(1) / goal.com_tol)
+            score = np.maximum(angle.max(1) / goal.angle_tol, (com / goal.com_tol).max(1))
             row = begin + int(np.argmin(score))
         angle, com, vel = _errors(model, goal, q[row : row + 1], qd[row : row + 1])
         results.append(

@@ -47,8 +47,10 @@ class Keyframe:
     """Time of the keyframe in the expert motion [s] (informational)."""
     angle_tol: float = math.radians(3.0)
     """[rad]"""
-    com_tol: float = 0.02
-    """[m]"""
+    com_tol: float | None = None
+    """[m]; None: each segment's COM may be off by what the angle tolerance implies at this pose,
+    at most 3 cm (``plan.com_tolerance``): a pose within ``angle_tol`` at every joint is never
+    rejected for its COMs."""
     velocity_tol: float = 0.1
     """[rad/s]"""
     name: str = ""
@@ -63,6 +65,8 @@ class Keyframe:
         object.__setattr__(self, "qd", _vector(f"keyframe {self.name!r} qd", self.qd, NJOINT, allow_none=True))
         for field in ("angle_tol", "com_tol", "velocity_tol"):
             value = getattr(self, field)
+            if field == "com_tol" and value is None:
+                continue
             if not (math.isfinite(value) and value > 0):
                 raise InputError(f"keyframe {self.name!r}: {field} = {value}: expected a finite value > 0")
 

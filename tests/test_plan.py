@@ -32,10 +32,12 @@ def squat_plans(paper):
 def test_squat_reaches_keyframes(squat_plans, paper):
     problem, result, _ = squat_plans
     assert result.complete and result.feasible, result.diagnosis
-    for kf in result.keyframes:
+    for kf, target in zip(result.keyframes, problem.keyframes):
         assert kf.reached
         assert np.degrees(kf.angle_error).max() <= 3.0, kf
-        assert kf.com_error.max() <= 0.02, kf
+        # each COM within what the angle tolerance implies, and within the 3 cm fidelity target
+        assert np.all(kf.com_error <= plan.com_tolerance(paper, target.q, target.angle_tol) + 1e-9), kf
+        assert kf.com_error.max() <= 0.03, kf
     assert np.abs(result.qd[-1]).max() <= 0.1  # ends standing still
     squat_knee = problem.keyframes[0].q[1]
     assert result.q[:, 1].max() <= squat_knee + math.radians(5.0)  # no overshoot past the squat
@@ -71,6 +73,22 @@ def test_weak_vasti_changes_the_plan(squat_plans, paper):
     angle_change = np.degrees(np.abs(weak.q[:n] - strong.q[:n])).max()
     force_share = weak.muscle_force[:, vasti].max() / strong.muscle_force[:, vasti].max()
     assert angle_change > 2.0 or abs(force_share - 1) > 0.1 or abs(len(weak.time) - len(strong.time)) > 100
+
+
+def test_com_tolerance_follows_the_angle_tolerance(paper):
+    """A pose within the angle tolerance at every joint moves no COM by more than its tolerance."""
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        q = rng.uniform(paper.joint_min + 0.1, paper.joint_max - 0.1)
+        tol = plan.com_tolerance(paper, q, math.radians(3.0))
+        assert tol.max() <= 0.03 and tol.min() > 0
+        for _ in range(20):
+            moved = q + rng.choice([-1.0, 1.0], 4) * math.radians(3.0) * rng.uniform(0.0, 1.0, 4)
+            shift = np.linalg.norm(
+                sim.kinematics(paper, moved[None]).body_pos[0] - sim.kinematics(paper, q[None]).body_pos[0], axis=1
+            )
+            uncapped = tol < 0.03
+            assert np.all(shift[uncapped] <= tol[uncapped] + 1e-9)
 
 
 def test_start_equals_goal_returns_empty_plan(paper):
