@@ -61,10 +61,6 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def _describe(path: Path) -> str:
-    return str(path)
-
-
 def check_output_folder(out, *, inputs=()) -> Path:
     """Refuse (``OutputError``) an output folder whose replacement could delete a user's data.
 
@@ -98,7 +94,7 @@ def check_output_folder(out, *, inputs=()) -> Path:
         if not target.is_dir():
             raise OutputError(f"--out {out}: is an existing file, not a folder; give a folder path")
         foreign = foreign_entries(target)
-        if foreign is not None and foreign:
+        if foreign:  # None (empty) or an empty set: nothing of the user's in it
             shown = ", ".join(sorted(foreign)[:3]) + (", ..." if len(foreign) > 3 else "")
             raise OutputError(
                 f"--out {out}: an existing folder muscleplan did not write (it holds {shown}); "

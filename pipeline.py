@@ -146,7 +146,7 @@ class Targets:
         if not isinstance(frames, list) or len(frames) < 2:
             raise InputError(f"{origin}: keyframes: need a list of at least two (a start and a goal)")
         keyframes = tuple(_target(k, f"{origin}: keyframes[{i}]") for i, k in enumerate(frames))
-        times = [k.time for k in keyframes]
+        times = [k.time for k in keyframes if math.isfinite(k.time)]
         if any(b <= a for a, b in zip(times, times[1:])):
             raise InputError(f"{origin}: keyframes: time_s = {times}: must increase strictly")
         motion = doc["expert_motion"]
@@ -231,9 +231,11 @@ def _target(doc, where) -> retarget.Target:
     if com is not None:
         com = _array(com, f"{where}.com_m", ndim=2, columns=2)
     frame = doc.get("frame")
+    # a keyframe built in code (plan.Keyframe(time=None)) has no expert time: null in the file
+    time = math.nan if doc["time_s"] is None else _finite(doc["time_s"], f"{where}.time_s")
     return retarget.Target(
         str(doc.get("name", "")),
-        _finite(doc["time_s"], f"{where}.time_s"),
+        time,
         None if frame is None else int(frame),
         q,
         qd,

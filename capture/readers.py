@@ -78,7 +78,7 @@ def _pick_sides(origin, raw: dict) -> tuple[dict, list[str]]:
     return chosen, notes
 
 
-def _read_text(path: Path, what: str) -> str:
+def read_text(path: Path, what: str) -> str:
     """A text file as UTF-8 (a byte-order mark, as Excel writes, is skipped; Windows line
     endings are fine); ``InputError`` naming the file otherwise."""
     if path.is_dir():
@@ -91,6 +91,17 @@ def _read_text(path: Path, what: str) -> str:
         raise InputError(f"{path}: not a UTF-8 text {what} (byte {exc.start}: {exc.reason})") from None
     except OSError as exc:
         raise InputError(f"{path}: cannot read {what}: {exc.strerror}") from None
+
+
+def finite_number(cell: str, where: str) -> float:
+    """A table cell as a finite float; ``InputError`` naming ``where`` (file, row, column) otherwise."""
+    try:
+        value = float(cell)
+    except ValueError:
+        raise InputError(f"{where}: {cell!r} is not a number") from None
+    if not math.isfinite(value):
+        raise InputError(f"{where}: {cell!r} is not a finite number")
+    return value
 
 
 def _check_time(origin, time, column="time"):
@@ -136,7 +147,7 @@ def read_markers_csv(path: str | Path, *, units: str | None = None):
     Returns (time [s] (T,), points {landmark: (T, 2) [m], y up}, notes).
     """
     path = Path(path)
-    lines = _read_text(path, "marker file").splitlines()
+    lines = read_text(path, "marker file").splitlines()
     declared = units
     while lines and lines[0].lstrip().startswith("#"):
         match = re.search(r"units\s*[:=]\s*(\w+)", lines[0])
@@ -202,7 +213,7 @@ def read_markers_csv(path: str | Path, *, units: str | None = None):
 def read_trc(path: str | Path):
     """Markers from an OpenSim .trc file (units from its header). Returns like read_markers_csv."""
     path = Path(path)
-    lines = _read_text(path, "TRC file").splitlines()
+    lines = read_text(path, "TRC file").splitlines()
     if len(lines) < 6 or not lines[0].startswith("PathFileType"):
         raise InputError(f"{path}: not a TRC file (first line must start with 'PathFileType')")
     keys, values = lines[1].split("\t"), lines[2].split("\t")
@@ -265,7 +276,7 @@ def read_mot(path: str | Path):
     ankle are negated and a note says so. Returns (time [s], q [rad] (T, 4), notes).
     """
     path = Path(path)
-    lines = _read_text(path, "motion file").splitlines()
+    lines = read_text(path, "motion file").splitlines()
     try:
         end = next(i for i, ln in enumerate(lines) if ln.strip().lower() == "endheader")
     except StopIteration:
@@ -285,15 +296,12 @@ def read_mot(path: str | Path):
     for r, row in enumerate(rows):
         if len(row) != len(columns):
             raise InputError(f"{path}: data row {r + 1} has {len(row)} values, the header has {len(columns)}")
-    data = np.empty((len(rows), len(columns)))
-    for r, row in enumerate(rows):
-        for c, cell in enumerate(row):
-            try:
-                data[r, c] = float(cell)
-            except ValueError:
-                raise InputError(f"{path}: data row {r + 1}, column {columns[c]!r}: {cell!r} is not a number") from None
-            if not math.isfinite(data[r, c]):
-                raise InputError(f"{path}: data row {r + 1}, column {columns[c]!r}: {cell!r} is not a finite number")
+    data = np.array(
+        [
+            [finite_number(cell, f"{path}: data row {r + 1}, column {columns[c]!r}") for c, cell in enumerate(row)]
+            for r, row in enumerate(rows)
+        ]
+    )
     time = data[:, 0]
     _check_time(path, time)
     q = np.zeros((len(time), 4))

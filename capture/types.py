@@ -66,6 +66,19 @@ class Kinematics:
             sidecar.unlink()  # from an earlier video written to the same name
 
 
+KINEMATICS_HEADER = "time_s," + ",".join(f"{name}_deg" for name in JOINT_COLUMNS) + ","
+"""How a file ``Kinematics.to_csv`` wrote begins."""
+
+
+def written_by_to_csv(path) -> bool:
+    """True if ``path`` is a kinematics CSV that ``Kinematics.to_csv`` wrote (its header)."""
+    try:
+        with open(path, encoding="utf-8-sig") as handle:
+            return handle.readline().startswith(KINEMATICS_HEADER)
+    except (OSError, UnicodeDecodeError):
+        return False
+
+
 def video_sidecar(csv_path):
     """``out/kinematics.csv`` -> ``out/kinematics.video.json``."""
     from pathlib import Path

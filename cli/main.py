@@ -67,17 +67,9 @@ def _pose(text: str) -> np.ndarray:
 def read_schedule(path: Path, muscle_names, seconds: float, dt: float) -> np.ndarray:
     """Activation schedule CSV (``time_s`` then one column per muscle, values in [0, 1]),
     held piecewise-constant, resampled per step: shape (nsteps, nmuscle)."""
-    try:
-        with open(path, newline="", encoding="utf-8-sig") as handle:
-            rows = list(csv.reader(handle))
-    except IsADirectoryError:
-        raise InputError(f"{path}: is a folder, not an activation schedule CSV") from None
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except UnicodeDecodeError as exc:
-        raise InputError(f"{path}: not a text file (UTF-8): {exc.reason}") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read activation schedule: {exc.strerror}") from None
+    from muscleplan.capture.readers import finite_number, read_text
+
+    rows = list(csv.reader(read_text(Path(path), "CSV activation schedule").splitlines()))
     if len(rows) < 2:
         raise InputError(f"{path}: empty activation schedule (need a header and at least one row)")
     header = [h.strip() for h in rows[0]]
@@ -92,16 +84,7 @@ def read_schedule(path: Path, muscle_names, seconds: float, dt: float) -> np.nda
             continue
         if len(row) != len(header):
             raise InputError(f"{path}: row {r} has {len(row)} values, the header has {len(header)}")
-        parsed = []
-        for c, cell in enumerate(row):
-            try:
-                value = float(cell)
-            except ValueError:
-                raise InputError(f"{path}: row {r}, column {header[c]!r}: {cell!r} is not a number") from None
-            if not math.isfinite(value):
-                raise InputError(f"{path}: row {r}, column {header[c]!r}: {cell!r} is not a finite number")
-            parsed.append(value)
-        values.append(parsed)
+        values.append([finite_number(cell, f"{path}: row {r}, column {header[c]!r}") for c, cell in enumerate(row)])
     if not values:
         raise InputError(f"{path}: no data rows after the header")
     table = np.array(values)
@@ -275,12 +258,12 @@ def cmd_demo(args) -> int:
 
 
 def _plan_and_write(args, problem, settings, targets, inputs: dict, input_files) -> int:
-    """Plan, write the output folder atomically, print the summary; the exit code."""
+    """Plan, write the output folder atomically, print the summary; the exit code. The callers
+    have checked ``--out`` before any work; ``atomic_directory`` checks it again under its lock."""
     from muscleplan import pipeline
-    from muscleplan.output import atomic_directory, check_output_folder
+    from muscleplan.output import atomic_directory
     from muscleplan.plan import plan as run_plan
 
-    check_output_folder(args.out, inputs=input_files)
     progress = None
     live = sys.stderr.isatty() and not args.quiet
     if args.verbose or live:
@@ -474,21 +457,17 @@ def cmd_run(args) -> int:
     return _plan_targets(args, _targets(args, _read_input(args)), _input_files(args))
 
 
-def _is_kinematics_file(path: Path) -> bool:
-    try:
-        with open(path, encoding="utf-8-sig") as handle:
-            return handle.readline().startswith("time_s,ankle_dorsiflexion_deg,")
-    except (OSError, UnicodeDecodeError):
-        return False
-
-
 def cmd_capture(args) -> int:
+    import dataclasses
+    import json
+
     from muscleplan import capture
-    from muscleplan.output import atomic_file, check_output_file
+    from muscleplan.capture.types import written_by_to_csv
+    from muscleplan.output import atomic_file, check_output_file, finite_json
 
     _check_input_options(args)
     out = Path(args.out)
-    check_output_file(out, inputs=[args.input], formats=[_is_kinematics_file])
+    check_output_file(out, inputs=[args.input], formats=[written_by_to_csv])
     if not out.name.endswith(".csv"):
         raise InputError(f"--out {out}: expected a .csv file name (e.g. out/kinematics.csv)")
     sidecar = capture.video_sidecar(out)
@@ -508,13 +487,11 @@ def cmd_capture(args) -> int:
         )
     elif sidecar.exists():
         sidecar.unlink()  # from an earlier video capture to the same name (checked to be ours above)
-    import dataclasses
-
     atomic_file(
         out,
         lambda p: dataclasses.replace(kin, video=None).to_csv(p),
         inputs=[args.input],
-        formats=[_is_kinematics_file],
+        formats=[written_by_to_csv],
     )
     if not args.quiet:
         print(

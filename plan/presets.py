@@ -7,6 +7,9 @@ by name (``plan.plan(problem, "default")``) or as a base to change
 
 from __future__ import annotations
 
+import dataclasses
+
+from muscleplan.errors import InputError
 from muscleplan.plan.types import ActionSet, Budgets, Search
 
 SEARCH_PRESETS: dict[str, Search] = {
@@ -38,10 +41,6 @@ SEARCH_PRESETS: dict[str, Search] = {
 
 def search_preset(name: str, **changes) -> Search:
     """The named preset with some fields changed (``search_preset("default", device="cuda")``)."""
-    import dataclasses
-
-    from muscleplan.errors import InputError
-
     if name not in SEARCH_PRESETS:
         raise InputError(f"search preset {name!r}: expected one of {', '.join(SEARCH_PRESETS)}")
     return dataclasses.replace(SEARCH_PRESETS[name], **changes)

@@ -52,28 +52,28 @@ def _delete(doc, path):
     del doc[path[-1]]
 
 
-@st.composite
-def mutated_models(draw):
-    name = draw(st.sampled_from(sorted(BASE)))
-    doc = copy.deepcopy(BASE[name])
+def _mutate(draw, doc, actions, new_keys=()):
+    """1-3 random edits of ``doc``: set a value, delete it, or add one of ``new_keys`` beside it."""
     for _ in range(draw(st.integers(1, 3))):
-        paths = [p for p, _ in _paths(doc)]
-        path = draw(st.sampled_from(paths))
-        action = draw(st.sampled_from(["set", "set", "set", "delete", "new-key"]))
+        path = draw(st.sampled_from([p for p, _ in _paths(doc)]))
+        action = draw(st.sampled_from(actions))
         try:
             if action == "set":
                 _set(doc, path, copy.deepcopy(draw(VALUES)))
             elif action == "delete":
                 _delete(doc, path)
             else:
-                _set(
-                    doc,
-                    path[:-1] + (draw(st.sampled_from(["extra", "muscle", "radius", "mass"])),),
-                    copy.deepcopy(draw(VALUES)),
-                )
+                _set(doc, path[:-1] + (draw(st.sampled_from(new_keys)),), copy.deepcopy(draw(VALUES)))
         except (TypeError, KeyError, IndexError):
-            pass  # the path went through a value that an earlier mutation replaced
+            pass  # the path went through a value that an earlier edit replaced: no edit this time
     return doc
+
+
+@st.composite
+def mutated_models(draw):
+    name = draw(st.sampled_from(sorted(BASE)))
+    actions = ["set", "set", "set", "delete", "new-key"]
+    return _mutate(draw, copy.deepcopy(BASE[name]), actions, ["extra", "muscle", "radius", "mass"])
 
 
 def _usable(model):
@@ -103,18 +103,7 @@ PROFILE = {
 
 @st.composite
 def mutated_profiles(draw):
-    doc = copy.deepcopy(PROFILE)
-    for _ in range(draw(st.integers(1, 3))):
-        paths = [p for p, _ in _paths(doc)]
-        path = draw(st.sampled_from(paths))
-        try:
-            if draw(st.booleans()):
-                _set(doc, path, copy.deepcopy(draw(VALUES)))
-            else:
-                _delete(doc, path)
-        except (TypeError, KeyError, IndexError):
-            pass
-    return doc
+    return _mutate(draw, copy.deepcopy(PROFILE), ["set", "delete"])
 
 
 @settings(max_examples=300, deadline=None)
