@@ -504,13 +504,17 @@ def cmd_capture(args) -> int:
 
 
 def _is_sidecar(path: Path) -> bool:
+    """A ``<name>.video.json`` that capture wrote: every field of ``capture.video.VideoFrame``."""
+    import dataclasses
     import json
+
+    from muscleplan.capture.video import VideoFrame
 
     try:
         doc = json.loads(Path(path).read_text(encoding="utf-8-sig"))
     except (OSError, ValueError):
         return False
-    return isinstance(doc, dict) and "path" in doc
+    return isinstance(doc, dict) and {f.name for f in dataclasses.fields(VideoFrame)} <= set(doc)
 
 
 def _is_targets_file(path: Path) -> bool:

@@ -110,6 +110,7 @@ def files(tmp_path_factory):
     (users / "thesis.tex").write_text("draft")
     (users / "squat.csv").write_text(text)
     (root / "notes.txt").write_text("my notes")
+    (root / "mine.video.json").write_text('{"path": "my own notes about a video"}')
     (root / "home").mkdir()
     (root / "home" / ".bashrc").write_text("# a home folder")
     return root
@@ -125,6 +126,11 @@ CASES = [
     ("capture out is its input", ["capture", "{root}/good.csv", "--out", "{root}/good.csv"], "input file itself"),
     ("capture out is a folder", ["capture", "{root}/good.csv", "--out", "{root}/thesis"], "is a folder"),
     ("capture out is a user's file", ["capture", "{root}/good.csv", "--out", "{root}/bom.csv"], "did not write"),
+    (
+        "capture would replace a user's .video.json",
+        ["capture", "{root}/good.csv", "--out", "{root}/mine.csv"],
+        "mine.video.json: an existing file muscleplan did not write",
+    ),  # fmt: skip
     ("retarget out is a folder", ["retarget", "{root}/good.csv", "--out", "{root}/thesis"], "is a folder"),
     ("out under a file", ["demo", "--out", "{root}/notes.txt/plan"], "is a file"),
     ("max-seconds 0", ["demo", "--max-seconds", "0", "--out", "{root}/o"], "--max-seconds 0.0"),

@@ -10,7 +10,9 @@ from tests.test_cli_run import marker_csv  # noqa: F401  (fixture)
 
 def test_stages_chain(marker_csv, tmp_path):  # noqa: F811
     kin, targets, folder = tmp_path / "kin.csv", tmp_path / "targets.json", tmp_path / "plan"
-    (tmp_path / "kin.video.json").write_text('{"path": "earlier.mp4"}')  # left by an earlier video capture
+    earlier = {"path": "earlier.mp4", "fps": 30.0, "size": [640, 480], "first_frame": 0,
+               "metres_per_pixel": 0.003, "facing": 1.0, "origin_m": [0.0, 0.0]}  # fmt: skip
+    (tmp_path / "kin.video.json").write_text(json.dumps(earlier))  # left by an earlier video capture
     assert main(["capture", str(marker_csv), "--out", str(kin), "--quiet"]) == 0
     assert not (tmp_path / "kin.video.json").exists() and not list(tmp_path.glob(".kin.csv.*"))
     header = kin.read_text().splitlines()[0].split(",")
