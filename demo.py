@@ -62,5 +62,9 @@ def demo_problem(model: sim.Model, *, expert_body=None):
     keyframes = squat_keyframes(t, q, qd)
     if expert_body is not None:
         keyframes, changes = user_keyframes(model, expert_body, t, q)
-    problem = plan.Problem(model=model, start=plan.standing_start(model), keyframes=keyframes)
+    from muscleplan.pipeline import expert_reference
+
+    start = plan.standing_start(model)
+    reference = expert_reference(t, q, 0.0, [(0.0, start.q), *((k.time, k.q) for k in keyframes)])
+    problem = plan.Problem(model=model, start=start, keyframes=keyframes, reference=reference)
     return problem, (t, q), changes

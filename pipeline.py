@@ -74,7 +74,11 @@ class Targets:
         goals = tuple(
             keyframe_from_target(t, last=i == len(self.keyframes) - 2) for i, t in enumerate(self.keyframes[1:])
         )
-        return plan.Problem(model=model, start=start, keyframes=goals)
+        anchors = [(t.time, t.q) for t in self.keyframes if t.time is not None]
+        reference = None
+        if len(anchors) == len(self.keyframes):
+            reference = expert_reference(self.expert.time, self.expert.q, self.keyframes[0].time, anchors)
+        return plan.Problem(model=model, start=start, keyframes=goals, reference=reference)
 
     # -- file form ---------------------------------------------------------------------------
 
@@ -263,6 +267,24 @@ def _model(base_name: str, profile: dict | None, *, origin: str = "profile") -> 
         return base
     parsed = retarget.profile_from_dict(profile, muscles=base.muscle_names, origin=origin)
     return retarget.build_user_model(parsed, base)
+
+
+def expert_reference(time, q, start_time: float, anchors) -> plan.Reference:
+    """The expert's motion from ``start_time`` to the last anchor, bent to pass through the
+    anchors: ``(time [s], q [rad] (4,))`` pairs, the poses the planning body must take then
+    (the start and the keyframes as adapted to it). The difference to the expert's pose at each
+    anchor is interpolated linearly in time between anchors."""
+    time, q = np.asarray(time, float), np.asarray(q, float)
+    anchors = sorted(anchors, key=lambda a: a[0])
+    end = anchors[-1][0]
+    keep = (time >= start_time - 1e-9) & (time <= end + 1e-9)
+    t, qq = time[keep], q[keep]
+    if len(t) < 2:
+        raise InputError(f"expert motion: fewer than 2 samples between {start_time:.3f} s and {end:.3f} s")
+    at = np.array([a[0] for a in anchors])
+    delta = np.stack([np.asarray(a[1], float) - np.array([np.interp(a[0], t, qq[:, j]) for j in range(4)]) for a in anchors])
+    correction = np.stack([np.interp(t, at, delta[:, j]) for j in range(4)], 1)
+    return plan.Reference(t, qq + correction)
 
 
 def keyframe_from_target(target: retarget.Target, *, last: bool) -> plan.Keyframe:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import csv
 import platform
 from pathlib import Path
@@ -194,6 +196,7 @@ def plan_summary(record) -> dict:
     import warp
     from muscleplan import plan
     from muscleplan.pipeline import PLAN_FORMAT
+    from muscleplan.plan import fidelity
 
     result, problem, search = record.result, record.problem, record.search
     model = problem.model
@@ -226,6 +229,7 @@ def plan_summary(record) -> dict:
                 for kf in problem.keyframes
             ],
             "control_interval_s": problem.control_steps * problem.dt,
+            "cost_weights": dataclasses.asdict(problem.weights),
             "search": None
             if search is None
             else {
@@ -234,6 +238,7 @@ def plan_summary(record) -> dict:
                 "heuristic_weight": search.heuristic_weight,
                 "max_expansions": search.budgets.max_expansions,
                 "max_seconds": search.budgets.max_seconds,
+                "refine": dataclasses.asdict(search.refine),
             },
         },
         "versions": {
@@ -268,6 +273,7 @@ def plan_summary(record) -> dict:
         "min_cop_margin_m": None if margin is None else float(margin),
         "peak_activation": dict(zip(result.muscle_names, result.activation.max(0).round(4).tolist())),
         "search": {k: v for k, v in result.stats.items() if k != "pruned"} | {"pruned": result.stats.get("pruned")},
+        "fidelity": fidelity.metrics(problem, result),
     }
     return summary
 

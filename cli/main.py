@@ -207,25 +207,46 @@ def _check_device(device: str) -> str:
     return device
 
 
-def _search(args, *, model=None):
-    """The default search preset with the command line's device and time budget."""
+EXPANSIONS_PER_SECOND = 4000
+"""Default expansion budget per second of the expert's motion (at least the preset's)."""
+
+
+def _search(args, problem=None):
+    """The default search preset with the command line's device, budgets, cost and tempo. The
+    expansion budget, unless given, grows with the length of the motion to plan."""
     from muscleplan import plan
 
     _finite("--max-seconds", args.max_seconds, 1e-3, 86_400, "s")
+    expansions = args.max_expansions
+    if expansions is not None and expansions < 1:
+        raise InputError(f"--max-expansions {expansions}: expected a whole number >= 1")
+    if expansions is None:
+        expansions = plan.SEARCH_PRESETS["default"].budgets.max_expansions
+        if problem is not None and problem.reference is not None:
+            length = float(problem.reference.time[-1] - problem.reference.time[0])
+            expansions = max(expansions, int(math.ceil(EXPANSIONS_PER_SECOND * length)))
     return plan.search_preset(
         "default",
         device=_check_device(args.device),
-        budgets=plan.Budgets(
-            max_expansions=plan.SEARCH_PRESETS["default"].budgets.max_expansions, max_seconds=args.max_seconds
-        ),
+        budgets=plan.Budgets(max_expansions=expansions, max_seconds=args.max_seconds),
+        refine=plan.Refine(enabled=args.cost == "effort", tempo=args.tempo),
     )
+
+
+def _with_cost(args, problem):
+    """The problem with the command line's cost preset."""
+    import dataclasses
+
+    from muscleplan import plan
+
+    return dataclasses.replace(problem, weights=plan.COST_PRESETS[args.cost])
 
 
 def cmd_demo(args) -> int:
     from muscleplan import demo, pipeline, retarget, sim
     from muscleplan.output import check_output_folder
 
-    settings = _search(args)
+    _search(args)
     inputs = [args.user] if args.user else []
     check_output_folder(args.out, inputs=inputs)
     if args.model not in sim.PRESETS:
@@ -243,6 +264,8 @@ def cmd_demo(args) -> int:
     else:
         model, changes = expert_body, ()
         problem, expert, _ = demo.demo_problem(model)
+    problem = _with_cost(args, problem)
+    settings = _search(args, problem)
     source = "built-in expert squat (muscleplan.demo.expert_squat)"
     targets = pipeline.targets_from_problem(
         problem, pipeline.ExpertMotion(*expert), changes, source=source, user_profile=profile, base_name=args.model
@@ -424,8 +447,8 @@ def _targets(args, kin):
 
 
 def _plan_targets(args, targets, input_files) -> int:
-    settings = _search(args)
-    problem = targets.problem()
+    problem = _with_cost(args, targets.problem())
+    settings = _search(args, problem)
     if not args.quiet:
         print(
             f"planning {len(problem.keyframes)} keyframe(s) from {targets.source} on {problem.model.name!r}, "
@@ -612,6 +635,26 @@ def _plan_options(parser, default_out: str, *, user: bool = True) -> None:
     )
     parser.add_argument("--device", default="cpu", help="cpu or cuda [cpu]")
     parser.add_argument("--max-seconds", type=float, default=120.0, help="planning time budget [s] [120]")
+    parser.add_argument(
+        "--max-expansions",
+        type=int,
+        help=f"search expansion budget [{EXPANSIONS_PER_SECOND} per second of the expert's motion, at least 10000]",
+    )
+    parser.add_argument(
+        "--cost",
+        choices=["effort", "paper"],
+        default="effort",
+        help="'effort': least muscle effort (sum of activation^2 over time, as OpenSim Moco), the searched "
+        "motion refined to minimum-effort activations; 'paper': the seed paper's torque, segment and muscle "
+        "work, no refinement [effort]",
+    )
+    parser.add_argument(
+        "--tempo",
+        choices=["expert", "free"],
+        default="expert",
+        help="'expert': follow the expert's motion at the expert's timing where the body can; 'free': "
+        "the search's own timing (the paper's) [expert]",
+    )
     _common(parser, verbose=f"print {'capture notes and ' if user else ''}search progress")
 
 

@@ -3,14 +3,17 @@
 Public face: build a ``Problem`` (the task: model, start, keyframes, cost weights, dt, control
 interval) and call ``plan(problem, search)`` with search settings (``Search``: actions,
 heuristic, budgets, device), by default the ``"default"`` preset of ``SEARCH_PRESETS``.
-``astar`` is the generic search, tested on its own.
+``astar`` is the generic search, tested on its own; ``refine`` tracks the found motion (or the
+expert's, ``Problem.reference``) with minimum-effort activations.
 """
 
 from muscleplan.plan.astar import SearchNode, SearchResult, astar
 from muscleplan.plan.heuristics import energy_bound, mechanical_energy, paper_estimate
 from muscleplan.plan.planner import action_matrix, com_tolerance, plan, standing_start
 from muscleplan.plan.presets import SEARCH_PRESETS, search_preset
+from muscleplan.plan.refine import Refine, minimum_effort_hold
 from muscleplan.plan.types import (
+    COST_PRESETS,
     ActionSet,
     Budgets,
     CostWeights,
@@ -19,10 +22,12 @@ from muscleplan.plan.types import (
     Plan,
     PlanState,
     Problem,
+    Reference,
     Search,
 )
 
 __all__ = [
+    "COST_PRESETS",
     "ActionSet",
     "Budgets",
     "CostWeights",
@@ -31,6 +36,8 @@ __all__ = [
     "Plan",
     "PlanState",
     "Problem",
+    "Reference",
+    "Refine",
     "SEARCH_PRESETS",
     "Search",
     "SearchNode",
@@ -40,6 +47,7 @@ __all__ = [
     "com_tolerance",
     "energy_bound",
     "mechanical_energy",
+    "minimum_effort_hold",
     "paper_estimate",
     "plan",
     "search_preset",

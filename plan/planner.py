@@ -17,8 +17,8 @@ import time
 import numpy as np
 from muscleplan import sim
 from muscleplan.errors import InfeasibleError
-from muscleplan.plan import heuristics
-from muscleplan.plan.astar import SearchNode, astar
+from muscleplan.plan import heuristics, refine
+from muscleplan.plan.astar import astar
 from muscleplan.plan.types import KeyframeResult, Plan, PlanState, Problem, Search
 
 _MAX_ENUMERATED = 200_000
@@ -262,6 +262,13 @@ def plan(problem: Problem, search: Search | str = "default", *, progress=None) -
     # compile the kernels (first use on this machine) before the budget clock starts
     state.simulator.rollout(start.q[None], start.qd[None], start.a[None], start.a[None], 1)
     t0 = time.perf_counter()
+    tried: list = []
+    if settings.refine.enabled and settings.refine.tempo == "expert" and problem.reference is not None:
+        followed = _refine(problem, state, None, tried)
+        if followed is not None:
+            followed.stats["seconds"] = time.perf_counter() - t0
+            followed.stats["budgets"] = {"max_expansions": settings.budgets.max_expansions, "max_seconds": settings.budgets.max_seconds}
+            return followed
     best, total = None, 0
     budgets = settings.budgets
     for attempt in range(settings.attempts):
@@ -287,11 +294,86 @@ def plan(problem: Problem, search: Search | str = "default", *, progress=None) -
             best = result
         if result.complete:
             break
+    searched_effort, searched_duration = best.cost_terms["effort"], float(best.time[-1])
+    if settings.refine.enabled:
+        best = _refine(problem, state, best, tried) or best
+    if settings.refine.enabled:
+        best.stats.setdefault("refinement", dict(nominal=None, tried=tried))
+        best.stats["refinement"]["searched"] = dict(effort=searched_effort, duration_s=searched_duration)
     best.stats["seconds"] = time.perf_counter() - t0
     best.stats["successors"] = state.successors_simulated
     best.stats["expansions_all_attempts"] = total
     best.stats["budgets"] = {"max_expansions": budgets.max_expansions, "max_seconds": budgets.max_seconds}
     return best
+
+
+def _expert_nominal(problem: Problem):
+    """The expert's motion as a refinement nominal, with its keyframe times (or None)."""
+    ref = problem.reference
+    if ref is None:
+        return None, None
+    t0 = float(ref.time[0])
+    times = None
+    if all(kf.time is not None for kf in problem.keyframes):
+        times = [kf.time - t0 for kf in problem.keyframes]
+        if not np.all(np.diff([0.0, *times]) > 0):
+            times = None
+    end = float(ref.time[-1]) if times is None else times[-1] + t0
+    keep = ref.time <= end + 1e-9
+    return refine.Nominal("expert", ref.time[keep] - t0, ref.q[keep]), times
+
+
+def _refine(problem: Problem, search: _Search, searched: Plan | None, tried: list) -> Plan | None:
+    """Track motions with minimum-effort activations (``plan.refine``): with ``searched`` None,
+    the expert's; else the searched plan's at the expert's timing, then as it is. Returns the
+    first plan that reaches every keyframe in balance (None if none does); ``tried`` collects
+    what each nominal gave."""
+    settings = search.settings.refine
+    goals = _resolve(problem)
+    expert, expert_times = _expert_nominal(problem)
+    nominals = []
+    if searched is None:
+        if expert is not None:
+            for factor in settings.slower:
+                nominals.append((expert.slowed(factor), [t * factor for t in expert_times or []]))
+    elif searched.complete and len(searched.time) > 1:
+        reached = [k.time for k in searched.keyframes]
+        if settings.tempo == "expert" and expert_times is not None and np.all(np.diff([0.0, *reached]) > 0):
+            warped = refine.warp_to(searched.time, searched.q, [0.0, *reached], [0.0, *expert_times])
+            nominals.append((warped, expert_times))
+        nominals.append((refine.Nominal("search", searched.time, searched.q), reached))
+    for nominal, fixed in nominals:
+        moved, change = refine.balanced(
+            problem.model, nominal.smoothed(settings.smoothing_hz), fixed, settings.cop_margin + 0.015
+        )
+        tracked = refine.track(
+            problem,
+            search.simulator,
+            goals,
+            moved,
+            settings,
+            is_goal=lambda g, q, qd: search.is_goal(g, PlanState(q, qd, None)),
+            balance_tol=BALANCE_TOLERANCE,
+        )
+        entry = dict(nominal=nominal.name, ok=tracked.ok, reason=tracked.reason, balance_change_deg=math.degrees(change))
+        tried.append(entry)
+        if not tracked.ok:
+            continue
+        expansions = 0 if searched is None else searched.stats["expansions"]
+        result = _assemble(problem, search, goals, tracked.schedule, tracked.reached_at, "found", expansions, 0.0)
+        if not result.feasible:  # the replay disagrees with the tracking (it should not)
+            entry.update(ok=False, reason="the replayed plan is infeasible")
+            continue
+        if searched is not None:
+            margin = result.stats["min_cop_margin"]
+            result.stats.clear()
+            result.stats.update(searched.stats, search_status=searched.stats["status"], status="found")
+            result.stats["min_cop_margin"] = margin
+        else:
+            result.stats["search_status"] = "skipped: the expert's motion was followed"
+        result.stats["refinement"] = dict(nominal=nominal.name, tried=tried)
+        return result
+    return None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -360,15 +442,18 @@ def _plan_once(problem: Problem, search, budgets: _Share, progress, t0) -> Plan:
             break
         reached_at.append(len(path_nodes))
         origin = goal.q
-    return _assemble(problem, search, goals, path_nodes, reached_at, status, expansions, t0, budgets)
+    schedule = np.stack([n.info for n in path_nodes]) if path_nodes else np.zeros((0, problem.model.nmuscle))
+    return _assemble(problem, search, goals, schedule, reached_at, status, expansions, t0, budgets)
 
 
-def _assemble(problem, search, goals, path_nodes: list[SearchNode], reached_at, status, expansions, t0, share=None):
+def _assemble(problem, search, goals, schedule, reached_at, status, expansions, t0, share=None):
+    """The plan of a control schedule (n, nmuscle) replayed from the start on the search's
+    simulator; ``reached_at``: the interval count at which each keyframe was reached (None: not)."""
     model, steps = problem.model, problem.control_steps
     start, settings = problem.start, search.settings
-    if path_nodes:
-        schedule = np.stack([n.info for n in path_nodes])[None]
-        total_steps = steps * len(path_nodes)
+    if len(schedule):
+        schedule = np.asarray(schedule)[None]
+        total_steps = steps * schedule.shape[1]
         # replay on the search's own device: the plan is then bit-for-bit what the search saw
         out = search.simulator.rollout(
             start.q[None], start.qd[None], start.a[None], schedule, total_steps, record_every=1

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 from muscleplan.errors import InputError
+from muscleplan.plan.refine import Refine
 from muscleplan.sim import NJOINT, Model
 
 
@@ -139,6 +140,37 @@ class Budgets:
             raise InputError(f"max_nodes = {self.max_nodes!r}: expected a whole number >= 1")
 
 
+COST_PRESETS: dict[str, CostWeights] = {
+    # The seed paper's cost: joint-torque, segment and muscle work [J] (method.md section 6).
+    "paper": CostWeights(torque=1.0, segment=1.0, muscle=1.0),
+    # Moco-like minimum effort: sum a^2 dt at 100 J per activation^2 s, plus a tenth of the
+    # paper's work terms (they keep the search moving towards the goal); the plan is then
+    # refined to minimum-effort activations (``plan.refine``).
+    "effort": CostWeights(torque=0.1, segment=0.1, muscle=0.1, effort=100.0),
+}
+"""Named cost weights (``--cost``); "effort" is the default."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Reference:
+    """The expert's motion on the planning body (retargeted: through the start and the
+    keyframes as adapted to it): time in the recording [s] (T,), joint angles [rad] (T, 4).
+    ``time[0]`` is the start's time; keyframe times are on the same clock."""
+
+    time: np.ndarray
+    q: np.ndarray
+
+    def __post_init__(self):
+        t = np.asarray(self.time, dtype=np.float64)
+        q = np.asarray(self.q, dtype=np.float64)
+        if t.ndim != 1 or len(t) < 2 or q.shape != (len(t), NJOINT):
+            raise InputError(f"reference: time {t.shape} and q {q.shape}: expected (T,) and (T, 4), T >= 2")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q)) and np.all(np.diff(t) > 0)):
+            raise InputError("reference: time must increase and every value must be finite")
+        object.__setattr__(self, "time", t)
+        object.__setattr__(self, "q", q)
+
+
 @dataclasses.dataclass(frozen=True)
 class Problem:
     """The task: which body moves from where, through which keyframes, at what cost.
@@ -157,6 +189,8 @@ class Problem:
     """Simulation steps per action (one control interval)."""
     balance: bool = True
     """Prune candidates whose COP leaves the foot (off only to compare with welded-foot models)."""
+    reference: Reference | None = None
+    """The expert's motion on this body, for imitation and timing (refinement tracks it)."""
 
     def __post_init__(self):
         nm = self.model.nmuscle
@@ -221,6 +255,8 @@ class Search:
     spends its share of the budget (1: a single search)."""
     key_resolution: tuple[float, float, float] = (math.radians(0.25), 0.02, 0.01)
     """Duplicate-detection grid for (q [rad], qd [rad/s], a [-])."""
+    refine: Refine = Refine()
+    """After the search: the motion tracked with minimum-effort activations (``plan.refine``)."""
 
     def __post_init__(self):
         if self.heuristic not in ("paper", "energy"):

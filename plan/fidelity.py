@@ -1,0 +1,90 @@
+"""How believable a plan is, in the figures a biomechanist would look at (method.md section 9).
+
+``metrics(problem, result)`` gives, for a plan: its effort sum a^2 dt, duration against the
+expert's, the whole-motion joint-angle RMS against the time-aligned expert, each keyframe's
+time against the expert's, each muscle's share of the effort in each phase (between
+consecutive keyframes), how far the end activations lie above the minimum-effort hold of the
+end pose, and the roughness of the ground reaction (RMS of its rate of change).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from muscleplan.plan.refine import minimum_effort_hold
+from muscleplan.plan.types import Plan, Problem
+
+
+def phases(problem: Problem, result: Plan) -> list[tuple[str, int, int]]:
+    """(name, first row, end row) of each phase: start -> keyframe 1 -> keyframe 2 ..."""
+    rows = [0]
+    names = []
+    previous = "start"
+    for kf, res in zip(problem.keyframes, result.keyframes):
+        row = int(round(res.time / problem.dt))
+        rows.append(min(max(row, rows[-1]), len(result.time) - 1))
+        names.append(f"{previous}->{kf.name or len(names) + 1}")
+        previous = kf.name or str(len(names))
+    return [(name, a, b) for name, a, b in zip(names, rows[:-1], rows[1:])]
+
+
+def activation_shares(result: Plan, begin: int, end: int) -> dict:
+    """Each muscle's share of sum a^2 dt over rows begin..end (fractions summing to 1)."""
+    effort = (result.activation[begin:end] ** 2).sum(0)
+    total = effort.sum()
+    share = effort / total if total > 0 else np.zeros_like(effort)
+    return dict(zip(result.muscle_names, np.round(share, 4).tolist()))
+
+
+def expert_alignment(problem: Problem, result: Plan):
+    """Plan time -> expert time, piecewise linear through the keyframes (None without times)."""
+    ref = problem.reference
+    if ref is None or any(kf.time is None for kf in problem.keyframes):
+        return None
+    plan_times = [0.0, *(r.time for r in result.keyframes)]
+    expert_times = [float(ref.time[0]), *(kf.time for kf in problem.keyframes)]
+    if not (np.all(np.diff(plan_times) > 0) and np.all(np.diff(expert_times) > 0)):
+        return None
+    return lambda t: np.interp(t, plan_times, expert_times)
+
+
+def metrics(problem: Problem, result: Plan) -> dict:
+    """The fidelity figures of one plan (see the module text); JSON-ready."""
+    model, dt = problem.model, problem.dt
+    duration = float(result.time[-1])
+    effort = float((result.activation[1:] ** 2).sum() * dt)
+    out = {
+        "effort": effort,
+        "effort_per_s": effort / duration if duration > 0 else None,
+        "duration_s": duration,
+        "expert_duration_s": None,
+        "angle_rms_deg": None,
+        "keyframe_time_error_s": None,
+    }
+    ref = problem.reference
+    if ref is not None and problem.keyframes[-1].time is not None:
+        out["expert_duration_s"] = float(problem.keyframes[-1].time - ref.time[0])
+        out["keyframe_time_error_s"] = {
+            kf.name: float(r.time - (kf.time - ref.time[0])) for kf, r in zip(problem.keyframes, result.keyframes)
+        }
+    align = expert_alignment(problem, result)
+    if align is not None:
+        expert_q = np.stack([np.interp(align(result.time), ref.time, ref.q[:, j]) for j in range(4)], 1)
+        free = ~model.joint_locked
+        out["angle_rms_deg"] = float(np.degrees(np.sqrt(np.mean((result.q - expert_q)[:, free] ** 2))))
+    out["activation_share"] = {name: activation_shares(result, a, b) for name, a, b in phases(problem, result)}
+    hold = minimum_effort_hold(model, result.q[-1])
+    out["end_activation_excess"] = float(np.max(result.activation[-1] - hold))
+    rate = np.diff(result.grf, axis=0) / dt
+    out["grf_roughness_N_per_s"] = float(np.sqrt(np.mean(np.sum(rate**2, 1)))) if len(rate) else 0.0
+    return out
+
+
+EXTENSORS = ("vasti", "gluteus_maximus", "hamstrings")
+"""Muscles that carry a rise (Moco's optimum: 74% of the effort)."""
+ANTERIOR = ("rectus_femoris", "tibialis_anterior")
+"""Muscles that should not (Moco's optimum: 25%)."""
+
+
+def group_share(shares: dict, names) -> float:
+    """Sum of the shares of the named muscles present."""
+    return float(sum(shares.get(n, 0.0) for n in names))

@@ -1,0 +1,389 @@
+"""Refinement: a motion tracked with minimum-effort activations (issue 13, item 6).
+
+Weighted A* finds a *feasible* schedule of activation changes, not a low-effort one: it reaches
+the keyframes with whatever co-contraction its greedy path happened to build up. Refinement
+keeps a motion (the *nominal*: the expert's retargeted motion at the expert's timing, or the
+searched plan's own motion, time-warped onto the expert's keyframe times or as it is) and
+replaces the activations by the least-effort ones that make the body follow it:
+
+for every control interval, from the simulated state at its start,
+
+1. desired accelerations: the nominal's, plus a critically damped correction of the tracking
+   error (``Refine.bandwidth_hz``): qdd* = qdd_n + w^2 (q_n - q) + 2 zeta w (qd_n - qd);
+2. the joint torques that give qdd* at the interval's midpoint (inverse dynamics of the chain,
+   float64 ``sim.reference``), less the joint-limit and damping torques;
+3. static optimisation: activations a in [0, 1] minimising
+   ``sum a^2 + s^2 |a - a_prev|^2 + w^2 |tau(a) - tau*|^2`` with the muscles' own force-length and
+   force-velocity curves at that state, linearised in a (exactly linear for DeGroote-Fregly,
+   about the previous activations for Hill-Stroeve);
+4. the interval simulated with those activations by the same Warp simulator the search used
+   (so the replayed plan is bit for bit what was checked).
+
+The keyframes are then checked in order on the simulated states, with their own tolerances;
+the last one also needs every activation within ``Refine.relax_tol`` of the minimum-effort
+hold of its pose (nobody ends a squat co-contracting). The COP must stay inside the foot and
+the joints inside their ranges throughout. A nominal that fails any of these is reported with
+the reason and the next one is tried; if none passes, the searched plan is kept as it was.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import scipy.interpolate
+import scipy.optimize
+from muscleplan import sim
+from muscleplan.errors import InputError
+from muscleplan.sim import reference
+
+_DEBUG = False
+
+
+@dataclasses.dataclass(frozen=True)
+class Refine:
+    """Settings of the refinement (``Search.refine``)."""
+
+    enabled: bool = True
+    tempo: str = "expert"
+    """'expert': first follow the expert's motion at the expert's timing (``Problem.reference``;
+    the search runs only when that fails: a weaker or differently built user, an unbalanced
+    recording), and re-time a searched motion onto the expert's keyframe times; 'free': the
+    searched motion keeps its own timing (the paper's)."""
+    bandwidth_hz: float = 2.5
+    """Tracking bandwidth w / 2 pi of the error correction [Hz]."""
+    damping_ratio: float = 1.0
+    torque_weight: float = 3.0
+    """w: weight of a joint-torque shortfall [per N·m] against sum a^2."""
+    smooth_weight: float = 0.5
+    """s: weight of a change of activation from one interval to the next."""
+    smoothing_hz: float = 2.5
+    """Low-pass cutoff of the motion tracked [Hz] (its accelerations set the torques)."""
+    slower: tuple[float, ...] = (1.0, 1.15)
+    """Time scales the expert's motion is tried at, in order (1.15: the edge of the +-15% tempo
+    window; a motion too fast to balance may pass slower)."""
+    settle_seconds: float = 0.8
+    """Time allowed after the nominal's end to come to rest and relax [s]."""
+    cop_margin: float = 0.015
+    """The desired accelerations are changed (least change) to keep the COP this far inside the
+    foot [m], so that what the muscles cannot deliver exactly does not tip the body."""
+    relax_tol: float = 0.05
+    """Largest activation above the minimum-effort hold at the last keyframe [-]."""
+
+    def __post_init__(self):
+        if self.tempo not in ("expert", "free"):
+            raise InputError(f"tempo = {self.tempo!r}: expected 'expert' or 'free'")
+        for name in (
+            "bandwidth_hz",
+            "damping_ratio",
+            "torque_weight",
+            "smoothing_hz",
+            "settle_seconds",
+            "relax_tol",
+            "cop_margin",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise InputError(f"refine {name} = {value!r}: expected a finite value > 0")
+        if not (math.isfinite(self.smooth_weight) and self.smooth_weight >= 0):
+            raise InputError(f"refine smooth_weight = {self.smooth_weight!r}: expected a finite value >= 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class Nominal:
+    """A motion to track: time from the start [s] (T,), joint angles [rad] (T, 4)."""
+
+    name: str
+    time: np.ndarray
+    q: np.ndarray
+
+    def spline(self):
+        """Clamped cubic spline (at rest at both ends) and its duration."""
+        t, q = np.asarray(self.time, float), np.asarray(self.q, float)
+        keep = np.concatenate([[True], np.diff(t) > 1e-9])
+        return scipy.interpolate.CubicSpline(t[keep], q[keep], bc_type="clamped"), float(t[keep][-1])
+
+    def slowed(self, factor: float) -> Nominal:
+        """The same motion taking ``factor`` times as long."""
+        return Nominal(self.name if factor == 1 else f"{self.name}, {factor:g}x slower", self.time * factor, self.q)
+
+    def smoothed(self, cutoff_hz: float, rate: float = 100.0) -> Nominal:
+        """Resampled at ``rate`` Hz and low-passed (4th-order Butterworth, forward and back,
+        ends padded at rest): accelerations of recorded angles are otherwise mostly noise."""
+        import scipy.signal
+
+        spline, duration = self.spline()
+        t = np.linspace(0.0, duration, max(int(round(duration * rate)), 1) + 1)
+        q = spline(t)
+        if cutoff_hz >= 0.5 * rate or len(t) < 4:
+            return Nominal(self.name, t, q)
+        pad = int(rate / cutoff_hz)
+        padded = np.concatenate([np.repeat(q[:1], pad, 0), q, np.repeat(q[-1:], pad, 0)])
+        sos = scipy.signal.butter(4, cutoff_hz, fs=rate, output="sos")
+        return Nominal(self.name, t, scipy.signal.sosfiltfilt(sos, padded, axis=0)[pad:-pad])
+
+
+@dataclasses.dataclass(frozen=True)
+class Tracked:
+    """What tracking a nominal gave."""
+
+    nominal: str
+    ok: bool
+    reason: str
+    """Why it failed ('' when ok)."""
+    schedule: np.ndarray
+    """Activations per control interval, (n, nmuscle)."""
+    reached_at: list
+    """Interval count at which each keyframe was reached (None: not reached)."""
+    effort: float
+    """sum a^2 dt over the tracked motion [s]."""
+
+
+def minimum_effort_hold(model: sim.Model, q) -> np.ndarray:
+    """Activations of least sum a^2 that hold pose q at rest (static optimisation; a torque
+    shortfall costs ``Refine().torque_weight`` per N·m), shape (nmuscle,)."""
+    q = np.asarray(q, float)[None]
+    need = sim.gravity_torque(model, q)[0]
+    return _solve(model, q, np.zeros((1, 4)), need, np.zeros(model.nmuscle), Refine(), smooth=0.0)
+
+
+def _muscle_map(model, q, qd, a):
+    """Muscle joint torque ~ tau0 + G a near activations a at (q, qd): (tau0 (4,), G (4, nm))."""
+    nm = model.nmuscle
+    if model.muscle_model == "degroote-fregly":
+        probe = np.vstack([np.zeros(nm), np.ones(nm)])
+        force = reference.muscle_force(model, np.repeat(q, 2, 0), np.repeat(qd, 2, 0), probe)
+        base, gain = force[0], force[1] - force[0]
+    else:  # v_max depends on a: secant about the current activations
+        eps = 0.02
+        lo, hi = np.clip(a - eps, 0, 1), np.clip(a + eps, 0, 1)
+        hi = np.where(hi - lo < 1e-9, lo + eps, hi)
+        force = reference.muscle_force(model, np.repeat(q, 2, 0), np.repeat(qd, 2, 0), np.vstack([lo, hi]))
+        gain = (force[1] - force[0]) / (hi - lo)
+        base = force[0] - lo * gain
+    _, arm = reference.muscle_geometry(model, q)
+    return base @ arm[0], (arm[0] * gain[:, None]).T
+
+
+def _solve(model, q, qd, need, a_prev, settings: Refine, *, smooth=None):
+    """Least-effort activations for joint torques ``need`` at (q, qd) (see the module text)."""
+    free = ~model.joint_locked
+    nm = model.nmuscle
+    a_lin = a_prev
+    smooth = settings.smooth_weight if smooth is None else smooth
+    for _ in range(1 if model.muscle_model == "degroote-fregly" else 2):
+        tau0, gain = _muscle_map(model, q, qd, a_lin)
+        w = settings.torque_weight
+        rows = [w * gain[free], np.eye(nm)]
+        rhs = [w * (need - tau0)[free], np.zeros(nm)]
+        if smooth > 0:
+            rows.append(smooth * np.eye(nm))
+            rhs.append(smooth * a_prev)
+        a_lin = box_least_squares(np.vstack(rows), np.concatenate(rhs), a_lin)
+    return a_lin
+
+
+def box_least_squares(matrix, rhs, start=None, *, iterations: int = 200) -> np.ndarray:
+    """argmin |matrix x - rhs|^2 over 0 <= x <= 1 for a full-column-rank matrix: primal active
+    set (exact in finitely many steps), warm-started at ``start``; ``scipy.optimize.lsq_linear``
+    if it has not finished in ``iterations`` steps."""
+    hess, lin = matrix.T @ matrix, matrix.T @ rhs
+    n = hess.shape[0]
+    x = np.clip(np.zeros(n) if start is None else np.asarray(start, float), 0.0, 1.0)
+    bound = (x <= 0.0) | (x >= 1.0)  # the working set: variables held at their bound
+    tol = 1e-10 * max(1.0, float(np.abs(lin).max()))
+    for _ in range(iterations):
+        free = ~bound
+        target = x.copy()
+        if free.any():
+            target[free] = np.linalg.solve(hess[np.ix_(free, free)], lin[free] - hess[np.ix_(free, bound)] @ x[bound])
+        step = target - x
+        if np.all((target >= 0.0) & (target <= 1.0)):
+            x = target
+            g = hess @ x - lin
+            # multipliers of the held bounds: at 0 the gradient must be >= 0, at 1 <= 0
+            wrong = np.where(bound & (x <= 0.0), -g, 0.0) + np.where(bound & (x >= 1.0), g, 0.0)
+            if wrong.max(initial=0.0) <= tol:
+                return x
+            bound[int(np.argmax(wrong))] = False
+            continue
+        # move towards the target until the first variable hits a bound; hold it there
+        with np.errstate(divide="ignore", invalid="ignore"):
+            limit = np.where(step < 0, -x / step, np.where(step > 0, (1.0 - x) / step, np.inf))
+        limit[bound] = np.inf
+        hit = int(np.argmin(limit))
+        x = np.clip(x + limit[hit] * step, 0.0, 1.0)
+        x[hit] = 0.0 if step[hit] < 0 else 1.0
+        bound[hit] = True
+    return scipy.optimize.lsq_linear(matrix, rhs, bounds=(0.0, 1.0), tol=1e-12).x
+
+
+def _torque_needed(model, q, qd, qdd):
+    """Muscle joint torques that give accelerations qdd at (q, qd) [N·m], (4,)."""
+    kin = reference.kinematics(model, q, qd)
+    force = model.body_mass[None, :, None] * (np.array([0.0, -model.gravity]) - kin.bias_accel)
+    generalised = np.einsum("nbc,nbcj->nj", force, kin.jacobian)[0]
+    passive = reference.limit_torque(model, q, qd)[0]
+    return reference.mass_matrix(model, q)[0] @ qdd - generalised - passive
+
+
+def _cop_rows(model, q, qd):
+    """Vertical ground reaction and moment about the ankle's floor point as affine functions of
+    the joint accelerations at (q, qd): (g0, g1 (4,), m0, m1 (4,)), so that the COP is
+    (m0 + m1 . qdd) / (g0 + g1 . qdd) (``sim.reference.dynamics``)."""
+    kin = reference.kinematics(model, q, qd)
+    jac, bias, pos = kin.jacobian[0], kin.bias_accel[0], kin.body_pos[0]  # (nb, 2, 4), (nb, 2), (nb, 2)
+    mass = model.body_mass
+    g = model.gravity
+    foot = model.foot_mass * g
+    g0 = float(mass @ (bias[:, 1] + g)) + foot
+    g1 = mass @ jac[:, 1]
+    fx0, fy0 = mass * bias[:, 0], mass * (bias[:, 1] + g)
+    fx1, fy1 = mass[:, None] * jac[:, 0], mass[:, None] * jac[:, 1]
+    rot = reference._S[model.body_link]  # d phidd_b / d qdd
+    m0 = float(np.sum(pos[:, 0] * fy0 - pos[:, 1] * fx0)) + model.foot_com[0] * foot
+    m1 = (pos[:, 0, None] * fy1 - pos[:, 1, None] * fx1).sum(0) - model.body_inertia @ rot
+    return g0, g1, m0, m1
+
+
+def _balanced(model, q, qd, qdd, margin):
+    """The joint accelerations nearest qdd (in the mass-matrix metric) whose COP lies at least
+    ``margin`` inside the foot; qdd itself when it already does."""
+    free = ~model.joint_locked
+    g0, g1, m0, m1 = _cop_rows(model, q, qd)
+    mass = reference.mass_matrix(model, q)[0][np.ix_(free, free)]
+    out = qdd.copy()
+    # moment - x grf_y >= 0 keeps the COP in front of x, <= 0 behind it
+    for edge, sign in ((model.heel_x + margin, 1.0), (model.toe_x - margin, -1.0)):
+        row = sign * (m1 - edge * g1)[free]
+        value = sign * (m0 - edge * g0) + row @ out[free]
+        if value < 0:
+            step = np.linalg.solve(mass, row)
+            out[free] += step * (-value / (row @ step))
+    return out
+
+
+def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_goal, balance_tol) -> Tracked:
+    """Follow ``nominal`` from ``problem.start`` with least-effort activations (module text)."""
+    model, steps = problem.model, problem.control_steps
+    interval = steps * problem.dt
+    spline, duration = nominal.spline()
+    velocity, accel = spline.derivative(1), spline.derivative(2)
+    omega = 2 * math.pi * settings.bandwidth_hz
+    kp, kd = omega**2, 2 * settings.damping_ratio * omega
+    free = ~model.joint_locked
+    hold = minimum_effort_hold(model, goals[-1].q)
+    q, qd, a = problem.start.q.copy(), problem.start.qd.copy(), problem.start.a.copy()
+    schedule, reached_at, index = [], [], 0
+    limit = int(math.ceil((duration + settings.settle_seconds) / interval))
+    effort = 0.0
+    for k in range(limit):
+        t_mid = (k + 0.5) * interval
+        if t_mid <= duration:
+            qn, qdn, qddn = spline(t_mid), velocity(t_mid), accel(t_mid)
+        else:
+            qn, qdn, qddn = spline(duration), np.zeros(4), np.zeros(4)
+        # state at the interval's midpoint if the desired acceleration held from its start
+        qdd = qddn + kp * (qn - (q + 0.5 * interval * qd)) + kd * (qdn - qd)
+        qdd = np.where(free, qdd, 0.0)
+        if problem.balance:
+            qdd = _balanced(model, (q + 0.5 * interval * qd)[None], qd[None], qdd, settings.cop_margin)
+        q_mid = q + 0.5 * interval * qd + 0.125 * interval**2 * qdd
+        qd_mid = qd + 0.5 * interval * qdd
+        need = _torque_needed(model, q_mid[None], qd_mid[None], qdd)
+        a_new = _solve(model, q_mid[None], qd_mid[None], need, a, settings)
+        out = simulator.rollout(q[None], qd[None], a[None], a_new[None], steps)
+        schedule.append(a_new)
+        effort += float(out.effort[0])
+        flags = int(out.flags[0])
+        if problem.balance and (flags & sim.FLAG_BALANCE or out.cop_margin[0] < balance_tol):
+            return _failed(nominal, schedule, reached_at, effort, f"lost balance at t = {(k + 1) * interval:.2f} s")
+        if flags & (sim.FLAG_JOINT_LIMIT | sim.FLAG_NONFINITE):
+            word = "left a joint range" if flags & sim.FLAG_JOINT_LIMIT else "went non-finite"
+            return _failed(nominal, schedule, reached_at, effort, f"{word} at t = {(k + 1) * interval:.2f} s")
+        if _DEBUG:
+            tau0, gain = _muscle_map(model, q_mid[None], qd_mid[None], a_new)
+            print(f"{(k+1)*interval:5.2f} err {np.degrees(qn - out.q[0]).round(1)} margin {out.cop_margin[0]:.3f} "
+                  f"short {(need - tau0 - gain @ a_new)[free].round(1)} a {a_new.round(2)}")
+        q, qd, a = out.q[0], out.qd[0], out.activation[0]
+        while index < len(goals):
+            last = index == len(goals) - 1
+            if not is_goal(goals[index], q, qd) or (last and np.max(a - hold) > settings.relax_tol):
+                break
+            reached_at.append(k + 1)
+            index += 1
+        if index == len(goals):
+            return Tracked(nominal.name, True, "", np.asarray(schedule), reached_at, effort)
+    missed = "the last keyframe at rest and relaxed" if index == len(goals) - 1 else f"keyframe {index + 1}"
+    return _failed(
+        nominal, schedule, reached_at, effort, f"did not reach {missed} within {settings.settle_seconds:g} s of its end"
+    )
+
+
+def _failed(nominal, schedule, reached_at, effort, reason):
+    return Tracked(nominal.name, False, reason, np.asarray(schedule), reached_at, effort)
+
+
+def nominal_cop(model: sim.Model, nominal: Nominal, times) -> np.ndarray:
+    """COP [m] the nominal motion itself needs at ``times`` (inverse dynamics of its spline)."""
+    spline, _ = nominal.spline()
+    q, qd, qdd = spline(times), spline(times, 1), spline(times, 2)
+    out = np.empty(len(times))
+    for i in range(len(times)):
+        g0, g1, m0, m1 = _cop_rows(model, q[i : i + 1], qd[i : i + 1])
+        out[i] = (m0 + m1 @ qdd[i]) / (g0 + g1 @ qdd[i])
+    return out
+
+
+def balanced(model: sim.Model, nominal: Nominal, fixed_times, margin: float, *, rate=50.0, iterations=6):
+    """The nominal changed the least that makes the COP its own motion needs stay ``margin``
+    inside the foot, with the poses at ``fixed_times`` (the keyframes) kept.
+
+    Inverted-pendulum correction: where the COP would leave the band by e(t), the whole-body COM
+    is moved by d(t) with d - (y_com / g) d'' = e (least squares; d = d' = 0 at the fixed times),
+    each pose by the least joint change that moves its COM so (linearised); repeated on the new
+    motion. Returns the new nominal (sampled at ``rate`` Hz) and the largest change [rad]."""
+    spline, duration = nominal.spline()
+    t = np.linspace(0.0, duration, max(int(round(duration * rate)), 2) + 1)
+    q0 = spline(t)
+    q = q0.copy()
+    free = ~model.joint_locked
+    lo, hi = model.heel_x + margin, model.toe_x - margin
+    fixed = sorted({0, len(t) - 1, *(int(np.argmin(np.abs(t - f))) for f in fixed_times)})
+    h = t[1] - t[0]
+    for _ in range(iterations):
+        current = Nominal(nominal.name, t, q)
+        cop = nominal_cop(model, current, t)
+        excess = np.where(cop < lo, lo - cop, np.where(cop > hi, hi - cop, 0.0))
+        if np.abs(excess).max() < 1e-3:
+            break
+        com = sim.whole_body_com(model, q)
+        c = np.maximum(com[:, 1], 0.1) / model.gravity / h**2
+        # d - c d'' = e in least squares, with d = d' = 0 at the fixed samples (heavily weighted)
+        n = len(t)
+        second = np.zeros((n, n))
+        idx = np.arange(1, n - 1)
+        second[idx, idx - 1], second[idx, idx], second[idx, idx + 1] = 1.0, -2.0, 1.0
+        rows = [np.eye(n) - c[:, None] * second]
+        rhs = [excess]
+        for f in fixed:
+            pin = np.zeros((2, n))
+            pin[0, f] = 1e3
+            pin[1, max(f - 1, 0)], pin[1, min(f + 1, n - 1)] = -1e3, 1e3
+            rows.append(pin)
+            rhs.append(np.zeros(2))
+        shift = np.clip(np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0], -0.05, 0.05)
+        # least-norm pose change that moves the whole-body COM by the shift (linearised)
+        jac = np.einsum("b,nbj->nj", model.body_mass, reference.kinematics(model, q).jacobian[:, :, 0]) / model.total_mass
+        jac[:, ~free] = 0.0
+        q = q + jac * (shift / np.maximum((jac**2).sum(1), 1e-12))[:, None]
+        q = np.clip(q, model.joint_min, model.joint_max)
+    return Nominal(nominal.name, t, q), float(np.abs(q - q0).max())
+
+
+def warp_to(time, q, source_times, target_times) -> Nominal:
+    """A motion sampled at ``time`` re-timed so that ``source_times`` land on ``target_times``
+    (both increasing, starting at 0; piecewise-linear time map)."""
+    mapped = np.interp(time, source_times, target_times)
+    return Nominal("search, at the expert's timing", mapped, q)
