@@ -343,9 +343,9 @@ def _refine(problem: Problem, search: _Search, searched: Plan | None, tried: lis
             nominals.append((warped, expert_times))
         nominals.append((refine.Nominal("search", searched.time, searched.q), reached))
     for nominal, fixed in nominals:
-        moved, change = refine.balanced(
-            problem.model, nominal.smoothed(settings.smoothing_hz), fixed, settings.cop_margin + 0.015
-        )
+        moved, change = nominal.smoothed(settings.smoothing_hz), 0.0
+        if problem.balance:
+            moved, change = refine.balanced(problem.model, moved, fixed, settings.cop_margin + 0.015)
         tracked = refine.track(
             problem,
             search.simulator,

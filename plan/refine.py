@@ -287,6 +287,14 @@ def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_g
         # state at the interval's midpoint if the desired acceleration held from its start
         qdd = qddn + kp * (qn - (q + 0.5 * interval * qd)) + kd * (qdn - qd)
         qdd = np.where(free, qdd, 0.0)
+        # never aim past a joint's range: at most the acceleration that ends the interval inside it
+        edge = math.radians(0.5)
+        drift = q + qd * interval
+        qdd = np.clip(
+            qdd,
+            2.0 * (model.joint_min + edge - drift) / interval**2,
+            2.0 * (model.joint_max - edge - drift) / interval**2,
+        )
         if problem.balance:
             qdd = _balanced(model, (q + 0.5 * interval * qd)[None], qd[None], qdd, settings.cop_margin)
         q_mid = q + 0.5 * interval * qd + 0.125 * interval**2 * qdd
@@ -300,7 +308,11 @@ def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_g
         if problem.balance and (flags & sim.FLAG_BALANCE or out.cop_margin[0] < balance_tol):
             return _failed(nominal, schedule, reached_at, effort, f"lost balance at t = {(k + 1) * interval:.2f} s")
         if flags & (sim.FLAG_JOINT_LIMIT | sim.FLAG_NONFINITE):
-            word = "left a joint range" if flags & sim.FLAG_JOINT_LIMIT else "went non-finite"
+            word = "went non-finite"
+            if flags & sim.FLAG_JOINT_LIMIT:
+                outside = (out.q[0] < model.joint_min) | (out.q[0] > model.joint_max)
+                names = [n for n, o in zip(sim.JOINT_NAMES, outside) if o] or ["a joint"]
+                word = f"left the range of the {', '.join(names)}"
             return _failed(nominal, schedule, reached_at, effort, f"{word} at t = {(k + 1) * interval:.2f} s")
         if _DEBUG:
             tau0, gain = _muscle_map(model, q_mid[None], qd_mid[None], a_new)

@@ -1,0 +1,263 @@
+"""Plan fidelity benchmark (issue 13): how believable the default plans are, case by case.
+
+    python bench/plan_fidelity.py --json fidelity.json [--cases demo-squat,opencap-squat,moco-rise,moco-rise-poses]
+                                  [--moco-python /path/to/venv/bin/python]
+
+Cases:
+- demo-squat: the built-in expert squat on ``paper`` (what ``muscleplan demo`` plans);
+- opencap-squat: the first repetition of the real squats in ``../shared/data/opencap-squat``
+  (marker-mocap joint angles, right side) on ``paper``, through the same pipeline as
+  ``muscleplan run`` (auto keyframes: repetitions found from the whole-body COM height);
+- moco-rise: rising from Moco's squat pose to standing on ``moco-squat`` with Moco's optimal 1 s
+  rise as the expert motion (balance off: Moco's model welds the foot to the floor);
+- moco-rise-poses: the same task with only the start and end poses and the 1 s duration given
+  (no expert motion): the search finds the motion, refinement re-times it to 1 s.
+
+Per case: ``plan.fidelity.metrics`` (effort, duration against the expert's, angle RMS against
+the time-aligned expert, keyframe time errors, per-phase effort shares, end activation excess
+over the minimum-effort hold, ground-reaction roughness), the rise's share of the extensors
+(vasti + gluteus maximus + hamstrings) and of rectus femoris + tibialis anterior, the planning
+time and what the search and refinement did. For the Moco cases, Moco's optimum: solved in
+this run when ``--moco-python`` names a Python with ``opensim`` 4.6 (MocoStudy, minimum
+control effort, 1 s, the fitted paths; about a minute), else the committed solution
+``reference/moco/moco_rise_1s_solution.sto`` (said in the row). ``effort_ratio`` is our effort
+over Moco's objective; ``activation_correlation`` is Pearson's r of the activations of all
+muscles over normalised time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared"
+
+from muscleplan import demo, pipeline, plan, sim  # noqa: E402  (the installed package)
+from muscleplan.plan import fidelity  # noqa: E402
+
+MOCO = SHARED / "reference" / "moco"
+MOCO_NAMES = {  # our muscle: Moco's
+    "iliopsoas": "psoas_r",
+    "gluteus_maximus": "glut_max2_r",
+    "rectus_femoris": "rect_fem_r",
+    "hamstrings": "semimem_r",
+    "biceps_femoris_short": "bifemsh_r",
+    "vasti": "vas_int_r",
+    "gastrocnemius": "med_gas_r",
+    "soleus": "soleus_r",
+    "tibialis_anterior": "tib_ant_r",
+}
+
+
+def read_sto(path: Path) -> tuple[dict, dict]:
+    """(header key: value, column: values) of an OpenSim .sto table."""
+    lines = path.read_text().splitlines()
+    end = next(i for i, line in enumerate(lines) if line.strip() == "endheader")
+    header = dict(line.split("=", 1) for line in lines[:end] if "=" in line)
+    names = lines[end + 1].split("\t")
+    rows = np.array([[float(v) for v in line.split("\t")] for line in lines[end + 2 :] if line.strip()])
+    return header, {n: rows[:, i] for i, n in enumerate(names)}
+
+
+def moco_solution(moco_python: str | None) -> tuple[dict, str]:
+    """Moco's optimal 1 s rise: solved now with ``moco_python``, or the committed one."""
+    if moco_python is None:
+        path = MOCO / "moco_rise_1s_solution.sto"
+        return _moco(path), f"committed solution ({path.relative_to(SHARED.parent)})"
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        shutil.copy(MOCO / "squatToStand_3dof9musc.osim", work)
+        shutil.copy(MOCO / "moco_squat.py", work)
+        (work / "path_fitting").mkdir()
+        shutil.copy(MOCO / "squatToStand_FunctionBasedPathSet.xml", work / "path_fitting")
+        t0 = time.perf_counter()
+        subprocess.run(
+            [moco_python, "moco_squat.py", "muscle_predict", "25", "fbp"],
+            cwd=work,
+            check=True,
+            stdout=subprocess.DEVNULL,
+        )
+        seconds = time.perf_counter() - t0
+        return _moco(work / "muscle_predict_N25_fbp_solution.sto"), f"solved in this run ({seconds:.0f} s, MocoStudy)"
+
+
+def _moco(path: Path) -> dict:
+    header, cols = read_sto(path)
+    t = cols["time"]
+    q = np.stack(
+        [
+            -cols["/jointset/ankle_r/ankle_angle_r/value"],
+            -cols["/jointset/knee_r/knee_angle_r/value"],
+            -cols["/jointset/hip_r/hip_flexion_r/value"],
+            np.zeros_like(t),
+        ],
+        1,
+    )
+    # activation = control in this problem (no activation dynamics): the control columns
+    act = {ours: cols.get(f"/forceset/{theirs}/activation", cols.get(f"/forceset/{theirs}")) for ours, theirs in MOCO_NAMES.items()}
+    effort = float(header.get("objective_control_effort", header.get("objective")))
+    return {"time": t, "q": q, "activation": act, "effort": effort}
+
+
+def moco_problem(solution: dict, *, with_reference: bool) -> plan.Problem:
+    model = sim.preset("moco-squat")
+    t, q = solution["time"], solution["q"]
+    start = plan.standing_start(model, q[0])
+    end = plan.Keyframe(q=q[-1], qd=np.zeros(4), velocity_tol=0.1, time=float(t[-1]), name="stand")
+    reference = plan.Reference(t, q) if with_reference else plan.Reference(np.array([t[0], t[-1]]), q[[0, -1]])
+    return plan.Problem(model=model, start=start, keyframes=(end,), balance=False, reference=reference)
+
+
+def opencap_problem() -> plan.Problem:
+    """The real squat through the pipeline: angles -> targets (auto keyframes) -> problem."""
+    from muscleplan import capture
+
+    table = np.genfromtxt(SHARED / "data" / "opencap-squat" / "mocap_angles.csv", delimiter=",", names=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        mot = Path(tmp) / "opencap_squat.mot"
+        rows = "\n".join(
+            "\t".join(f"{v:.4f}" for v in row)
+            for row in zip(
+                table["time_s"],
+                table["ankle_dorsiflexion_r_deg"],
+                table["knee_flexion_r_deg"],
+                table["hip_flexion_r_deg"],
+                -table["lumbar_flexion_deg"],
+            )
+        )
+        mot.write_text(
+            "opencap squat (mocap, right side)\nversion=1\ninDegrees=yes\nendheader\n"
+            "time\tankle_angle_r\tknee_angle_r\thip_flexion_r\tlumbar_extension\n" + rows + "\n"
+        )
+        kin = capture.read_kinematics(mot)
+        targets = pipeline.retarget_kinematics(kin, source=str(mot), keyframes="auto")
+    return targets.problem()
+
+
+def demo_problem() -> plan.Problem:
+    return demo.demo_problem(sim.preset("paper"))[0]
+
+
+CASES = {
+    "demo-squat": lambda moco: (demo_problem(), None),
+    "opencap-squat": lambda moco: (opencap_problem(), None),
+    "moco-rise": lambda moco: (moco_problem(moco, with_reference=True), moco),
+    "moco-rise-poses": lambda moco: (moco_problem(moco, with_reference=False), moco),
+}
+
+
+def moco_comparison(result: plan.Plan, moco: dict) -> dict:
+    """Effort ratio and activation correlation against Moco's optimum (normalised time)."""
+    ours_t = result.time / result.time[-1]
+    their_t = moco["time"] / moco["time"][-1]
+    ours, theirs = [], []
+    for i, name in enumerate(result.muscle_names):
+        if name in moco["activation"]:
+            ours.append(np.interp(their_t, ours_t, result.activation[:, i]))
+            theirs.append(moco["activation"][name])
+    ours, theirs = np.concatenate(ours), np.concatenate(theirs)
+    per_muscle = {}
+    for i, name in enumerate(result.muscle_names):
+        if name in moco["activation"]:
+            a = np.interp(their_t, ours_t, result.activation[:, i])
+            b = moco["activation"][name]
+            per_muscle[name] = float(np.corrcoef(a, b)[0, 1]) if a.std() > 1e-9 and b.std() > 1e-9 else None
+    shares = {n: float(np.trapezoid(a**2, moco["time"])) for n, a in moco["activation"].items()}
+    total = sum(shares.values())
+    return {
+        "moco_effort": moco["effort"],
+        "effort_ratio": float((result.activation[1:] ** 2).sum() * (result.time[1] - result.time[0])) / moco["effort"],
+        "activation_correlation": float(np.corrcoef(ours, theirs)[0, 1]),
+        "activation_correlation_per_muscle": per_muscle,
+        "moco_extensor_share": sum(shares[n] for n in fidelity.EXTENSORS) / total,
+        "moco_anterior_share": sum(shares[n] for n in fidelity.ANTERIOR) / total,
+    }
+
+
+def run_case(name: str, moco_python, cache: dict) -> dict:
+    needs_moco = name.startswith("moco")
+    if needs_moco and "moco" not in cache:
+        cache["moco"] = moco_solution(moco_python)
+    moco, moco_source = cache.get("moco", (None, None))
+    problem, against = CASES[name](moco)
+    settings = plan.SEARCH_PRESETS["default"]
+    t0 = time.perf_counter()
+    result = plan.plan(problem, settings)
+    seconds = time.perf_counter() - t0
+    metrics = fidelity.metrics(problem, result)
+    rise = list(metrics["activation_share"].values())[-1]
+    row = {
+        "case": name,
+        "preset": problem.model.name,
+        "complete": result.complete,
+        "feasible": result.feasible,
+        "plan_seconds": seconds,
+        **metrics,
+        "rise_extensor_share": fidelity.group_share(rise, fidelity.EXTENSORS),
+        "rise_anterior_share": fidelity.group_share(rise, fidelity.ANTERIOR),
+        "keyframe_errors_deg": [float(np.degrees(k.angle_error).max()) for k in result.keyframes],
+        "keyframe_com_errors_m": [float(k.com_error.max()) for k in result.keyframes],
+        "search_status": result.stats.get("search_status", result.stats.get("status")),
+        "refinement": result.stats.get("refinement"),
+        "diagnosis": result.diagnosis,
+    }
+    if against is not None:
+        row.update(moco_comparison(result, against), moco_source=moco_source)
+    return row
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--json", type=Path, help="write the rows here")
+    parser.add_argument("--cases", default=",".join(CASES))
+    parser.add_argument("--moco-python", help="a Python with opensim 4.6: solve Moco's optimum in this run")
+    args = parser.parse_args(argv)
+    names = [c for c in args.cases.split(",") if c]
+    unknown = [c for c in names if c not in CASES]
+    if unknown:
+        parser.error(f"unknown case(s) {unknown}; expected some of {list(CASES)}")
+    # compile the kernels of both presets before timing anything
+    for preset in {"paper", "moco-squat"}:
+        model = sim.preset(preset)
+        sim.Simulator(model).rollout(np.zeros((1, 4)), np.zeros((1, 4)), np.zeros((1, model.nmuscle)), np.zeros((1, model.nmuscle)), 1)
+    rows, cache = [], {}
+    for name in names:
+        rows.append(run_case(name, args.moco_python, cache))
+    columns = [
+        ("case", "{}"),
+        ("complete", "{}"),
+        ("effort", "{:.3f}"),
+        ("effort_ratio", "{:.2f}"),
+        ("activation_correlation", "{:.2f}"),
+        ("duration_s", "{:.2f}"),
+        ("expert_duration_s", "{:.2f}"),
+        ("angle_rms_deg", "{:.2f}"),
+        ("rise_extensor_share", "{:.2f}"),
+        ("rise_anterior_share", "{:.2f}"),
+        ("end_activation_excess", "{:.3f}"),
+        ("grf_roughness_N_per_s", "{:.0f}"),
+        ("plan_seconds", "{:.1f}"),
+    ]
+    print(" | ".join(c for c, _ in columns))
+    for row in rows:
+        print(" | ".join("-" if row.get(c) is None else fmt.format(row[c]) for c, fmt in columns))
+    for row in rows:
+        print(f"{row['case']}: search {row['search_status']}; refinement {json.dumps(row['refinement'], default=str)}")
+        if row["diagnosis"]:
+            print(f"  diagnosis: {row['diagnosis']}")
+    if args.json:
+        args.json.write_text(json.dumps({"rows": rows}, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
