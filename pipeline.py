@@ -97,6 +97,7 @@ class Targets:
                     "frame": t.frame,
                     "angles_deg": np.degrees(t.q).tolist(),
                     "velocities_deg_s": np.degrees(t.qd).tolist(),
+                    "velocity_tol_rad_s": t.velocity_tol,
                     "com_m": np.asarray(t.com).tolist(),
                 }
                 for t in self.keyframes
@@ -235,6 +236,11 @@ def _target(doc, where) -> retarget.Target:
     if com is not None:
         com = _array(com, f"{where}.com_m", ndim=2, columns=2)
     frame = doc.get("frame")
+    velocity_tol = doc.get("velocity_tol_rad_s")
+    if velocity_tol is not None:
+        velocity_tol = _finite(velocity_tol, f"{where}.velocity_tol_rad_s")
+        if velocity_tol <= 0:
+            raise InputError(f"{where}.velocity_tol_rad_s = {velocity_tol}: expected a value > 0")
     # a keyframe built in code (plan.Keyframe(time=None)) has no expert time: null in the file
     time = math.nan if doc["time_s"] is None else _finite(doc["time_s"], f"{where}.time_s")
     return retarget.Target(
@@ -244,6 +250,7 @@ def _target(doc, where) -> retarget.Target:
         q,
         qd,
         com,
+        velocity_tol,
     )
 
 
@@ -281,10 +288,9 @@ def expert_reference(time, q, start_time: float, anchors) -> plan.Reference:
     t, qq = time[keep], q[keep]
     if len(t) < 2:
         raise InputError(f"expert motion: fewer than 2 samples between {start_time:.3f} s and {end:.3f} s")
-    at = np.array([a[0] for a in anchors])
-    delta = np.stack([np.asarray(a[1], float) - np.array([np.interp(a[0], t, qq[:, j]) for j in range(4)]) for a in anchors])
-    correction = np.stack([np.interp(t, at, delta[:, j]) for j in range(4)], 1)
-    return plan.Reference(t, qq + correction)
+    from muscleplan.plan.refine import through_anchors
+
+    return plan.Reference(t, through_anchors(t, qq, anchors))
 
 
 def keyframe_from_target(target: retarget.Target, *, last: bool) -> plan.Keyframe:
@@ -296,7 +302,7 @@ def keyframe_from_target(target: retarget.Target, *, last: bool) -> plan.Keyfram
         com=None if target.com is None or np.size(target.com) == 0 else np.asarray(target.com),
         time=target.time,
         name=target.name,
-        velocity_tol=END_VELOCITY_TOL if last else START_VELOCITY_TOL,
+        velocity_tol=END_VELOCITY_TOL if last else max(START_VELOCITY_TOL, target.velocity_tol or 0.0),
     )
 
 
@@ -310,6 +316,7 @@ def retarget_kinematics(
     energy_ratio=False,
     expert_mass=70.0,
     base_name="paper",
+    rep=1,
 ) -> Targets:
     """Stage 2: identify the keyframes of ``kin`` on the expert's body and adapt them to the user."""
     angles_only = set(kin.points) == {"ankle", "knee", "hip", "lumbar"} and Path(source).suffix.lower() in (
@@ -341,7 +348,7 @@ def retarget_kinematics(
                         "clipped to it",
                     )
                 )
-    found = retarget.identify_keyframes(kin.time, q, expert, times=times)
+    found = retarget.identify_keyframes(kin.time, q, expert, times=times, rep=rep)
     distinct = [found[0]]
     for target in found[1:]:  # e.g. a recording that starts at its lowest point
         if target.frame != distinct[-1].frame:

@@ -338,6 +338,19 @@ def _plan_and_write(args, problem, settings, targets, inputs: dict, input_files)
     return EXIT_OK
 
 
+def _rep(text: str):
+    """--rep: a repetition number (1-based) or 'all'."""
+    if text == "all":
+        return "all"
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise InputError(f"--rep {text!r}: expected a repetition number 1, 2, ... or 'all'")
+    return value
+
+
 def _keyframe_times(text: str):
     if text == "auto":
         return "auto"
@@ -381,6 +394,8 @@ def _check_input_options(args) -> None:
         _finite("--expert-mass", args.expert_mass, 20, 300, "kg")
     if hasattr(args, "keyframes"):
         _keyframe_times(args.keyframes)
+    if hasattr(args, "rep"):
+        _rep(args.rep)
 
 
 def _preset_option(args) -> str:
@@ -443,6 +458,7 @@ def _targets(args, kin):
         energy_ratio=args.energy_ratio,
         expert_mass=args.expert_mass,
         base_name=preset,
+        rep=_rep(args.rep),
     )
 
 
@@ -679,7 +695,14 @@ def _input_options(parser) -> None:
 def _retarget_options(parser) -> None:
     """Options of every command that identifies and adapts keyframes."""
     parser.add_argument(
-        "--keyframes", default="auto", help="'auto' (start, lowest whole-body COM, end) or times 'T1,T2,...' [s] [auto]"
+        "--keyframes",
+        default="auto",
+        help="'auto' (each repetition's start, lowest whole-body COM and end; see --rep) or times 'T1,T2,...' [s] [auto]",
+    )
+    parser.add_argument(
+        "--rep",
+        default="1",
+        help="with --keyframes auto: which repetition to plan (1, 2, ...) or 'all' [1]",
     )
     parser.add_argument(
         "--energy-ratio",

@@ -36,15 +36,25 @@ def activation_shares(result: Plan, begin: int, end: int) -> dict:
 
 
 def expert_alignment(problem: Problem, result: Plan):
-    """Plan time -> expert time, piecewise linear through the keyframes (None without times)."""
+    """Plan time -> expert time: piecewise linear through the start and the keyframes before
+    the last, then at the expert's own rate up to the expert's end (a plan that takes longer to
+    come to rest is compared with the expert's final pose meanwhile). None without times."""
     ref = problem.reference
     if ref is None or any(kf.time is None for kf in problem.keyframes):
         return None
-    plan_times = [0.0, *(r.time for r in result.keyframes)]
-    expert_times = [float(ref.time[0]), *(kf.time for kf in problem.keyframes)]
+    plan_times = [0.0, *(r.time for r in result.keyframes[:-1])]
+    expert_times = [float(ref.time[0]), *(kf.time for kf in problem.keyframes[:-1])]
     if not (np.all(np.diff(plan_times) > 0) and np.all(np.diff(expert_times) > 0)):
         return None
-    return lambda t: np.interp(t, plan_times, expert_times)
+    end = float(problem.keyframes[-1].time)
+
+    def align(t):
+        t = np.asarray(t, float)
+        inside = np.interp(t, plan_times, expert_times)
+        after = expert_times[-1] + (t - plan_times[-1])
+        return np.minimum(np.where(t <= plan_times[-1], inside, after), end)
+
+    return align
 
 
 def metrics(problem: Problem, result: Plan) -> dict:

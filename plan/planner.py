@@ -22,8 +22,8 @@ from muscleplan.plan.astar import astar
 from muscleplan.plan.types import KeyframeResult, Plan, PlanState, Problem, Search
 
 _MAX_ENUMERATED = 200_000
-BALANCE_TOLERANCE = 1e-4
-"""[m] The search keeps the centre of pressure at least this far inside the foot (0.1 mm: far
+BALANCE_TOLERANCE = 1e-3
+"""[m] The search keeps the centre of pressure at least this far inside the foot (1 mm: far
 below anything physical, far above float32 rounding of the COP)."""
 
 
@@ -320,6 +320,16 @@ def _expert_nominal(problem: Problem):
             times = None
     end = float(ref.time[-1]) if times is None else times[-1] + t0
     keep = ref.time <= end + 1e-9
+    if times is not None and keep.sum() <= len(times) + 1:
+        # a reference of the poses only (no demonstrated shape): minimum jerk between them
+        knots = np.array([0.0, *times])
+        poses = np.vstack([problem.start.q[None], np.stack([kf.q for kf in problem.keyframes])])
+        t = np.linspace(0.0, knots[-1], max(int(round(knots[-1] * 100)), 2) + 1)
+        phase = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(knots) - 2)
+        s = (t - knots[phase]) / (knots[phase + 1] - knots[phase])
+        blend = (10 * s**3 - 15 * s**4 + 6 * s**5)[:, None]
+        q = poses[phase] + (poses[phase + 1] - poses[phase]) * blend
+        return refine.Nominal("expert poses, minimum jerk", t, q, shape_known=False, noisy=False), times
     return refine.Nominal("expert", ref.time[keep] - t0, ref.q[keep]), times
 
 
@@ -338,12 +348,28 @@ def _refine(problem: Problem, search: _Search, searched: Plan | None, tried: lis
                 nominals.append((expert.slowed(factor), [t * factor for t in expert_times or []]))
     elif searched.complete and len(searched.time) > 1:
         reached = [k.time for k in searched.keyframes]
+        # the searched motion bent to pass through each keyframe exactly (it reached them
+        # within their tolerances; tracking it would end on the edge of them)
+        bent = refine.through_anchors(
+            searched.time, searched.q, [(0.0, problem.start.q), *((t, g.q) for t, g in zip(reached, goals))]
+        )
+        searched = dataclasses.replace(searched, q=bent)
         if settings.tempo == "expert" and expert_times is not None and np.all(np.diff([0.0, *reached]) > 0):
             warped = refine.warp_to(searched.time, searched.q, [0.0, *reached], [0.0, *expert_times])
+            warped = dataclasses.replace(warped, shape_known=False)
             nominals.append((warped, expert_times))
-        nominals.append((refine.Nominal("search", searched.time, searched.q), reached))
+        nominals.append((refine.Nominal("search", searched.time, searched.q, shape_known=False), reached))
+    shaped = []
     for nominal, fixed in nominals:
-        moved, change = nominal.smoothed(settings.smoothing_hz), 0.0
+        if not nominal.shape_known:  # nothing to imitate: first the shape of least effort
+            smooth = nominal.smoothed(settings.smoothing_hz) if nominal.noisy else nominal
+            reshaped, _, _ = refine.optimise_shape(problem.model, smooth, fixed, settings, balance=problem.balance)
+            shaped.append((reshaped, fixed))
+        shaped.append((nominal, fixed))
+    for nominal, fixed in shaped:
+        nominal, lead, _ = nominal.eased()  # from rest, as the problem starts
+        fixed = [f + lead for f in fixed]
+        moved, change = (nominal.smoothed(settings.smoothing_hz) if nominal.noisy else nominal), 0.0
         if problem.balance:
             moved, change = refine.balanced(problem.model, moved, fixed, settings.cop_margin + 0.015)
         tracked = refine.track(

@@ -60,7 +60,7 @@ class Refine:
     """s: weight of a change of activation from one interval to the next."""
     smoothing_hz: float = 2.5
     """Low-pass cutoff of the motion tracked [Hz] (its accelerations set the torques)."""
-    slower: tuple[float, ...] = (1.0, 1.15)
+    slower: tuple[float, ...] = (1.0, 1.15, 1.3, 1.5)
     """Time scales the expert's motion is tried at, in order (1.15: the edge of the +-15% tempo
     window; a motion too fast to balance may pass slower)."""
     settle_seconds: float = 0.8
@@ -97,6 +97,12 @@ class Nominal:
     name: str
     time: np.ndarray
     q: np.ndarray
+    shape_known: bool = True
+    """False for a motion nobody demonstrated (a searched one, or poses only): refinement may
+    reshape it for least effort (``optimise_shape``); an expert's shape is kept."""
+    noisy: bool = True
+    """Samples of a recorded or searched motion: low-passed before tracking (``smoothed``);
+    False for motions built smooth here (minimum jerk, reshaped)."""
 
     def spline(self):
         """Clamped cubic spline (at rest at both ends) and its duration."""
@@ -106,7 +112,37 @@ class Nominal:
 
     def slowed(self, factor: float) -> Nominal:
         """The same motion taking ``factor`` times as long."""
-        return Nominal(self.name if factor == 1 else f"{self.name}, {factor:g}x slower", self.time * factor, self.q)
+        name = self.name if factor == 1 else f"{self.name}, {factor:g}x slower"
+        return dataclasses.replace(self, name=name, time=self.time * factor)
+
+    def eased(self, seconds: float = 0.3, *, speed: float = 0.05) -> tuple[Nominal, float, float]:
+        """The motion starting (ending) from rest: where its joints move faster than ``speed``
+        [rad/s] at an end, time runs slower there, from 0 to full pace over ``seconds`` (the
+        motion is delayed by seconds/2 at that end). Returns (nominal, delay at the start, at the
+        end) [s]; a motion already at rest at both ends comes back unchanged."""
+        spline, duration = self.spline_free()
+        moving = [np.abs(spline(0.0, 1)).max() > speed, np.abs(spline(duration, 1)).max() > speed]
+        if not any(moving) or duration < 2 * seconds:
+            return self, 0.0, 0.0
+        lead = 0.5 * seconds if moving[0] else 0.0
+        tail = 0.5 * seconds if moving[1] else 0.0
+        tau = np.linspace(0.0, duration + lead + tail, max(int(round((duration + lead + tail) * 100)), 2) + 1)
+        t = tau - lead
+        if moving[0]:  # t = tau^2 / 2T over the first T: the speed ramps up from 0
+            head = tau < seconds
+            t[head] = tau[head] ** 2 / (2 * seconds)
+        if moving[1]:
+            end = tau[-1]
+            back = end - tau < seconds
+            t[back] = duration - (end - tau[back]) ** 2 / (2 * seconds)
+        return dataclasses.replace(self, time=tau, q=spline(np.clip(t, 0.0, duration))), lead, tail
+
+    def spline_free(self):
+        """Cubic spline with free ('not-a-knot') ends, and its duration."""
+        t, q = np.asarray(self.time, float), np.asarray(self.q, float)
+        keep = np.concatenate([[True], np.diff(t) > 1e-9])
+        bc = "not-a-knot" if keep.sum() > 3 else "clamped"
+        return scipy.interpolate.CubicSpline(t[keep], q[keep], bc_type=bc), float(t[keep][-1])
 
     def smoothed(self, cutoff_hz: float, rate: float = 100.0) -> Nominal:
         """Resampled at ``rate`` Hz and low-passed (4th-order Butterworth, forward and back,
@@ -117,11 +153,11 @@ class Nominal:
         t = np.linspace(0.0, duration, max(int(round(duration * rate)), 1) + 1)
         q = spline(t)
         if cutoff_hz >= 0.5 * rate or len(t) < 4:
-            return Nominal(self.name, t, q)
+            return dataclasses.replace(self, time=t, q=q)
         pad = int(rate / cutoff_hz)
         padded = np.concatenate([np.repeat(q[:1], pad, 0), q, np.repeat(q[-1:], pad, 0)])
         sos = scipy.signal.butter(4, cutoff_hz, fs=rate, output="sos")
-        return Nominal(self.name, t, scipy.signal.sosfiltfilt(sos, padded, axis=0)[pad:-pad])
+        return dataclasses.replace(self, time=t, q=scipy.signal.sosfiltfilt(sos, padded, axis=0)[pad:-pad])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -353,7 +389,8 @@ def balanced(model: sim.Model, nominal: Nominal, fixed_times, margin: float, *, 
     inside the foot, with the poses at ``fixed_times`` (the keyframes) kept.
 
     Inverted-pendulum correction: where the COP would leave the band by e(t), the whole-body COM
-    is moved by d(t) with d - (y_com / g) d'' = e (least squares; d = d' = 0 at the fixed times),
+    is moved by d(t) with d - (y_com / g) d'' = e (least squares; d = d' = 0 at the start and the
+    end, and weakly at the fixed times between),
     each pose by the least joint change that moves its COM so (linearised); repeated on the new
     motion. Returns the new nominal (sampled at ``rate`` Hz) and the largest change [rad]."""
     spline, duration = nominal.spline()
@@ -380,9 +417,12 @@ def balanced(model: sim.Model, nominal: Nominal, fixed_times, margin: float, *, 
         rows = [np.eye(n) - c[:, None] * second]
         rhs = [excess]
         for f in fixed:
+            # the start and the end are held; a keyframe between may move a little (a COM
+            # shift there costs 30 times a COP excess: well inside its tolerances)
+            weight = 1e3 if f in (0, n - 1) else 30.0
             pin = np.zeros((2, n))
-            pin[0, f] = 1e3
-            pin[1, max(f - 1, 0)], pin[1, min(f + 1, n - 1)] = -1e3, 1e3
+            pin[0, f] = weight
+            pin[1, max(f - 1, 0)], pin[1, min(f + 1, n - 1)] = -weight, weight
             rows.append(pin)
             rhs.append(np.zeros(2))
         shift = np.clip(np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0], -0.05, 0.05)
@@ -391,7 +431,104 @@ def balanced(model: sim.Model, nominal: Nominal, fixed_times, margin: float, *, 
         jac[:, ~free] = 0.0
         q = q + jac * (shift / np.maximum((jac**2).sum(1), 1e-12))[:, None]
         q = np.clip(q, model.joint_min, model.joint_max)
-    return Nominal(nominal.name, t, q), float(np.abs(q - q0).max())
+    return dataclasses.replace(nominal, time=t, q=q), float(np.abs(q - q0).max())
+
+
+def _torques_needed(model, q, qd, qdd):
+    """Muscle joint torques that give accelerations qdd at each of n states [N·m], (n, 4)."""
+    kin = reference.kinematics(model, q, qd)
+    force = model.body_mass[None, :, None] * (np.array([0.0, -model.gravity]) - kin.bias_accel)
+    generalised = np.einsum("nbc,nbcj->nj", force, kin.jacobian)
+    passive = reference.limit_torque(model, q, qd)
+    return np.einsum("nij,nj->ni", reference.mass_matrix(model, q), qdd) - generalised - passive
+
+
+def _muscle_maps(model, q, qd, a_guess: float = 0.2):
+    """Batched muscle torque maps tau ~ tau0 + G a at n states: (tau0 (n, 4), G (n, 4, nm));
+    exact for DeGroote-Fregly, the secant over 0..2 a_guess for Hill-Stroeve."""
+    n, nm = len(q), model.nmuscle
+    top = 1.0 if model.muscle_model == "degroote-fregly" else 2 * a_guess
+    lo = reference.muscle_force(model, q, qd, np.zeros((n, nm)))
+    hi = reference.muscle_force(model, q, qd, np.full((n, nm), top))
+    gain = (hi - lo) / top
+    _, arm = reference.muscle_geometry(model, q)
+    return np.einsum("nm,nmj->nj", lo, arm), np.einsum("nm,nmj->njm", gain, arm)
+
+
+def static_effort(model, nominal: Nominal, settings: Refine, *, rate: float = 25.0, balance: bool = True):
+    """Effort sum a^2 dt [s] of following ``nominal`` exactly with least-effort activations
+    (inverse dynamics and static optimisation at ``rate`` Hz), plus penalties: a torque the
+    muscles cannot give (w^2 per N·m^2, as in tracking) and, with ``balance``, the COP outside
+    the foot (1e4 per m^2 per sample)."""
+    spline, duration = nominal.spline()
+    t = np.linspace(0.0, duration, max(int(round(duration * rate)), 2) + 1)
+    q, qd, qdd = spline(t), spline(t, 1), spline(t, 2)
+    need = _torques_needed(model, q, qd, qdd)
+    tau0, gain = _muscle_maps(model, q, qd)
+    free = ~model.joint_locked
+    w, nm = settings.torque_weight, model.nmuscle
+    total = 0.0
+    a = np.zeros(nm)
+    for i in range(len(t)):
+        matrix = np.vstack([w * gain[i][free], np.eye(nm)])
+        rhs = np.concatenate([w * (need[i] - tau0[i])[free], np.zeros(nm)])
+        a = box_least_squares(matrix, rhs, a)
+        total += float(np.sum((matrix @ a - rhs) ** 2))  # sum a^2 + w^2 |shortfall|^2
+    total *= duration / (len(t) - 1)
+    if balance:
+        cop = nominal_cop(model, Nominal(nominal.name, t, q), t)
+        lo, hi = model.heel_x + settings.cop_margin, model.toe_x - settings.cop_margin
+        total += 1e4 * float(np.sum(np.maximum(lo - cop, 0) ** 2 + np.maximum(cop - hi, 0) ** 2))
+    return total
+
+
+def optimise_shape(model, nominal: Nominal, fixed_times, settings: Refine, *, balance: bool = True, evaluations=400):
+    """A motion with no demonstrated shape (a searched one, or poses only), reshaped for least
+    effort: smooth offsets sin^2(pi s) and sin^2(pi s)(2 s - 1) of every free joint in every phase
+    (s: time within the phase; zero, with zero slope, at the start, the keyframes and the end),
+    chosen by Powell's method on ``static_effort``. Returns (nominal, effort before, after)."""
+    spline, duration = nominal.spline()
+    t = np.linspace(0.0, duration, max(int(round(duration * 50.0)), 2) + 1)
+    q0 = spline(t)
+    bounds = sorted({0.0, duration, *(min(max(f, 0.0), duration) for f in fixed_times)})
+    basis = []
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        if b - a < 1e-6:
+            continue
+        s = np.clip((t - a) / (b - a), 0.0, 1.0)
+        bump = np.where((t >= a) & (t <= b), np.sin(np.pi * s) ** 2, 0.0)
+        basis += [bump, bump * (2 * s - 1)]
+    basis = np.array(basis)  # (nbasis, T)
+    free = np.flatnonzero(~model.joint_locked)
+
+    def shaped(x):
+        q = q0.copy()
+        q[:, free] += basis.T @ x.reshape(len(basis), len(free))
+        return Nominal(nominal.name, t, np.clip(q, model.joint_min, model.joint_max))
+
+    def cost(x):
+        return static_effort(model, shaped(x), settings, balance=balance)
+
+    x0 = np.zeros(len(basis) * len(free))
+    before = cost(x0)
+    best = scipy.optimize.minimize(
+        cost, x0, method="Powell", options={"maxfev": evaluations, "xtol": 1e-3, "ftol": 1e-4}
+    )
+    if best.fun >= before:
+        return nominal, before, before
+    out = shaped(best.x)
+    name = f"{nominal.name}, reshaped for least effort"
+    return Nominal(name, out.time, out.q, shape_known=False, noisy=False), before, float(best.fun)
+
+
+def through_anchors(time, q, anchors) -> np.ndarray:
+    """Joint angles q (T, 4) sampled at ``time`` plus the difference to each anchor's pose
+    ``(time, q (4,))`` at its time, interpolated linearly in time between the anchors: the motion
+    bent to pass through them."""
+    time, q = np.asarray(time, float), np.asarray(q, float)
+    at = np.array([a[0] for a in anchors])
+    delta = np.stack([np.asarray(p, float) - np.array([np.interp(t, time, q[:, j]) for j in range(4)]) for t, p in anchors])
+    return q + np.stack([np.interp(time, at, delta[:, j]) for j in range(4)], 1)
 
 
 def warp_to(time, q, source_times, target_times) -> Nominal:

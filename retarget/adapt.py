@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 
 import numpy as np
@@ -80,7 +82,7 @@ def adapt(
         qd = target.qd.copy()
         qd[clamped] = 0.0
         com = sim.kinematics(user, q[None]).body_pos[0]
-        out.append(Target(target.name, target.time, target.frame, q, qd, com))
+        out.append(dataclasses.replace(target, q=q, qd=qd, com=com))
     return Retargeted(tuple(out), tuple(changes))
 
 

@@ -9,13 +9,77 @@ from muscleplan.retarget.types import Target
 from muscleplan.sim import whole_body_com
 
 
-def identify_keyframes(time, q, model: sim.Model, *, times=None, extrema: bool = False) -> list[Target]:
+REP_PROMINENCE = 0.05
+"""[m] Least drop of the whole-body COM that counts as a repetition (also at least a quarter
+of the recording's whole range of COM height)."""
+REP_STANDING_BAND = 0.02
+"""[m] A repetition starts and ends where the COM is within this of its standing height..."""
+REP_REST_SPEED = 0.03
+"""[m/s] ... and moving up or down slower than this (standing nearly still)."""
+
+
+VELOCITY_CUTOFF_HZ = 2.5
+"""[Hz] Keyframe velocities come from the motion low-passed here (as refinement tracks it)."""
+VELOCITY_TOL = 0.3
+"""[rad/s] Least velocity tolerance of a keyframe passed through."""
+
+
+def smoothed_velocity(time, q, cutoff_hz: float = VELOCITY_CUTOFF_HZ):
+    """Joint velocities of the motion low-passed at ``cutoff_hz`` (4th-order Butterworth, both
+    directions) [rad/s], (T, 4), and the recording's velocity noise: the RMS over frames of the
+    difference to the raw central differences, per joint's worst [rad/s]. A recording too short
+    or too coarse to filter gives the raw differences and zero noise."""
+    import scipy.signal
+
+    time, q = np.asarray(time, dtype=np.float64), np.asarray(q, dtype=np.float64)
+    raw = np.gradient(q, time, axis=0)
+    rate = 1.0 / float(np.median(np.diff(time)))
+    if cutoff_hz >= 0.45 * rate or len(time) < 30:
+        return raw, 0.0
+    sos = scipy.signal.butter(4, cutoff_hz, fs=rate, output="sos")
+    smooth = np.gradient(scipy.signal.sosfiltfilt(sos, q, axis=0), time, axis=0)
+    return smooth, float(np.sqrt(np.mean((raw - smooth) ** 2, axis=0)).max())
+
+
+def find_repetitions(time, height) -> list[tuple[int, int, int]]:
+    """Repetitions (start, lowest, end frame) of a motion from its whole-body COM height [m]:
+    each prominent minimum (``REP_PROMINENCE``) is one, from the last frame standing nearly
+    still before it to the first after it (``REP_STANDING_BAND``, ``REP_REST_SPEED``; the
+    highest frame if none is) -- standing stretches between repetitions belong to neither.
+    Empty when the COM never drops that much."""
+    import scipy.signal
+
+    height = np.asarray(height, dtype=np.float64)
+    speed = np.abs(np.gradient(height, np.asarray(time, dtype=np.float64)))
+    prominence = max(REP_PROMINENCE, 0.25 * float(np.ptp(height)))
+    bottoms, _ = scipy.signal.find_peaks(-height, prominence=prominence)
+    reps = []
+    for i, b in enumerate(bottoms):
+        lo = bottoms[i - 1] if i > 0 else 0
+        hi = bottoms[i + 1] if i + 1 < len(bottoms) else len(height) - 1
+        left = lo + int(np.argmax(height[lo : b + 1]))
+        right = b + int(np.argmax(height[b : hi + 1]))
+        still = speed < REP_REST_SPEED
+        near_left = np.flatnonzero((height[left : b + 1] >= height[left] - REP_STANDING_BAND) & still[left : b + 1])
+        near_right = np.flatnonzero((height[b : right + 1] >= height[right] - REP_STANDING_BAND) & still[b : right + 1])
+        start = left + int(near_left[-1]) if near_left.size else left
+        end = b + int(near_right[0]) if near_right.size else right
+        if start < b < end:
+            reps.append((start, int(b), end))
+    return reps
+
+
+def identify_keyframes(time, q, model: sim.Model, *, times=None, extrema: bool = False, rep=1) -> list[Target]:
     """Keyframes of an expert motion (time (T,) [s], q (T, 4) [rad]) on ``model``'s body.
 
-    Automatic (``times`` None): the start, the lowest point of the whole-body COM and the end;
-    with ``extrema`` also every other local extremum of COM height that stands out by more
-    than 2 cm. Given ``times`` [s]: the nearest frame to each. Velocities by central
-    differences.
+    Automatic (``times`` None): repetitions are found from the whole-body COM height
+    (``find_repetitions``); ``rep`` = N (1-based) gives that repetition's start, lowest point and
+    end, ``rep`` = "all" the start of the first, then each repetition's lowest point and end. A
+    motion without a prominent drop (or ``rep`` None): the start, the lowest point of the COM and
+    the end; with ``extrema`` also every other local extremum of COM height that stands out by
+    more than 2 cm. Given ``times`` [s]: the nearest frame to each. Velocities from the motion
+    low-passed at ``VELOCITY_CUTOFF_HZ``, with a tolerance of ``VELOCITY_TOL`` plus twice the
+    recording's velocity noise (``smoothed_velocity``).
     """
     time = np.asarray(time, dtype=np.float64)
     q = np.asarray(q, dtype=np.float64)
@@ -23,7 +87,8 @@ def identify_keyframes(time, q, model: sim.Model, *, times=None, extrema: bool =
         raise InputError(f"expert motion: time {time.shape} and q {q.shape}: expected (T,) and (T, 4) with T >= 3")
     if not (np.all(np.isfinite(q)) and np.all(np.diff(time) > 0)):
         raise InputError("expert motion: angles must be finite and time strictly increasing")
-    qd = np.gradient(q, time, axis=0)
+    qd, noise = smoothed_velocity(time, q)
+    velocity_tol = VELOCITY_TOL + 2.0 * noise
     height = whole_body_com(model, q)[:, 1]
     if times is not None:
         frames = []
@@ -33,9 +98,26 @@ def identify_keyframes(time, q, model: sim.Model, *, times=None, extrema: bool =
             frames.append(int(np.argmin(np.abs(time - t))))
         names = [f"t={time[f]:.2f}s" for f in frames]
     else:
-        frames = [0, int(np.argmin(height)), len(time) - 1]
-        names = ["start", "deepest", "end"]
-        if extrema:
+        reps = find_repetitions(time, height) if rep is not None else []
+        if reps and rep != "all":
+            if not (isinstance(rep, int) and 1 <= rep <= len(reps)):
+                raise InputError(
+                    f"--rep {rep}: the recording has {len(reps)} repetition(s) "
+                    f"(lowest points at {', '.join(f'{time[b]:.2f}' for _, b, _ in reps)} s); "
+                    f"expected 1..{len(reps)} or 'all'"
+                )
+            frames, names = list(reps[rep - 1]), ["start", "deepest", "end"]
+            if len(reps) > 1:
+                names = ["start", f"deepest (rep {rep} of {len(reps)})", "end"]
+        elif reps:
+            frames, names = [reps[0][0]], ["start"]
+            for i, (_, b, e) in enumerate(reps, 1):
+                frames += [b, e]
+                names += [f"deepest {i}", f"up {i}" if i < len(reps) else "end"]
+        else:
+            frames = [0, int(np.argmin(height)), len(time) - 1]
+            names = ["start", "deepest", "end"]
+        if extrema and not reps:
             for f in range(1, len(time) - 1):
                 local = (height[f] - height[f - 1]) * (height[f + 1] - height[f]) < 0
                 prominent = abs(height[f] - height[frames[1]]) > 0.02 and abs(height[f] - height[0]) > 0.02
@@ -46,6 +128,6 @@ def identify_keyframes(time, q, model: sim.Model, *, times=None, extrema: bool =
         frames, names = [frames[i] for i in order], [names[i] for i in order]
     com = sim.kinematics(model, q[frames]).body_pos
     return [
-        Target(name, float(time[f]), f, q[f].copy(), qd[f].copy(), com[i])
+        Target(name, float(time[f]), f, q[f].copy(), qd[f].copy(), com[i], velocity_tol)
         for i, (f, name) in enumerate(zip(frames, names))
     ]

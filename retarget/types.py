@@ -22,6 +22,9 @@ class Target:
     """Joint velocities [rad/s], (4,)."""
     com: np.ndarray
     """Segment COMs on this target's body [m], (nbody, 2)."""
+    velocity_tol: float | None = None
+    """How far a plan's joint velocities may be from ``qd`` [rad/s], from the recording's noise
+    (``retarget.keyframes.smoothed_velocity``); None: the planner's default."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -103,7 +103,8 @@ def test_demo_bad_device_exit_2(tmp_path, capsys):
 
 def test_demo_budget_exhausted_exit_3(tmp_path, capsys):
     out = tmp_path / "partial"
-    assert main(["demo", "--out", str(out), "--max-seconds", "0.5", "--quiet"]) == 3
+    # the paper's cost (search only, no following of the expert): the search alone runs out
+    assert main(["demo", "--out", str(out), "--cost", "paper", "--max-seconds", "0.5", "--quiet"]) == 3
     assert (out / "plan.json").exists()  # partial results written
     summary = json.loads((out / "plan.json").read_text())
     assert not summary["complete"] and summary["diagnosis"]

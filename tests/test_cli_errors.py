@@ -284,7 +284,8 @@ def test_tiny_budget_gives_partial_plan_exit_3(tmp_path):
     """--max-seconds 0.01: the first attempt still runs (after the kernels compile), and the
     partial plan is written with a diagnosis naming the limit."""
     out = tmp_path / "tiny"
-    result = _cli("demo", "--max-seconds", "0.01", "--out", str(out), "--quiet", cwd=tmp_path)
+    # the paper's cost: the search alone (no following of the expert's motion)
+    result = _cli("demo", "--cost", "paper", "--max-seconds", "0.01", "--out", str(out), "--quiet", cwd=tmp_path)
     assert result.returncode == 3, result.stderr
     assert "search budget ran out (time" in result.stderr and "Traceback" not in result.stderr
     summary = json.loads((out / "plan.json").read_text())

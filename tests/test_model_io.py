@@ -44,18 +44,22 @@ def _segment(data, name):
 BAD = {
     "negative mass": (lambda d: _segment(d, "thigh").update(mass=-13.0), r"segment\.thigh\.mass = -13\.0"),
     "moment arm on unspanned joint": (
-        lambda d: _muscle(d, "vasti")["moment_arm"].update(hip=0.02),
-        r"muscle\.vasti\.moment_arm\.hip = 0\.02.*does not span",
+        lambda d: _muscle(d, "abdominals")["moment_arm"].update(hip=0.02),
+        r"muscle\.abdominals\.moment_arm\.hip = 0\.02.*does not span",
     ),
     "unknown joint name": (
-        lambda d: _muscle(d, "soleus")["moment_arm"].update(wrist=0.02),
+        lambda d: _muscle(d, "back_extensors")["moment_arm"].update(wrist=0.02),
         r"moment_arm\.wrist.*unknown joint",
     ),
     "missing parameter": (lambda d: _muscle(d, "soleus").pop("f_max"), r"muscle\.soleus: missing required key 'f_max'"),
     "NaN": (lambda d: _muscle(d, "soleus").update(l_opt=math.nan), r"muscle\.soleus\.l_opt = nan"),
-    "missing moment arm": (
-        lambda d: _muscle(d, "hamstrings")["moment_arm"].pop("knee"),
+    "missing moment arm": (  # hamstrings as a pulley with its hip arm only
+        lambda d: _muscle(d, "hamstrings").update(moment_arm={"hip": -0.04}, l_rest=0.41) or _muscle(d, "hamstrings").pop("path"),
         r"muscle\.hamstrings: missing moment_arm\.knee",
+    ),
+    "path and moment arm": (
+        lambda d: _muscle(d, "vasti").update(moment_arm={"knee": -0.04}),
+        r"muscle\.vasti: give either 'path' or 'moment_arm'",
     ),
     "unknown key": (lambda d: _segment(d, "shank").update(colour="red"), r"segment\.shank: unknown key\(s\) colour"),
     "bad range": (lambda d: d["joint"][1].update(range_deg=[90.0, 10.0]), r"joint\.knee\.range_deg"),

@@ -83,12 +83,15 @@ def test_path_lengths_and_moment_arms_match_opensim(moco):
 
 
 def test_pulley_is_the_order_one_path(paper):
-    """The paper's constant moment arms are the degree-1 case: L(q) = l_rest - r (q - q_rest)."""
+    """Constant moment arms (the paper's trunk muscles) are the degree-1 case:
+    L(q) = l_rest - r (q - q_rest)."""
+    pulley = paper.path_order == 1
+    assert pulley.sum() == 2 and {paper.muscle_names[i] for i in np.flatnonzero(pulley)} == {"abdominals", "back_extensors"}
     q = np.random.default_rng(3).uniform(-0.3, 1.2, (50, 4))
     length, arm = reference.muscle_geometry(paper, q)
     expected = paper.l_rest - np.einsum("mj,bmj->bm", paper.moment_arm, q[:, None, :] - paper.rest_angle[None])
-    np.testing.assert_allclose(length, expected, atol=1e-12)
-    np.testing.assert_allclose(arm, np.broadcast_to(paper.moment_arm, arm.shape), atol=1e-15)
+    np.testing.assert_allclose(length[:, pulley], expected[:, pulley], atol=1e-12)
+    np.testing.assert_allclose(arm[:, pulley], np.broadcast_to(paper.moment_arm, arm.shape)[:, pulley], atol=1e-15)
 
 
 def _moco_solution():

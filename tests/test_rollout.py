@@ -178,14 +178,16 @@ def test_rollout_rejects_bad_input(paper_sim, paper):
 
 def test_by_value_parameter_layout_matches_arrays(paper, rng):
     """The CUDA kernel's parameter layout (by-value matrices), run on the CPU, gives the same
-    rollouts as the CPU layout (arrays), so CI checks the code the GPU runs."""
+    rollouts as the CPU layout (arrays), so CI checks the code the GPU runs: to float32 rounding
+    (the path polynomials of the leg muscles are summed in another order; a layout error would
+    be orders of magnitude larger)."""
     q, qd, a = random_states(paper, rng, 64)
     control = np.clip(a + rng.choice([-0.05, 0.0, 0.05], a.shape), 0, 1)
     arrays = sim.Simulator(paper, device="cpu", threads=1, lanes=1).rollout(q, qd, a, control, 30, record_every=10)
     matrix = sim.Simulator(paper, device="cpu", threads=1, lanes=1, by_value=True)
     assert matrix._kernel is not sim.Simulator(paper, device="cpu", threads=1, lanes=1)._kernel
     by_value = matrix.rollout(q, qd, a, control, 30, record_every=10)
-    np.testing.assert_array_equal(by_value.q, arrays.q)
-    np.testing.assert_array_equal(by_value.cost, arrays.cost)
+    np.testing.assert_allclose(by_value.q, arrays.q, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(by_value.cost, arrays.cost, rtol=1e-5)
     np.testing.assert_array_equal(by_value.flags, arrays.flags)
-    np.testing.assert_array_equal(by_value.trajectory.q, arrays.trajectory.q)
+    np.testing.assert_allclose(by_value.trajectory.q, arrays.trajectory.q, rtol=0, atol=1e-6)
