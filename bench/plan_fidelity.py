@@ -241,6 +241,7 @@ def main(argv=None) -> int:
         ("duration_s", "{:.2f}"),
         ("expert_duration_s", "{:.2f}"),
         ("angle_rms_deg", "{:.2f}"),
+        ("angle_rms_shape_deg", "{:.2f}"),
         ("rise_extensor_share", "{:.2f}"),
         ("rise_anterior_share", "{:.2f}"),
         ("end_activation_excess", "{:.3f}"),

@@ -1,7 +1,9 @@
 """How believable a plan is, in the figures a biomechanist would look at (method.md section 9).
 
 ``metrics(problem, result)`` gives, for a plan: its effort sum a^2 dt, duration against the
-expert's, the whole-motion joint-angle RMS against the time-aligned expert, each keyframe's
+expert's, the whole-motion joint-angle RMS against the time-aligned expert (``angle_rms_deg``:
+aligned through the keyframes before the last, then at the expert's own pace, so a plan that is
+slower shows it; ``angle_rms_shape_deg``: aligned through every keyframe, the shape alone), each keyframe's
 time against the expert's, each muscle's share of the effort in each phase (between
 consecutive keyframes), how far the end activations lie above the minimum-effort hold of the
 end pose, and the roughness of the ground reaction (RMS of its rate of change).
@@ -77,10 +79,19 @@ def metrics(problem: Problem, result: Plan) -> dict:
             kf.name: float(r.time - (kf.time - ref.time[0])) for kf, r in zip(problem.keyframes, result.keyframes)
         }
     align = expert_alignment(problem, result)
+    free = ~model.joint_locked
     if align is not None:
         expert_q = np.stack([np.interp(align(result.time), ref.time, ref.q[:, j]) for j in range(4)], 1)
-        free = ~model.joint_locked
         out["angle_rms_deg"] = float(np.degrees(np.sqrt(np.mean((result.q - expert_q)[:, free] ** 2))))
+    out["angle_rms_shape_deg"] = None
+    if ref is not None and all(kf.time is not None for kf in problem.keyframes):
+        # the shape alone: both motions re-timed through the start and every keyframe
+        plan_t = [0.0, *(r.time for r in result.keyframes)]
+        expert_t = [float(ref.time[0]), *(kf.time for kf in problem.keyframes)]
+        if np.all(np.diff(plan_t) > 0) and np.all(np.diff(expert_t) > 0):
+            mapped = np.interp(result.time, plan_t, expert_t)
+            expert_q = np.stack([np.interp(mapped, ref.time, ref.q[:, j]) for j in range(4)], 1)
+            out["angle_rms_shape_deg"] = float(np.degrees(np.sqrt(np.mean((result.q - expert_q)[:, free] ** 2))))
     out["activation_share"] = {name: activation_shares(result, a, b) for name, a, b in phases(problem, result)}
     hold = minimum_effort_hold(model, result.q[-1])
     out["end_activation_excess"] = float(np.max(result.activation[-1] - hold))

@@ -257,13 +257,14 @@ def test_rerun_into_own_output_and_concurrent_runs(files, tmp_path):
 def test_signals_exit_cleanly_without_output(tmp_path, sig, code):
     out = tmp_path / "demo"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "muscleplan.cli.main", "demo", "--out", str(out)],
+        # the paper's cost: the search alone, seconds long (following the expert takes one)
+        [sys.executable, "-m", "muscleplan.cli.main", "demo", "--cost", "paper", "--out", str(out)],
         cwd=tmp_path,
         stderr=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,
     )
-    time.sleep(4.0)  # into the kernel compile or the search
+    time.sleep(3.0)  # into the kernel compile or the search
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == code, err

@@ -23,7 +23,10 @@ def test_run_on_marker_csv(marker_csv, tmp_path):
     assert main(["run", str(marker_csv), "--out", str(out), "--quiet"]) == 0
     summary = json.loads((out / "plan.json").read_text())
     assert summary["feasible"] and [k["name"] for k in summary["keyframes"]] == ["deepest", "end"]
-    assert summary["inputs"]["keyframe_frames"] == [0, 150, 300]  # start, lowest COM, end of the 3 s squat
+    # one repetition: from standing still (COM within 2 cm of standing, moving < 3 cm/s), the
+    # lowest COM, back to standing still, of the 3 s squat
+    start, deepest, end = summary["inputs"]["keyframe_frames"]
+    assert 0 <= start <= 40 and deepest == 150 and 260 <= end <= 300
     assert any("flipped" in n for n in summary["inputs"]["capture_notes"])
     assert (out / "filmstrip.png").exists() and (out / "plan.mot").exists()
 
@@ -65,3 +68,67 @@ def test_run_bad_inputs_exit_2(tmp_path, marker_csv, capsys):
         assert main(["run", *argv, "--out", str(out), "--quiet"]) == 2, argv
         assert not out.exists(), argv
         assert message in capsys.readouterr().err, message
+
+
+@pytest.fixture(scope="module")
+def three_squats_csv(tmp_path_factory):
+    """Three repetitions of the built-in squat with a second of standing between them."""
+    t1, q1, _ = demo.expert_squat()
+    rest = np.zeros((100, 4))
+    q = np.vstack([q1, rest, q1[1:], rest, q1[1:]])
+    t = np.arange(len(q)) / 100.0
+    path = tmp_path_factory.mktemp("reps") / "three.csv"
+    write_csv(path, t, marker_table(sim.preset("paper"), q, scale=1000.0), header_comment="# units: mm")
+    return path
+
+
+def test_run_plans_one_repetition_by_default_and_all_on_request(three_squats_csv, tmp_path, capsys):
+    one, every = tmp_path / "one", tmp_path / "all"
+    assert main(["run", str(three_squats_csv), "--out", str(one), "--quiet"]) == 0
+    summary = json.loads((one / "plan.json").read_text())
+    assert [k["name"] for k in summary["keyframes"]] == ["deepest (rep 1 of 3)", "end"]
+    assert summary["complete"] and summary["duration_s"] < 4.0  # one 3 s squat, not all three
+    assert main(["run", str(three_squats_csv), "--out", str(every), "--rep", "all", "--quiet"]) == 0
+    summary = json.loads((every / "plan.json").read_text())
+    names = [k["name"] for k in summary["keyframes"]]
+    assert names == ["deepest 1", "up 1", "deepest 2", "up 2", "deepest 3", "end"]
+    assert summary["complete"] and summary["feasible"]
+    second = tmp_path / "second"
+    assert main(["run", str(three_squats_csv), "--out", str(second), "--rep", "2", "--quiet"]) == 0
+    assert json.loads((second / "plan.json").read_text())["inputs"]["keyframe_frames"][1] == 550
+    assert main(["run", str(three_squats_csv), "--out", str(tmp_path / "x"), "--rep", "4", "--quiet"]) == 2
+    assert "3 repetition(s)" in capsys.readouterr().err and not (tmp_path / "x").exists()
+
+
+def test_run_with_keypoint_noise_still_plans(tmp_path):
+    """Markers with noise of about 2 px of a phone video (4 mm for a body 1000 px tall)."""
+    t, q, _ = demo.expert_squat()
+    points = marker_table(sim.preset("paper"), q, scale=1000.0)
+    rng = np.random.default_rng(7)
+    noisy = {k: v + rng.normal(0.0, 4.0, v.shape) if k not in ("heel", "toe") else v for k, v in points.items()}
+    path = tmp_path / "noisy.csv"
+    write_csv(path, t, noisy, header_comment="# units: mm")
+    out = tmp_path / "plan"
+    assert main(["run", str(path), "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "plan.json").read_text())
+    assert summary["complete"] and summary["feasible"]
+    tolerance = summary["inputs"]["keyframes"][0]["velocity_tol_rad_s"]
+    assert tolerance > 0.3  # widened for the noise the recording has
+    fid = summary["fidelity"]
+    assert abs(fid["duration_s"] - fid["expert_duration_s"]) <= 0.2 * fid["expert_duration_s"]
+
+
+def test_run_cost_and_tempo_options(marker_csv, tmp_path, capsys):
+    out = tmp_path / "paper"
+    code = main(["run", str(marker_csv), "--out", str(out), "--cost", "paper", "--tempo", "free", "--quiet"])
+    assert code in (0, 3)  # the search alone, with the paper's cost
+    summary = json.loads((out / "plan.json").read_text())
+    assert summary["inputs"]["cost_weights"] == {"torque": 1.0, "segment": 1.0, "muscle": 1.0, "effort": 0.0, "time": 0.0}
+    assert summary["inputs"]["search"]["refine"]["enabled"] is False
+    assert "refinement" not in summary["search"]
+    for args, message in (
+        (["--max-expansions", "0"], "--max-expansions 0"),
+        (["--rep", "first"], "--rep 'first'"),
+    ):
+        assert main(["run", str(marker_csv), "--out", str(tmp_path / "bad"), *args, "--quiet"]) == 2
+        assert message in capsys.readouterr().err and not (tmp_path / "bad").exists()

@@ -1,0 +1,212 @@
+"""Refinement (plan.refine): each formula against an independent one, then the plans it makes.
+
+- box_least_squares against scipy's lsq_linear; the COP rows against sim.evaluate's COP; the
+  inverse dynamics against the forward dynamics of sim.reference; the minimum-effort hold
+  against the static equilibrium it must produce.
+- The built-in squat and the Moco rise, planned with the default settings, meet the fidelity
+  targets of issue 13 (muscle shares, relaxation, duration, shape), and refinement lowers the
+  effort of a searched plan (a test that fails with refinement switched off).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import scipy.optimize
+from muscleplan import demo, plan, sim
+from muscleplan.plan import fidelity, heuristics, planner, refine
+from muscleplan.sim import reference
+
+
+def test_box_least_squares_matches_scipy():
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        m = int(rng.integers(2, 16))
+        scale = rng.uniform(1, 300)
+        matrix = np.vstack([rng.normal(size=(4, m)) * scale, np.eye(m)])
+        rhs = np.concatenate([rng.normal(size=4) * scale, np.zeros(m)])
+        ours = refine.box_least_squares(matrix, rhs, rng.uniform(0, 1, m))
+        theirs = scipy.optimize.lsq_linear(matrix, rhs, bounds=(0, 1), tol=1e-12).x
+        assert np.all((ours >= 0) & (ours <= 1))
+        cost = lambda x: np.sum((matrix @ x - rhs) ** 2)  # noqa: E731
+        assert cost(ours) <= cost(theirs) * (1 + 1e-9) + 1e-12
+
+
+@pytest.mark.parametrize("preset", ["paper", "moco-squat"])
+def test_cop_rows_match_dynamics(preset, rng):
+    model = sim.preset(preset)
+    q = rng.uniform(model.joint_min * 0.5, model.joint_max * 0.5, (20, 4))
+    qd = rng.normal(0, 1, (20, 4))
+    a = rng.uniform(0, 0.5, (20, model.nmuscle))
+    dyn = sim.evaluate(model, q, qd, a)
+    for i in range(20):
+        g0, g1, m0, m1 = refine._cop_rows(model, q[i : i + 1], qd[i : i + 1])
+        np.testing.assert_allclose(g0 + g1 @ dyn.qdd[i], dyn.grf[i, 1], rtol=1e-9)
+        np.testing.assert_allclose((m0 + m1 @ dyn.qdd[i]) / (g0 + g1 @ dyn.qdd[i]), dyn.cop[i], rtol=1e-7, atol=1e-9)
+
+
+def test_inverse_dynamics_inverts_forward_dynamics(paper, rng):
+    q = rng.uniform(paper.joint_min * 0.5, paper.joint_max * 0.5, (10, 4))
+    qd = rng.normal(0, 1, (10, 4))
+    qdd = rng.normal(0, 5, (10, 4))
+    need = refine._torques_needed(paper, q, qd, qdd)
+    back, _ = reference.forward_dynamics(paper, q, qd, need + reference.limit_torque(paper, q, qd))
+    np.testing.assert_allclose(back, qdd, atol=1e-8)
+    for i in range(10):  # the one-state form is the same formula
+        np.testing.assert_allclose(refine._torque_needed(paper, q[i : i + 1], qd[i : i + 1], qdd[i]), need[i])
+
+
+@pytest.mark.parametrize("preset", ["paper", "moco-squat"])
+def test_minimum_effort_hold_holds_with_less_effort(preset):
+    model = sim.preset(preset)
+    for q in (np.zeros(4), np.radians([20.0, 60.0, 50.0, 0.0])):
+        hold = plan.minimum_effort_hold(model, q)
+        dyn = sim.evaluate(model, q[None], np.zeros((1, 4)), hold[None])
+        assert np.abs(dyn.qdd).max() < 0.05  # still (within what a 1 N m shortfall allows)
+        mild, _ = sim.hold_activations(model, q)  # the least-squares hold with a pull to 0.05
+        assert np.sum(hold**2) <= np.sum(mild**2) + 1e-9
+
+
+def test_nominal_easing_starts_from_rest():
+    t = np.linspace(0, 2, 201)
+    q = np.stack([np.sin(t), 0.5 * t, np.zeros_like(t), np.zeros_like(t)], 1)  # moving at t = 0
+    eased, lead, tail = refine.Nominal("x", t, q).eased(0.3)
+    assert lead == pytest.approx(0.15) and tail == pytest.approx(0.15)
+    spline, duration = eased.spline_free()
+    assert np.abs(spline(0.0, 1)).max() < 0.02 and np.abs(spline(duration, 1)).max() < 0.02
+    np.testing.assert_allclose(eased.q[0], q[0]) and np.testing.assert_allclose(eased.q[-1], q[-1])
+    still = refine.Nominal("still", t, np.zeros_like(q))
+    assert still.eased()[0] is still
+
+
+def test_balanced_nominal_keeps_its_cop_inside(paper):
+    """The demo's expert squat needs a COP behind the heel on this body (the descent); the
+    balanced nominal does not, and keeps its start, end and keyframe poses."""
+    problem, _, _ = demo.demo_problem(paper)
+    nominal, times = planner._expert_nominal(problem)
+    smooth = nominal.smoothed(2.5)
+    before = refine.nominal_cop(paper, smooth, smooth.time)
+    moved, change = refine.balanced(paper, smooth, times, 0.03)
+    after = refine.nominal_cop(paper, moved, moved.time)
+    assert before.min() < paper.heel_x  # the check has something to do
+    assert after.min() >= paper.heel_x + 0.015 and after.max() <= paper.toe_x - 0.015
+    assert 0 < change < np.radians(5)
+    np.testing.assert_allclose(moved.q[0], smooth.q[0], atol=1e-3)
+    np.testing.assert_allclose(moved.q[-1], smooth.q[-1], atol=1e-3)
+
+
+@pytest.fixture(scope="module")
+def demo_plan(paper):
+    problem, _, _ = demo.demo_problem(paper)
+    return problem, plan.plan(problem, "default")
+
+
+def test_demo_squat_is_believable(demo_plan):
+    """Issue 13's targets on the built-in squat (the default: effort cost, expert tempo)."""
+    problem, result = demo_plan
+    assert result.complete and result.feasible, result.diagnosis
+    m = fidelity.metrics(problem, result)
+    rise = m["activation_share"]["squat->stand"]
+    assert fidelity.group_share(rise, fidelity.EXTENSORS) >= 0.5, rise
+    assert fidelity.group_share(rise, fidelity.ANTERIOR) <= 0.35, rise
+    assert m["end_activation_excess"] <= 0.05
+    assert abs(m["duration_s"] - m["expert_duration_s"]) <= 0.2 * m["expert_duration_s"]
+    assert m["angle_rms_deg"] <= 5.0
+    for k in result.keyframes:
+        assert np.degrees(k.angle_error).max() <= 3.0 and k.com_error.max() <= 0.03
+    assert result.stats["refinement"]["nominal"].startswith("expert")
+    assert (result.cop >= problem.model.heel_x).all() and (result.cop <= problem.model.toe_x).all()
+
+
+def test_refinement_lowers_the_effort_of_a_searched_plan(paper):
+    """Without an expert motion the search plans; refinement keeps its motion and keyframes
+    but replaces the co-contraction with least-effort activations (the end relaxed too)."""
+    problem = plan.Problem(
+        model=paper, start=plan.standing_start(paper), keyframes=demo.squat_keyframes(*demo.expert_squat())
+    )
+    search = plan.search_preset("default")
+    searched = plan.plan(problem, dataclasses.replace(search, refine=plan.Refine(enabled=False)))
+    refined = plan.plan(problem, search)
+    assert searched.complete and refined.complete and refined.feasible
+    assert refined.stats["refinement"]["nominal"].startswith("search")
+    assert refined.cost_terms["effort"] < 0.7 * searched.cost_terms["effort"]
+    hold = plan.minimum_effort_hold(paper, refined.q[-1])
+    assert np.max(refined.activation[-1] - hold) <= 0.05
+    assert (refined.cop >= paper.heel_x).all() and (refined.cop <= paper.toe_x).all()
+
+
+MOCO_MUSCLES = {
+    "iliopsoas": "psoas_r",
+    "gluteus_maximus": "glut_max2_r",
+    "rectus_femoris": "rect_fem_r",
+    "hamstrings": "semimem_r",
+    "biceps_femoris_short": "bifemsh_r",
+    "vasti": "vas_int_r",
+    "gastrocnemius": "med_gas_r",
+    "soleus": "soleus_r",
+    "tibialis_anterior": "tib_ant_r",
+}
+MOCO_EFFORT = 0.314564
+"""Objective (sum u^2 dt) of Moco's optimal 1 s rise (reference/moco/moco_rise_1s_solution.sto)."""
+
+
+def _moco_rise(model, *, demonstrated: bool):
+    """Rising from Moco's squat pose to standing in Moco's 1 s, foot welded (balance off): with
+    Moco's optimal motion as the expert's, or with the two poses only."""
+    from tests.test_opensim_agreement import _moco_solution
+
+    t, q, _, column = _moco_solution()
+    start = plan.standing_start(model, q[0])
+    stand = plan.Keyframe(q=q[-1], qd=np.zeros(4), velocity_tol=0.1, time=float(t[-1]), name="stand")
+    reference = plan.Reference(t, q) if demonstrated else plan.Reference(t[[0, -1]], q[[0, -1]])
+    problem = plan.Problem(model=model, start=start, keyframes=(stand,), balance=False, reference=reference)
+    activations = {ours: column(f"/forceset/{theirs}") for ours, theirs in MOCO_MUSCLES.items()}
+    return problem, t, activations
+
+
+@pytest.mark.parametrize("demonstrated", [True, False], ids=["moco-motion", "poses-only"])
+def test_moco_rise_effort_against_mocos_optimum(moco, demonstrated):
+    """Issue 13's targets on the Moco rise: effort <= 1.25 x Moco's optimum, activations
+    correlating >= 0.8 with Moco's. With the poses only, the minimum-jerk motion between them is
+    reshaped for least effort (no expert shape to keep); Moco's own motion keeps its shape."""
+    problem, t, theirs = _moco_rise(moco, demonstrated=demonstrated)
+    result = plan.plan(problem, "default")
+    assert result.complete and result.feasible, result.diagnosis
+    nominal = result.stats["refinement"]["nominal"]
+    assert nominal.startswith("expert") and (("reshaped" in nominal) != demonstrated), nominal
+    assert result.cost_terms["effort"] <= 1.25 * MOCO_EFFORT
+    ours_t = result.time / result.time[-1]
+    ours = np.concatenate(
+        [np.interp(t / t[-1], ours_t, result.activation[:, moco.muscle_index(n)]) for n in MOCO_MUSCLES]
+    )
+    assert np.corrcoef(ours, np.concatenate(list(theirs.values())))[0, 1] >= 0.8
+    shares = fidelity.metrics(problem, result)["activation_share"]["start->stand"]
+    assert fidelity.group_share(shares, fidelity.EXTENSORS) >= 0.5
+    assert result.time[-1] <= 1.3  # Moco's 1 s, 1.15 x at most, and coming to rest
+
+
+def test_effort_cost_keeps_the_energy_bound_admissible(paper, rng):
+    """h_energy(S0 -> S1) <= g(S0 -> S1) with the effort preset's weights: effort adds a
+    non-negative term, and the work terms keep their bound scaled by their weights (heuristics
+    module text), on sampled transitions inside the joint ranges."""
+    weights = plan.COST_PRESETS["effort"]
+    simulator = sim.Simulator(paper)
+    q = rng.uniform(paper.joint_min * 0.3, paper.joint_max * 0.3, (256, 4))
+    qd = rng.normal(0, 0.5, (256, 4))
+    a = rng.uniform(0, 0.3, (256, paper.nmuscle))
+    control = np.clip(a + rng.normal(0, 0.1, a.shape), 0, 1)
+    out = simulator.rollout(q, qd, a, control, 100)
+    g = weights.total(out.torque_work, out.segment_work, out.muscle_work, out.effort, 0.1)
+    energy, trans = heuristics.mechanical_energy(paper, out.q, out.qd)
+    # (the balance flag does not matter to the bound: the foot is welded in the dynamics)
+    inside = ((out.flags & ~sim.FLAG_BALANCE) == 0) & np.all((out.q > paper.joint_min) & (out.q < paper.joint_max), 1)
+    checked = 0
+    for i in np.flatnonzero(inside):
+        goal = heuristics.Goal(out.q[i], out.qd[i], None, 0.0, None, 0.0, None, float(energy[i]), float(trans[i]))
+        h = heuristics.energy_bound(paper, weights, goal, q[i : i + 1], qd[i : i + 1])[0]
+        assert h <= g[i] * (1 + 1e-3) + 1e-3, (i, h, g[i])
+        checked += 1
+    assert checked > 50
+    assert np.all(out.effort[inside] > 0) and weights.effort > 0  # the effort term is in g
