@@ -31,7 +31,6 @@ import argparse
 import json
 import shutil
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -103,7 +102,10 @@ def _moco(path: Path) -> dict:
         1,
     )
     # activation = control in this problem (no activation dynamics): the control columns
-    act = {ours: cols.get(f"/forceset/{theirs}/activation", cols.get(f"/forceset/{theirs}")) for ours, theirs in MOCO_NAMES.items()}
+    act = {
+        ours: cols.get(f"/forceset/{theirs}/activation", cols.get(f"/forceset/{theirs}"))
+        for ours, theirs in MOCO_NAMES.items()
+    }
     effort = float(header.get("objective_control_effort", header.get("objective")))
     return {"time": t, "q": q, "activation": act, "effort": effort}
 
@@ -228,7 +230,9 @@ def main(argv=None) -> int:
     # compile the kernels of both presets before timing anything
     for preset in {"paper", "moco-squat"}:
         model = sim.preset(preset)
-        sim.Simulator(model).rollout(np.zeros((1, 4)), np.zeros((1, 4)), np.zeros((1, model.nmuscle)), np.zeros((1, model.nmuscle)), 1)
+        sim.Simulator(model).rollout(
+            np.zeros((1, 4)), np.zeros((1, 4)), np.zeros((1, model.nmuscle)), np.zeros((1, model.nmuscle)), 1
+        )
     rows, cache = [], {}
     for name in names:
         rows.append(run_case(name, args.moco_python, cache))

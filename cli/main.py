@@ -229,7 +229,7 @@ def _search(args, problem=None):
         "default",
         device=_check_device(args.device),
         budgets=plan.Budgets(max_expansions=expansions, max_seconds=args.max_seconds),
-        refine=plan.Refine(enabled=args.cost == "effort", tempo=args.tempo),
+        refine=plan.Refine(enabled=plan.COST_PRESETS[args.cost].refine, tempo=args.tempo),
     )
 
 
@@ -239,7 +239,7 @@ def _with_cost(args, problem):
 
     from muscleplan import plan
 
-    return dataclasses.replace(problem, weights=plan.COST_PRESETS[args.cost])
+    return dataclasses.replace(problem, weights=plan.COST_PRESETS[args.cost].weights)
 
 
 def cmd_demo(args) -> int:
@@ -660,9 +660,9 @@ def _plan_options(parser, default_out: str, *, user: bool = True) -> None:
         "--cost",
         choices=["effort", "paper"],
         default="effort",
-        help="'effort': least muscle effort (sum of activation^2 over time, as OpenSim Moco), the searched "
-        "motion refined to minimum-effort activations; 'paper': the seed paper's torque, segment and muscle "
-        "work, no refinement [effort]",
+        help="'effort': least muscle effort (sum of activation^2 over time, as OpenSim Moco): the expert's "
+        "motion, or the searched one, followed with minimum-effort activations; 'paper': the seed paper's "
+        "torque, segment and muscle work, the search alone [effort]",
     )
     parser.add_argument(
         "--tempo",
@@ -697,7 +697,8 @@ def _retarget_options(parser) -> None:
     parser.add_argument(
         "--keyframes",
         default="auto",
-        help="'auto' (each repetition's start, lowest whole-body COM and end; see --rep) or times 'T1,T2,...' [s] [auto]",
+        help="'auto' (each repetition's start, lowest whole-body COM and end; see --rep) or times "
+        "'T1,T2,...' [s] [auto]",
     )
     parser.add_argument(
         "--rep",

@@ -267,7 +267,10 @@ def plan(problem: Problem, search: Search | str = "default", *, progress=None) -
         followed = _refine(problem, state, None, tried)
         if followed is not None:
             followed.stats["seconds"] = time.perf_counter() - t0
-            followed.stats["budgets"] = {"max_expansions": settings.budgets.max_expansions, "max_seconds": settings.budgets.max_seconds}
+            followed.stats["budgets"] = {
+                "max_expansions": settings.budgets.max_expansions,
+                "max_seconds": settings.budgets.max_seconds,
+            }
             return followed
     best, total = None, 0
     budgets = settings.budgets
@@ -359,14 +362,28 @@ def _refine(problem: Problem, search: _Search, searched: Plan | None, tried: lis
             warped = dataclasses.replace(warped, shape_known=False)
             nominals.append((warped, expert_times))
         nominals.append((refine.Nominal("search", searched.time, searched.q, shape_known=False), reached))
-    shaped = []
-    for nominal, fixed in nominals:
-        if not nominal.shape_known:  # nothing to imitate: first the shape of least effort
-            smooth = nominal.smoothed(settings.smoothing_hz) if nominal.noisy else nominal
-            reshaped, _, _ = refine.optimise_shape(problem.model, smooth, fixed, settings, balance=problem.balance)
-            shaped.append((reshaped, fixed))
-        shaped.append((nominal, fixed))
-    for nominal, fixed in shaped:
+
+    def candidates():
+        for nominal, fixed in nominals:
+            if nominal.shape_known:
+                yield nominal, fixed
+                continue
+
+            def reshaped(nominal=nominal, fixed=fixed):
+                smooth = nominal.smoothed(settings.smoothing_hz) if nominal.noisy else nominal
+                return refine.optimise_shape(problem.model, smooth, fixed, settings, balance=problem.balance)[0]
+
+            # nothing to imitate: a motion built from poses alone is reshaped for least effort
+            # first; a searched one (its shape is the search's) is followed as it is first,
+            # reshaped only if that fails
+            if nominal.noisy:
+                yield nominal, fixed
+                yield reshaped(), fixed
+            else:
+                yield reshaped(), fixed
+                yield nominal, fixed
+
+    for nominal, fixed in candidates():
         nominal, lead, _ = nominal.eased()  # from rest, as the problem starts
         fixed = [f + lead for f in fixed]
         moved, change = (nominal.smoothed(settings.smoothing_hz) if nominal.noisy else nominal), 0.0
@@ -381,7 +398,9 @@ def _refine(problem: Problem, search: _Search, searched: Plan | None, tried: lis
             is_goal=lambda g, q, qd: search.is_goal(g, PlanState(q, qd, None)),
             balance_tol=BALANCE_TOLERANCE,
         )
-        entry = dict(nominal=nominal.name, ok=tracked.ok, reason=tracked.reason, balance_change_deg=math.degrees(change))
+        entry = dict(
+            nominal=nominal.name, ok=tracked.ok, reason=tracked.reason, balance_change_deg=math.degrees(change)
+        )
         tried.append(entry)
         if not tracked.ok:
             continue

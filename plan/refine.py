@@ -352,8 +352,10 @@ def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_g
             return _failed(nominal, schedule, reached_at, effort, f"{word} at t = {(k + 1) * interval:.2f} s")
         if _DEBUG:
             tau0, gain = _muscle_map(model, q_mid[None], qd_mid[None], a_new)
-            print(f"{(k+1)*interval:5.2f} err {np.degrees(qn - out.q[0]).round(1)} margin {out.cop_margin[0]:.3f} "
-                  f"short {(need - tau0 - gain @ a_new)[free].round(1)} a {a_new.round(2)}")
+            print(
+                f"{(k + 1) * interval:5.2f} err {np.degrees(qn - out.q[0]).round(1)} margin {out.cop_margin[0]:.3f} "
+                f"short {(need - tau0 - gain @ a_new)[free].round(1)} a {a_new.round(2)}"
+            )
         q, qd, a = out.q[0], out.qd[0], out.activation[0]
         while index < len(goals):
             last = index == len(goals) - 1
@@ -427,7 +429,9 @@ def balanced(model: sim.Model, nominal: Nominal, fixed_times, margin: float, *, 
             rhs.append(np.zeros(2))
         shift = np.clip(np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0], -0.05, 0.05)
         # least-norm pose change that moves the whole-body COM by the shift (linearised)
-        jac = np.einsum("b,nbj->nj", model.body_mass, reference.kinematics(model, q).jacobian[:, :, 0]) / model.total_mass
+        jac = (
+            np.einsum("b,nbj->nj", model.body_mass, reference.kinematics(model, q).jacobian[:, :, 0]) / model.total_mass
+        )
         jac[:, ~free] = 0.0
         q = q + jac * (shift / np.maximum((jac**2).sum(1), 1e-12))[:, None]
         q = np.clip(q, model.joint_min, model.joint_max)
@@ -527,7 +531,9 @@ def through_anchors(time, q, anchors) -> np.ndarray:
     bent to pass through them."""
     time, q = np.asarray(time, float), np.asarray(q, float)
     at = np.array([a[0] for a in anchors])
-    delta = np.stack([np.asarray(p, float) - np.array([np.interp(t, time, q[:, j]) for j in range(4)]) for t, p in anchors])
+    delta = np.stack(
+        [np.asarray(p, float) - np.array([np.interp(t, time, q[:, j]) for j in range(4)]) for t, p in anchors]
+    )
     return q + np.stack([np.interp(time, at, delta[:, j]) for j in range(4)], 1)
 
 

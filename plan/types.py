@@ -140,15 +140,34 @@ class Budgets:
             raise InputError(f"max_nodes = {self.max_nodes!r}: expected a whole number >= 1")
 
 
-COST_PRESETS: dict[str, CostWeights] = {
-    # The seed paper's cost: joint-torque, segment and muscle work [J] (method.md section 6).
-    "paper": CostWeights(torque=1.0, segment=1.0, muscle=1.0),
-    # Moco-like minimum effort: sum a^2 dt at 100 J per activation^2 s, plus a tenth of the
-    # paper's work terms (they keep the search moving towards the goal); the plan is then
-    # refined to minimum-effort activations (``plan.refine``).
-    "effort": CostWeights(torque=0.1, segment=0.1, muscle=0.1, effort=100.0),
+@dataclasses.dataclass(frozen=True)
+class CostPreset:
+    """A named objective (``--cost``): the search's transition cost and whether the motion it
+    finds is refined to least effort (``plan.refine``)."""
+
+    weights: CostWeights
+    refine: bool
+    description: str
+
+
+COST_PRESETS: dict[str, CostPreset] = {
+    # Moco's minimum effort sum a^2 dt, met by refinement. The search keeps the paper's work
+    # terms as its guide: with the effort term in g at 1, 100 or 1000 J per a^2 s (work terms
+    # at 1, 0.5 or 0.1) weighted A* ran out of its budget on the demo squat that it plans with
+    # the work terms alone (measured, issue 13's closing note).
+    "effort": CostPreset(
+        CostWeights(torque=1.0, segment=1.0, muscle=1.0),
+        True,
+        "least muscle effort (sum of activation^2 over time, as OpenSim Moco): the expert's motion, "
+        "or the searched one, followed with minimum-effort activations",
+    ),
+    # The seed paper's cost: joint-torque, segment and muscle work [J] (method.md section 6),
+    # and its method alone: the searched schedule as it is.
+    "paper": CostPreset(
+        CostWeights(torque=1.0, segment=1.0, muscle=1.0), False, "the seed paper's work cost, the search alone"
+    ),
 }
-"""Named cost weights (``--cost``); "effort" is the default."""
+"""Named objectives (``--cost``); "effort" is the default."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
-
 import math
 
 import numpy as np
 from muscleplan import sim
 from muscleplan.errors import InputError
-from muscleplan.retarget.types import Change, Retargeted, Target
+from muscleplan.retarget.types import Change, Retargeted
 from muscleplan.sim import whole_body_com
 
 

@@ -8,7 +8,6 @@ from muscleplan.errors import InputError
 from muscleplan.retarget.types import Target
 from muscleplan.sim import whole_body_com
 
-
 REP_PROMINENCE = 0.05
 """[m] Least drop of the whole-body COM that counts as a repetition (also at least a quarter
 of the recording's whole range of COM height)."""

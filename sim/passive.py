@@ -21,7 +21,9 @@ from muscleplan.sim.types import Model
 PASSIVE_GRID = np.radians(
     [
         [a, k, h, 0.0]
-        for a, k, h in itertools.product((-20.0, -5.0, 10.0, 20.0), (15.0, 45.0, 75.0, 105.0, 120.0), (-10.0, 20.0, 50.0, 80.0, 110.0))
+        for a, k, h in itertools.product(
+            (-20.0, -5.0, 10.0, 20.0), (15.0, 45.0, 75.0, 105.0, 120.0), (-10.0, 20.0, 50.0, 80.0, 110.0)
+        )
         if not (k < 45.0 and h >= 80.0)
     ]
 )

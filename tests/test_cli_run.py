@@ -123,7 +123,13 @@ def test_run_cost_and_tempo_options(marker_csv, tmp_path, capsys):
     code = main(["run", str(marker_csv), "--out", str(out), "--cost", "paper", "--tempo", "free", "--quiet"])
     assert code in (0, 3)  # the search alone, with the paper's cost
     summary = json.loads((out / "plan.json").read_text())
-    assert summary["inputs"]["cost_weights"] == {"torque": 1.0, "segment": 1.0, "muscle": 1.0, "effort": 0.0, "time": 0.0}
+    assert summary["inputs"]["cost_weights"] == {
+        "torque": 1.0,
+        "segment": 1.0,
+        "muscle": 1.0,
+        "effort": 0.0,
+        "time": 0.0,
+    }
     assert summary["inputs"]["search"]["refine"]["enabled"] is False
     assert "refinement" not in summary["search"]
     for args, message in (

@@ -54,7 +54,10 @@ BAD = {
     "missing parameter": (lambda d: _muscle(d, "soleus").pop("f_max"), r"muscle\.soleus: missing required key 'f_max'"),
     "NaN": (lambda d: _muscle(d, "soleus").update(l_opt=math.nan), r"muscle\.soleus\.l_opt = nan"),
     "missing moment arm": (  # hamstrings as a pulley with its hip arm only
-        lambda d: _muscle(d, "hamstrings").update(moment_arm={"hip": -0.04}, l_rest=0.41) or _muscle(d, "hamstrings").pop("path"),
+        lambda d: (
+            _muscle(d, "hamstrings").update(moment_arm={"hip": -0.04}, l_rest=0.41)
+            or _muscle(d, "hamstrings").pop("path")
+        ),
         r"muscle\.hamstrings: missing moment_arm\.knee",
     ),
     "path and moment arm": (

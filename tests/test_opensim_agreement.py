@@ -86,7 +86,10 @@ def test_pulley_is_the_order_one_path(paper):
     """Constant moment arms (the paper's trunk muscles) are the degree-1 case:
     L(q) = l_rest - r (q - q_rest)."""
     pulley = paper.path_order == 1
-    assert pulley.sum() == 2 and {paper.muscle_names[i] for i in np.flatnonzero(pulley)} == {"abdominals", "back_extensors"}
+    assert pulley.sum() == 2 and {paper.muscle_names[i] for i in np.flatnonzero(pulley)} == {
+        "abdominals",
+        "back_extensors",
+    }
     q = np.random.default_rng(3).uniform(-0.3, 1.2, (50, 4))
     length, arm = reference.muscle_geometry(paper, q)
     expected = paper.l_rest - np.einsum("mj,bmj->bm", paper.moment_arm, q[:, None, :] - paper.rest_angle[None])

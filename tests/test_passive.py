@@ -30,7 +30,12 @@ def test_paper_passive_moments_inside_the_band(paper):
     assert len(q) == len(passive.PASSIVE_GRID) == 92
     outside = (ours < low) | (ours > high)
     assert not outside.any(), [
-        (np.degrees(q[i, :3]).round(0).tolist(), ours[i].round(0).tolist(), low[i].round(0).tolist(), high[i].round(0).tolist())
+        (
+            np.degrees(q[i, :3]).round(0).tolist(),
+            ours[i].round(0).tolist(),
+            low[i].round(0).tolist(),
+            high[i].round(0).tolist(),
+        )
         for i in np.flatnonzero(outside.any(1))
     ]
 
@@ -66,4 +71,6 @@ def test_passive_moments_are_the_zero_activation_torques(paper, rng):
     """passive_moments = the muscles' joint torques at zero activation + joint-limit torques."""
     q = rng.uniform(paper.joint_min, paper.joint_max, (20, 4))
     zero = sim.evaluate(paper, q, np.zeros((20, 4)), np.zeros((20, paper.nmuscle)))
-    np.testing.assert_allclose(passive.passive_moments(paper, q), (zero.joint_torque + zero.passive_torque)[:, :3], atol=1e-9)
+    np.testing.assert_allclose(
+        passive.passive_moments(paper, q), (zero.joint_torque + zero.passive_torque)[:, :3], atol=1e-9
+    )

@@ -30,8 +30,8 @@ def test_box_least_squares_matches_scipy():
         ours = refine.box_least_squares(matrix, rhs, rng.uniform(0, 1, m))
         theirs = scipy.optimize.lsq_linear(matrix, rhs, bounds=(0, 1), tol=1e-12).x
         assert np.all((ours >= 0) & (ours <= 1))
-        cost = lambda x: np.sum((matrix @ x - rhs) ** 2)  # noqa: E731
-        assert cost(ours) <= cost(theirs) * (1 + 1e-9) + 1e-12
+        ours_cost, their_cost = (np.sum((matrix @ x - rhs) ** 2) for x in (ours, theirs))
+        assert ours_cost <= their_cost * (1 + 1e-9) + 1e-12
 
 
 @pytest.mark.parametrize("preset", ["paper", "moco-squat"])
@@ -188,10 +188,10 @@ def test_moco_rise_effort_against_mocos_optimum(moco, demonstrated):
 
 
 def test_effort_cost_keeps_the_energy_bound_admissible(paper, rng):
-    """h_energy(S0 -> S1) <= g(S0 -> S1) with the effort preset's weights: effort adds a
-    non-negative term, and the work terms keep their bound scaled by their weights (heuristics
-    module text), on sampled transitions inside the joint ranges."""
-    weights = plan.COST_PRESETS["effort"]
+    """h_energy(S0 -> S1) <= g(S0 -> S1) when g includes effort (CostWeights.effort > 0, with
+    smaller work weights): effort adds a non-negative term and the work terms keep their bound
+    scaled by their weights (heuristics module text), on sampled transitions in range."""
+    weights = plan.CostWeights(torque=0.1, segment=0.1, muscle=0.1, effort=100.0)
     simulator = sim.Simulator(paper)
     q = rng.uniform(paper.joint_min * 0.3, paper.joint_max * 0.3, (256, 4))
     qd = rng.normal(0, 0.5, (256, 4))

@@ -55,6 +55,12 @@ BASE_STRAIN = {"gastrocnemius": 1.5, "soleus": 1.5}
 """Starting eps_0 where the preset already softened it (short fibres, long rigid tendons)."""
 
 
+PATH_SOURCE = (
+    "squatToStand_FunctionBasedPathSet.xml ({moco_name}), OpenSim PolynomialPathFitter as Moco used; "
+    "x{s:.4f} for the paper's segment lengths"
+)
+
+
 def scale(name: str) -> float:
     return float(np.mean([PAPER_SEGMENTS[s] / MOCO_SEGMENTS[s] for s in SPANS[name]]))
 
@@ -99,7 +105,12 @@ def rewrite(text: str, softer: dict, fitted: dict, params: dict) -> str:
             key = line.split("=")[0].strip()
             if key in ("l_rest", "moment_arm", "l_opt", "l_tendon", "pennation_deg", "rest_angle_deg", "pe_strain"):
                 continue
-            if line.strip().startswith("#") and "passive curve" in line or "take all the stretch" in line or "example turns the soleus" in line:
+            if (
+                line.strip().startswith("#")
+                and "passive curve" in line
+                or "take all the stretch" in line
+                or "example turns the soleus" in line
+            ):
                 continue
             if line.startswith("[muscle.path]"):
                 break
@@ -111,9 +122,11 @@ def rewrite(text: str, softer: dict, fitted: dict, params: dict) -> str:
         base = BASE_STRAIN.get(name, DEFAULT_STRAIN)
         strain = ""
         if factor != 1.0:
-            strain = f"\npe_strain = {base * factor:.4g}                       # passive curve x{factor:.3g} softer: Riener & Edrich band"
+            note = f"passive curve x{factor:.3g} softer: Riener & Edrich band"
+            strain = f"\npe_strain = {base * factor:.4g}                       # {note}"
         elif base != DEFAULT_STRAIN:
-            strain = f"\npe_strain = {base:.4g}                         # short fibres on a long rigid tendon take all the stretch"
+            note = "short fibres on a long rigid tendon take all the stretch"
+            strain = f"\npe_strain = {base:.4g}                         # {note}"
         head = head.replace(
             "\nsource =",
             f"\nl_opt = {m['optimal_fiber_length_m'] * s:.6g}\n"
@@ -130,7 +143,7 @@ order = {order}
 coefficients = [
     {numbers},
 ]
-source = "squatToStand_FunctionBasedPathSet.xml ({moco_name}), OpenSim PolynomialPathFitter as Moco used; x{s:.4f} for the paper's segment lengths"
+source = "{PATH_SOURCE.format(moco_name=moco_name, s=s)}"
 
 """
         )
