@@ -345,10 +345,10 @@ def _refine(problem: Problem, search: _Search, searched: Plan | None, tried: lis
     goals = _resolve(problem)
     expert, expert_times = _expert_nominal(problem)
     nominals = []
+    feedback: dict = {}
     if searched is None:
         if expert is not None:
-            for factor in settings.slower:
-                nominals.append((expert.slowed(factor), [t * factor for t in expert_times or []]))
+            nominals.append(("expert", expert_times))
     elif searched.complete and len(searched.time) > 1:
         reached = [k.time for k in searched.keyframes]
         # the searched motion bent to pass through each keyframe exactly (it reached them
@@ -363,25 +363,52 @@ def _refine(problem: Problem, search: _Search, searched: Plan | None, tried: lis
             nominals.append((warped, expert_times))
         nominals.append((refine.Nominal("search", searched.time, searched.q, shape_known=False), reached))
 
+    def expert_variants(fixed):
+        """The expert's motion, then (each time following it failed) with the phase where it
+        failed slowed (``Refine.slow_step``), up to ``Refine.max_slowdown``."""
+        if not fixed:
+            yield expert, []
+            return
+        factors = np.ones(len(fixed))
+        while True:
+            feedback.clear()
+            yield expert.slowed(fixed, factors)
+            failed = feedback.get("time")
+            if failed is None:
+                return
+            knots = np.array([0.0, *expert.slowed(fixed, factors)[1]])
+            phase = int(np.clip(np.searchsorted(knots, failed, side="right") - 1, 0, len(fixed) - 1))
+            slow = [phase] + ([phase - 1] if phase > 0 and failed - knots[phase] < 0.2 else [])
+            if max(factors[slow]) * settings.slow_step > settings.max_slowdown + 1e-9:
+                return
+            factors[slow] *= settings.slow_step
+
+    def with_reshaping(nominal, fixed):
+        if nominal.shape_known:
+            yield nominal, fixed
+            return
+
+        def reshaped():
+            smooth = nominal.smoothed(settings.smoothing_hz) if nominal.noisy else nominal
+            return refine.optimise_shape(problem.model, smooth, fixed, settings, balance=problem.balance)[0]
+
+        # nothing to imitate: a motion built from poses alone is reshaped for least effort
+        # first; a searched one (its shape is the search's) is followed as it is first,
+        # reshaped only if that fails
+        if nominal.noisy:
+            yield nominal, fixed
+            yield reshaped(), fixed
+        else:
+            yield reshaped(), fixed
+            yield nominal, fixed
+
     def candidates():
         for nominal, fixed in nominals:
-            if nominal.shape_known:
-                yield nominal, fixed
-                continue
-
-            def reshaped(nominal=nominal, fixed=fixed):
-                smooth = nominal.smoothed(settings.smoothing_hz) if nominal.noisy else nominal
-                return refine.optimise_shape(problem.model, smooth, fixed, settings, balance=problem.balance)[0]
-
-            # nothing to imitate: a motion built from poses alone is reshaped for least effort
-            # first; a searched one (its shape is the search's) is followed as it is first,
-            # reshaped only if that fails
-            if nominal.noisy:
-                yield nominal, fixed
-                yield reshaped(), fixed
+            if isinstance(nominal, str):  # the expert's motion, slowed where it fails
+                for variant, times in expert_variants(fixed or []):
+                    yield from with_reshaping(variant, times)
             else:
-                yield reshaped(), fixed
-                yield nominal, fixed
+                yield from with_reshaping(nominal, fixed)
 
     for nominal, fixed in candidates():
         nominal, lead, _ = nominal.eased()  # from rest, as the problem starts
@@ -403,6 +430,7 @@ def _refine(problem: Problem, search: _Search, searched: Plan | None, tried: lis
         )
         tried.append(entry)
         if not tracked.ok:
+            feedback["time"] = tracked.fail_time - lead  # on the nominal's own clock
             continue
         expansions = 0 if searched is None else searched.stats["expansions"]
         result = _assemble(problem, search, goals, tracked.schedule, tracked.reached_at, "found", expansions, 0.0)

@@ -39,6 +39,7 @@ from muscleplan.errors import InputError
 from muscleplan.sim import reference
 
 _DEBUG = False
+_INTERVAL = [0.02]  # the control interval of the last track() call [s] (for _failed)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,9 +61,12 @@ class Refine:
     """s: weight of a change of activation from one interval to the next."""
     smoothing_hz: float = 2.5
     """Low-pass cutoff of the motion tracked [Hz] (its accelerations set the torques)."""
-    slower: tuple[float, ...] = (1.0, 1.15, 1.3, 1.5)
-    """Time scales the expert's motion is tried at, in order (1.15: the edge of the +-15% tempo
-    window; a motion too fast to balance may pass slower)."""
+    slow_step: float = 1.15
+    """When following the expert fails, the phase (between keyframes) where it failed, and the
+    one before it if that ended within 0.2 s, is slowed by this factor and the motion tried again
+    (1.15: the edge of the +-15% tempo window); only the phases that need it slow down."""
+    max_slowdown: float = 1.6
+    """No phase is slowed more than this."""
     settle_seconds: float = 0.8
     """Time allowed after the nominal's end to come to rest and relax [s]."""
     cop_margin: float = 0.015
@@ -110,10 +114,15 @@ class Nominal:
         keep = np.concatenate([[True], np.diff(t) > 1e-9])
         return scipy.interpolate.CubicSpline(t[keep], q[keep], bc_type="clamped"), float(t[keep][-1])
 
-    def slowed(self, factor: float) -> Nominal:
-        """The same motion taking ``factor`` times as long."""
-        name = self.name if factor == 1 else f"{self.name}, {factor:g}x slower"
-        return dataclasses.replace(self, name=name, time=self.time * factor)
+    def slowed(self, knots, factors) -> tuple[Nominal, list]:
+        """The motion with each phase between ``knots`` (its keyframe times, from 0) taking
+        ``factors`` times as long; returns it and its new keyframe times."""
+        knots = np.array([0.0, *knots])
+        new = np.concatenate([[0.0], np.cumsum(np.diff(knots) * np.asarray(factors))])
+        if np.all(np.asarray(factors) == 1.0):
+            return self, list(new[1:])
+        name = f"{self.name}, phases x{'/'.join(f'{f:.3g}' for f in factors)} slower"
+        return dataclasses.replace(self, name=name, time=np.interp(self.time, knots, new)), list(new[1:])
 
     def eased(self, seconds: float = 0.3, *, speed: float = 0.05) -> tuple[Nominal, float, float]:
         """The motion starting (ending) from rest: where its joints move faster than ``speed``
@@ -174,6 +183,8 @@ class Tracked:
     """Interval count at which each keyframe was reached (None: not reached)."""
     effort: float
     """sum a^2 dt over the tracked motion [s]."""
+    fail_time: float | None = None
+    """When it failed [s from the start] (None when ok)."""
 
 
 def minimum_effort_hold(model: sim.Model, q) -> np.ndarray:
@@ -304,6 +315,7 @@ def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_g
     """Follow ``nominal`` from ``problem.start`` with least-effort activations (module text)."""
     model, steps = problem.model, problem.control_steps
     interval = steps * problem.dt
+    _INTERVAL[0] = interval
     spline, duration = nominal.spline()
     velocity, accel = spline.derivative(1), spline.derivative(2)
     omega = 2 * math.pi * settings.bandwidth_hz
@@ -372,7 +384,7 @@ def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_g
 
 
 def _failed(nominal, schedule, reached_at, effort, reason):
-    return Tracked(nominal.name, False, reason, np.asarray(schedule), reached_at, effort)
+    return Tracked(nominal.name, False, reason, np.asarray(schedule), reached_at, effort, len(schedule) * _INTERVAL[0])
 
 
 def nominal_cop(model: sim.Model, nominal: Nominal, times) -> np.ndarray:
@@ -537,8 +549,8 @@ def through_anchors(time, q, anchors) -> np.ndarray:
     return q + np.stack([np.interp(time, at, delta[:, j]) for j in range(4)], 1)
 
 
-def warp_to(time, q, source_times, target_times) -> Nominal:
+def warp_to(time, q, source_times, target_times, name: str = "search, at the expert's timing") -> Nominal:
     """A motion sampled at ``time`` re-timed so that ``source_times`` land on ``target_times``
     (both increasing, starting at 0; piecewise-linear time map)."""
     mapped = np.interp(time, source_times, target_times)
-    return Nominal("search, at the expert's timing", mapped, q)
+    return Nominal(name, mapped, q)
