@@ -299,7 +299,7 @@ def plan(problem: Problem, search: Search | str = "default", *, progress=None) -
             break
     searched_effort, searched_duration = best.cost_terms["effort"], float(best.time[-1])
     if settings.refine.enabled:
-        best = _refine(problem, state, best, tried) or best
+        best = _refine(problem, state, best, tried) or _relax_end(problem, state, best, tried) or best
     if settings.refine.enabled:
         best.stats.setdefault("refinement", dict(nominal=None, tried=tried))
         best.stats["refinement"]["searched"] = dict(effort=searched_effort, duration_s=searched_duration)
@@ -308,6 +308,50 @@ def plan(problem: Problem, search: Search | str = "default", *, progress=None) -
     best.stats["expansions_all_attempts"] = total
     best.stats["budgets"] = {"max_expansions": budgets.max_expansions, "max_seconds": budgets.max_seconds}
     return best
+
+
+def _relax_end(problem: Problem, search: _Search, searched: Plan, tried: list) -> Plan | None:
+    """When no motion could be followed: the searched plan as it is, then held at its last pose
+    by minimum-effort tracking until its activations are back at the hold (nobody ends a squat
+    co-contracting). None if the plan is incomplete or the hold cannot be reached."""
+    if not searched.complete or len(searched.time) < 2:
+        return None
+    steps, settings = problem.control_steps, search.settings.refine
+    goals = _resolve(problem)
+    schedule = searched.activation[1::steps]
+    end = PlanState(searched.q[-1], searched.qd[-1], searched.activation[-1])
+    rest = dataclasses.replace(problem, start=end, keyframes=problem.keyframes[-1:])
+    # held a degree inside the joint ranges (the keyframe's tolerance allows it): a plan that ends
+    # on the edge of a range (the knee straight) would leave it on the first correction
+    model, inner = problem.model, math.radians(1.0)
+    pose = np.clip(searched.q[-1], model.joint_min + inner, model.joint_max - inner)
+    pose = np.where(model.joint_locked, searched.q[-1], pose)
+    still = refine.Nominal("the last pose, held", np.array([0.0, 1.0]), np.repeat(pose[None], 2, 0), noisy=False)
+    tracked = refine.track(
+        rest,
+        search.simulator,
+        goals[-1:],
+        still,
+        settings,
+        is_goal=lambda g, q, qd: search.is_goal(g, PlanState(q, qd, None)),
+        balance_tol=BALANCE_TOLERANCE,
+    )
+    entry = dict(nominal="search, then relaxed at its last pose", ok=tracked.ok, reason=tracked.reason)
+    tried.append(entry)
+    if not tracked.ok:
+        return None
+    reached = [int(round(k.time / (steps * problem.dt))) for k in searched.keyframes[:-1]]
+    reached.append(len(schedule) + tracked.reached_at[-1])
+    full = np.vstack([schedule, tracked.schedule])
+    result = _assemble(problem, search, goals, full, reached, "found", searched.stats["expansions"], 0.0)
+    if not result.feasible:
+        entry.update(ok=False, reason="the replayed plan is infeasible")
+        return None
+    margin = result.stats["min_cop_margin"]
+    result.stats.clear()
+    result.stats.update(searched.stats, search_status=searched.stats["status"], status="found", min_cop_margin=margin)
+    result.stats["refinement"] = dict(nominal=entry["nominal"], tried=tried)
+    return result
 
 
 def _expert_nominal(problem: Problem):

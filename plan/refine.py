@@ -336,7 +336,7 @@ def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_g
         qdd = qddn + kp * (qn - (q + 0.5 * interval * qd)) + kd * (qdn - qd)
         qdd = np.where(free, qdd, 0.0)
         # never aim past a joint's range: at most the acceleration that ends the interval inside it
-        edge = math.radians(0.5)
+        edge = math.radians(0.05)
         drift = q + qd * interval
         qdd = np.clip(
             qdd,

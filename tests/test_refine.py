@@ -210,3 +210,24 @@ def test_effort_cost_keeps_the_energy_bound_admissible(paper, rng):
         checked += 1
     assert checked > 50
     assert np.all(out.effort[inside] > 0) and weights.effort > 0  # the effort term is in g
+
+
+def test_searched_plan_relaxed_at_its_end(moco):
+    """When no motion can be followed, the searched plan is kept as it is and then held at its
+    last pose with minimum-effort activations until they are back at the hold."""
+    start = plan.standing_start(moco, np.array([0.5, 2.0, 2.0, 0.0]))
+    stand = plan.Keyframe(q=np.zeros(4), qd=np.zeros(4), velocity_tol=0.1, name="stand")
+    problem = plan.Problem(model=moco, start=start, keyframes=(stand,), balance=False)
+    search = plan.search_preset("default", via_spacing=None, refine=plan.Refine(enabled=False))
+    searched = plan.plan(problem, search)
+    assert searched.complete
+    state = planner._Search(problem, dataclasses.replace(search, refine=plan.Refine()))
+    tried = []
+    relaxed = planner._relax_end(problem, state, searched, tried)
+    assert relaxed is not None and relaxed.complete and relaxed.feasible, tried
+    n = len(searched.time)
+    np.testing.assert_array_equal(relaxed.q[:n], searched.q)  # the searched motion, unchanged
+    assert relaxed.time[-1] >= searched.time[-1]
+    hold = plan.minimum_effort_hold(moco, relaxed.q[-1])
+    assert np.max(relaxed.activation[-1] - hold) <= 0.05
+    assert np.max(searched.activation[-1] - plan.minimum_effort_hold(moco, searched.q[-1])) > 0.05
