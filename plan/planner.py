@@ -28,9 +28,13 @@ below anything physical, far above float32 rounding of the COP)."""
 
 
 def standing_start(model: sim.Model, q=None) -> PlanState:
-    """At rest in pose q (default upright) with the activations that hold it."""
+    """At rest in pose q (default upright) with the minimum-effort activations that hold it
+    (``plan.minimum_effort_hold``: static optimisation under the model's own curves)."""
     q = np.zeros(4) if q is None else np.asarray(q, dtype=np.float64)
-    act, residual = sim.hold_activations(model, q)
+    act = refine.minimum_effort_hold(model, q)
+    # what those activations leave of the torque that holds the pose
+    zero = sim.evaluate(model, q[None], np.zeros((1, 4)), act[None])
+    residual = np.where(model.joint_locked, 0.0, (zero.joint_torque - sim.gravity_torque(model, q[None]))[0])
     if np.abs(residual).max() > 1.0:
         raise InfeasibleError(
             f"pose {np.degrees(q).round(1).tolist()} deg cannot be held at rest by "
