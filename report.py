@@ -187,6 +187,12 @@ def write_motion(path: Path, record, *, log=None) -> int:
 
 
 def _expert(record):
+    """The expert's motion to draw beside the plan: the planned stretch (its start to its last
+    keyframe, as the planning body takes it) on the plan's clock, or the whole recording when
+    the problem has no expert motion."""
+    ref = record.problem.reference
+    if ref is not None:
+        return (ref.time - ref.time[0], ref.q)
     return (record.targets.expert.time, record.targets.expert.q)
 
 
@@ -358,7 +364,7 @@ def _figures(folder: Path, result, problem, *, expert=None):
     for j, ax in enumerate(axes.ravel()):
         ax.plot(t, np.degrees(result.q[:, j]), label="plan", lw=2)
         if expert is not None:
-            ax.plot(expert[0], np.degrees(expert[1][:, j]), "--", label="expert (own timing)", lw=1.5)
+            ax.plot(expert[0], np.degrees(expert[1][:, j]), "--", label="expert (its own timing)", lw=1.5)
         for kf in problem.keyframes:
             ax.axhline(np.degrees(kf.q[j]), color="0.7", lw=0.8)
         for kt in key_times:
