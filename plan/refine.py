@@ -9,7 +9,9 @@ replaces the activations by the least-effort ones that make the body follow it:
 for every control interval, from the simulated state at its start,
 
 1. desired accelerations: the nominal's, plus a critically damped correction of the tracking
-   error (``Refine.bandwidth_hz``): qdd* = qdd_n + w^2 (q_n - q) + 2 zeta w (qd_n - qd);
+   error (``Refine.bandwidth_hz``): qdd* = qdd_n + w^2 (q_n - q) + 2 zeta w (qd_n - qd), then
+   changed the least (mass-matrix metric) that keeps the COP ``Refine.cop_margin`` inside the
+   foot (the COP is affine in qdd: ``_cop_rows``) and every joint inside its range;
 2. the joint torques that give qdd* at the interval's midpoint (inverse dynamics of the chain,
    float64 ``sim.reference``), less the joint-limit and damping torques;
 3. static optimisation: activations a in [0, 1] minimising
@@ -23,7 +25,10 @@ The keyframes are then checked in order on the simulated states, with their own 
 the last one also needs every activation within ``Refine.relax_tol`` of the minimum-effort
 hold of its pose (nobody ends a squat co-contracting). The COP must stay inside the foot and
 the joints inside their ranges throughout. A nominal that fails any of these is reported with
-the reason and the next one is tried; if none passes, the searched plan is kept as it was.
+the reason and the next one is tried (``plan.planner._refine`` decides the order: the expert's
+motion, slowed only where it fails, then the searched one; motions nobody demonstrated may be
+``optimise_shape``-d for least effort first). The nominals are prepared here: ``smoothed``,
+``eased`` from rest, ``balanced`` (the COP their own motion needs kept inside the foot).
 """
 
 from __future__ import annotations
@@ -37,9 +42,6 @@ import scipy.optimize
 from muscleplan import sim
 from muscleplan.errors import InputError
 from muscleplan.sim import reference
-
-_DEBUG = False
-_INTERVAL = [0.02]  # the control interval of the last track() call [s] (for _failed)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -315,7 +317,6 @@ def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_g
     """Follow ``nominal`` from ``problem.start`` with least-effort activations (module text)."""
     model, steps = problem.model, problem.control_steps
     interval = steps * problem.dt
-    _INTERVAL[0] = interval
     spline, duration = nominal.spline()
     velocity, accel = spline.derivative(1), spline.derivative(2)
     omega = 2 * math.pi * settings.bandwidth_hz
@@ -354,20 +355,14 @@ def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_g
         effort += float(out.effort[0])
         flags = int(out.flags[0])
         if problem.balance and (flags & sim.FLAG_BALANCE or out.cop_margin[0] < balance_tol):
-            return _failed(nominal, schedule, reached_at, effort, f"lost balance at t = {(k + 1) * interval:.2f} s")
+            return _failed(nominal, schedule, reached_at, effort, interval, "lost balance")
         if flags & (sim.FLAG_JOINT_LIMIT | sim.FLAG_NONFINITE):
             word = "went non-finite"
             if flags & sim.FLAG_JOINT_LIMIT:
                 outside = (out.q[0] < model.joint_min) | (out.q[0] > model.joint_max)
                 names = [n for n, o in zip(sim.JOINT_NAMES, outside) if o] or ["a joint"]
                 word = f"left the range of the {', '.join(names)}"
-            return _failed(nominal, schedule, reached_at, effort, f"{word} at t = {(k + 1) * interval:.2f} s")
-        if _DEBUG:
-            tau0, gain = _muscle_map(model, q_mid[None], qd_mid[None], a_new)
-            print(
-                f"{(k + 1) * interval:5.2f} err {np.degrees(qn - out.q[0]).round(1)} margin {out.cop_margin[0]:.3f} "
-                f"short {(need - tau0 - gain @ a_new)[free].round(1)} a {a_new.round(2)}"
-            )
+            return _failed(nominal, schedule, reached_at, effort, interval, word)
         q, qd, a = out.q[0], out.qd[0], out.activation[0]
         while index < len(goals):
             last = index == len(goals) - 1
@@ -378,13 +373,15 @@ def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_g
         if index == len(goals):
             return Tracked(nominal.name, True, "", np.asarray(schedule), reached_at, effort)
     missed = "the last keyframe at rest and relaxed" if index == len(goals) - 1 else f"keyframe {index + 1}"
-    return _failed(
-        nominal, schedule, reached_at, effort, f"did not reach {missed} within {settings.settle_seconds:g} s of its end"
-    )
+    reason = f"did not reach {missed} within {settings.settle_seconds:g} s of its end"
+    return _failed(nominal, schedule, reached_at, effort, interval, reason, at_time=False)
 
 
-def _failed(nominal, schedule, reached_at, effort, reason):
-    return Tracked(nominal.name, False, reason, np.asarray(schedule), reached_at, effort, len(schedule) * _INTERVAL[0])
+def _failed(nominal, schedule, reached_at, effort, interval, what, *, at_time=True) -> Tracked:
+    """A failed tracking; ``what`` happened at the end of the last interval simulated."""
+    when = len(schedule) * interval
+    reason = f"{what} at t = {when:.2f} s" if at_time else what
+    return Tracked(nominal.name, False, reason, np.asarray(schedule), reached_at, effort, when)
 
 
 def nominal_cop(model: sim.Model, nominal: Nominal, times) -> np.ndarray:
