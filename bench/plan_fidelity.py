@@ -31,6 +31,7 @@ import argparse
 import json
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -39,22 +40,15 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
+sys.path.insert(0, str(ROOT / "tools"))
 
+import moco_preset  # noqa: E402
 from muscleplan import demo, pipeline, plan, sim  # noqa: E402  (the installed package)
 from muscleplan.plan import fidelity  # noqa: E402
 
 MOCO = SHARED / "reference" / "moco"
-MOCO_NAMES = {  # our muscle: Moco's
-    "iliopsoas": "psoas_r",
-    "gluteus_maximus": "glut_max2_r",
-    "rectus_femoris": "rect_fem_r",
-    "hamstrings": "semimem_r",
-    "biceps_femoris_short": "bifemsh_r",
-    "vasti": "vas_int_r",
-    "gastrocnemius": "med_gas_r",
-    "soleus": "soleus_r",
-    "tibialis_anterior": "tib_ant_r",
-}
+MOCO_NAMES = {ours: entry[0] for ours, entry in moco_preset.OURS.items()}
+"""Our muscle: Moco's (the map ``tools/moco_preset.py`` builds the preset from)."""
 
 
 def read_sto(path: Path) -> tuple[dict, dict]:

@@ -59,6 +59,12 @@ def expert_alignment(problem: Problem, result: Plan):
     return align
 
 
+def _angle_rms(q, ref, expert_times, free) -> float:
+    """RMS [deg] over rows and free joints of q against the expert's angles at ``expert_times``."""
+    expert_q = np.stack([np.interp(expert_times, ref.time, ref.q[:, j]) for j in range(4)], 1)
+    return float(np.degrees(np.sqrt(np.mean((q - expert_q)[:, free] ** 2))))
+
+
 def metrics(problem: Problem, result: Plan) -> dict:
     """The fidelity figures of one plan (see the module text); JSON-ready."""
     model, dt = problem.model, problem.dt
@@ -81,17 +87,14 @@ def metrics(problem: Problem, result: Plan) -> dict:
     align = expert_alignment(problem, result)
     free = ~model.joint_locked
     if align is not None:
-        expert_q = np.stack([np.interp(align(result.time), ref.time, ref.q[:, j]) for j in range(4)], 1)
-        out["angle_rms_deg"] = float(np.degrees(np.sqrt(np.mean((result.q - expert_q)[:, free] ** 2))))
+        out["angle_rms_deg"] = _angle_rms(result.q, ref, align(result.time), free)
     out["angle_rms_shape_deg"] = None
     if ref is not None and all(kf.time is not None for kf in problem.keyframes):
         # the shape alone: both motions re-timed through the start and every keyframe
         plan_t = [0.0, *(r.time for r in result.keyframes)]
         expert_t = [float(ref.time[0]), *(kf.time for kf in problem.keyframes)]
         if np.all(np.diff(plan_t) > 0) and np.all(np.diff(expert_t) > 0):
-            mapped = np.interp(result.time, plan_t, expert_t)
-            expert_q = np.stack([np.interp(mapped, ref.time, ref.q[:, j]) for j in range(4)], 1)
-            out["angle_rms_shape_deg"] = float(np.degrees(np.sqrt(np.mean((result.q - expert_q)[:, free] ** 2))))
+            out["angle_rms_shape_deg"] = _angle_rms(result.q, ref, np.interp(result.time, plan_t, expert_t), free)
     out["activation_share"] = {name: activation_shares(result, a, b) for name, a, b in phases(problem, result)}
     hold = minimum_effort_hold(model, result.q[-1])
     out["end_activation_excess"] = float(np.max(result.activation[-1] - hold))

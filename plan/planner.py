@@ -404,12 +404,10 @@ def _refine(problem: Problem, search: _Search, searched: Plan | None, tried: lis
         bent = refine.through_anchors(
             searched.time, searched.q, [(0.0, problem.start.q), *((t, g.q) for t, g in zip(reached, goals))]
         )
-        searched = dataclasses.replace(searched, q=bent)
         if settings.tempo == "expert" and expert_times is not None and np.all(np.diff([0.0, *reached]) > 0):
-            warped = refine.warp_to(searched.time, searched.q, [0.0, *reached], [0.0, *expert_times])
-            warped = dataclasses.replace(warped, shape_known=False)
-            nominals.append((warped, expert_times))
-        nominals.append((refine.Nominal("search", searched.time, searched.q, shape_known=False), reached))
+            warped = refine.warp_to(searched.time, bent, [0.0, *reached], [0.0, *expert_times])
+            nominals.append((dataclasses.replace(warped, shape_known=False), expert_times))
+        nominals.append((refine.Nominal("search", searched.time, bent, shape_known=False), reached))
 
     def expert_variants(fixed):
         """The expert's motion, then (each time following it failed) with the phase where it

@@ -110,11 +110,13 @@ class Nominal:
     """Samples of a recorded or searched motion: low-passed before tracking (``smoothed``);
     False for motions built smooth here (minimum jerk, reshaped)."""
 
-    def spline(self):
-        """Clamped cubic spline (at rest at both ends) and its duration."""
+    def spline(self, ends: str = "clamped"):
+        """Cubic spline and its duration: "clamped" (at rest at both ends) or "free"
+        ('not-a-knot', the motion's own end velocities)."""
         t, q = np.asarray(self.time, float), np.asarray(self.q, float)
         keep = np.concatenate([[True], np.diff(t) > 1e-9])
-        return scipy.interpolate.CubicSpline(t[keep], q[keep], bc_type="clamped"), float(t[keep][-1])
+        bc = "not-a-knot" if ends == "free" and keep.sum() > 3 else "clamped"
+        return scipy.interpolate.CubicSpline(t[keep], q[keep], bc_type=bc), float(t[keep][-1])
 
     def slowed(self, knots, factors) -> tuple[Nominal, list]:
         """The motion with each phase between ``knots`` (its keyframe times, from 0) taking
@@ -131,7 +133,7 @@ class Nominal:
         [rad/s] at an end, time runs slower there, from 0 to full pace over ``seconds`` (the
         motion is delayed by seconds/2 at that end). Returns (nominal, delay at the start, at the
         end) [s]; a motion already at rest at both ends comes back unchanged."""
-        spline, duration = self.spline_free()
+        spline, duration = self.spline("free")
         moving = [np.abs(spline(0.0, 1)).max() > speed, np.abs(spline(duration, 1)).max() > speed]
         if not any(moving) or duration < 2 * seconds:
             return self, 0.0, 0.0
@@ -147,13 +149,6 @@ class Nominal:
             back = end - tau < seconds
             t[back] = duration - (end - tau[back]) ** 2 / (2 * seconds)
         return dataclasses.replace(self, time=tau, q=spline(np.clip(t, 0.0, duration))), lead, tail
-
-    def spline_free(self):
-        """Cubic spline with free ('not-a-knot') ends, and its duration."""
-        t, q = np.asarray(self.time, float), np.asarray(self.q, float)
-        keep = np.concatenate([[True], np.diff(t) > 1e-9])
-        bc = "not-a-knot" if keep.sum() > 3 else "clamped"
-        return scipy.interpolate.CubicSpline(t[keep], q[keep], bc_type=bc), float(t[keep][-1])
 
     def smoothed(self, cutoff_hz: float, rate: float = 100.0) -> Nominal:
         """Resampled at ``rate`` Hz and low-passed (4th-order Butterworth, forward and back,
@@ -269,31 +264,33 @@ def box_least_squares(matrix, rhs, start=None, *, iterations: int = 200) -> np.n
 
 
 def _torque_needed(model, q, qd, qdd):
-    """Muscle joint torques that give accelerations qdd at (q, qd) [N·m], (4,)."""
+    """Muscle joint torques that give accelerations qdd at (q, qd) [N·m], (4,) (one state of
+    ``_torques_needed``)."""
+    return _torques_needed(model, q, qd, np.asarray(qdd, float)[None])[0]
+
+
+def _cop_rows_batch(model, q, qd):
+    """Vertical ground reaction and moment about the ankle's floor point as affine functions of
+    the joint accelerations at n states (q, qd): (g0 (n,), g1 (n, 4), m0 (n,), m1 (n, 4)), so
+    that the COP is (m0 + m1 . qdd) / (g0 + g1 . qdd) (``sim.reference.dynamics``)."""
     kin = reference.kinematics(model, q, qd)
-    force = model.body_mass[None, :, None] * (np.array([0.0, -model.gravity]) - kin.bias_accel)
-    generalised = np.einsum("nbc,nbcj->nj", force, kin.jacobian)[0]
-    passive = reference.limit_torque(model, q, qd)[0]
-    return reference.mass_matrix(model, q)[0] @ qdd - generalised - passive
+    jac, bias, pos = kin.jacobian, kin.bias_accel, kin.body_pos  # (n, nb, 2, 4), (n, nb, 2), (n, nb, 2)
+    mass, g = model.body_mass, model.gravity
+    foot = model.foot_mass * g
+    g0 = (bias[..., 1] + g) @ mass + foot
+    g1 = np.einsum("b,nbj->nj", mass, jac[:, :, 1])
+    fx0, fy0 = mass * bias[..., 0], mass * (bias[..., 1] + g)
+    fx1, fy1 = mass[:, None] * jac[:, :, 0], mass[:, None] * jac[:, :, 1]
+    rot = reference._S[model.body_link]  # d phidd_b / d qdd
+    m0 = np.sum(pos[..., 0] * fy0 - pos[..., 1] * fx0, axis=1) + model.foot_com[0] * foot
+    m1 = (pos[..., 0, None] * fy1 - pos[..., 1, None] * fx1).sum(1) - model.body_inertia @ rot
+    return g0, g1, m0, m1
 
 
 def _cop_rows(model, q, qd):
-    """Vertical ground reaction and moment about the ankle's floor point as affine functions of
-    the joint accelerations at (q, qd): (g0, g1 (4,), m0, m1 (4,)), so that the COP is
-    (m0 + m1 . qdd) / (g0 + g1 . qdd) (``sim.reference.dynamics``)."""
-    kin = reference.kinematics(model, q, qd)
-    jac, bias, pos = kin.jacobian[0], kin.bias_accel[0], kin.body_pos[0]  # (nb, 2, 4), (nb, 2), (nb, 2)
-    mass = model.body_mass
-    g = model.gravity
-    foot = model.foot_mass * g
-    g0 = float(mass @ (bias[:, 1] + g)) + foot
-    g1 = mass @ jac[:, 1]
-    fx0, fy0 = mass * bias[:, 0], mass * (bias[:, 1] + g)
-    fx1, fy1 = mass[:, None] * jac[:, 0], mass[:, None] * jac[:, 1]
-    rot = reference._S[model.body_link]  # d phidd_b / d qdd
-    m0 = float(np.sum(pos[:, 0] * fy0 - pos[:, 1] * fx0)) + model.foot_com[0] * foot
-    m1 = (pos[:, 0, None] * fy1 - pos[:, 1, None] * fx1).sum(0) - model.body_inertia @ rot
-    return g0, g1, m0, m1
+    """``_cop_rows_batch`` at one state (q, qd of shape (1, 4)): (g0, g1 (4,), m0, m1 (4,))."""
+    g0, g1, m0, m1 = _cop_rows_batch(model, q, qd)
+    return float(g0[0]), g1[0], float(m0[0]), m1[0]
 
 
 def _balanced(model, q, qd, qdd, margin):
@@ -388,11 +385,8 @@ def nominal_cop(model: sim.Model, nominal: Nominal, times) -> np.ndarray:
     """COP [m] the nominal motion itself needs at ``times`` (inverse dynamics of its spline)."""
     spline, _ = nominal.spline()
     q, qd, qdd = spline(times), spline(times, 1), spline(times, 2)
-    out = np.empty(len(times))
-    for i in range(len(times)):
-        g0, g1, m0, m1 = _cop_rows(model, q[i : i + 1], qd[i : i + 1])
-        out[i] = (m0 + m1 @ qdd[i]) / (g0 + g1 @ qdd[i])
-    return out
+    g0, g1, m0, m1 = _cop_rows_batch(model, q, qd)
+    return (m0 + np.einsum("nj,nj->n", m1, qdd)) / (g0 + np.einsum("nj,nj->n", g1, qdd))
 
 
 def balanced(model: sim.Model, nominal: Nominal, fixed_times, margin: float, *, rate=50.0, iterations=6):

@@ -74,7 +74,7 @@ def test_nominal_easing_starts_from_rest():
     q = np.stack([np.sin(t), 0.5 * t, np.zeros_like(t), np.zeros_like(t)], 1)  # moving at t = 0
     eased, lead, tail = refine.Nominal("x", t, q).eased(0.3)
     assert lead == pytest.approx(0.15) and tail == pytest.approx(0.15)
-    spline, duration = eased.spline_free()
+    spline, duration = eased.spline("free")
     assert np.abs(spline(0.0, 1)).max() < 0.02 and np.abs(spline(duration, 1)).max() < 0.02
     np.testing.assert_allclose(eased.q[0], q[0]) and np.testing.assert_allclose(eased.q[-1], q[-1])
     still = refine.Nominal("still", t, np.zeros_like(q))
@@ -137,17 +137,6 @@ def test_refinement_lowers_the_effort_of_a_searched_plan(paper):
     assert (refined.cop >= paper.heel_x).all() and (refined.cop <= paper.toe_x).all()
 
 
-MOCO_MUSCLES = {
-    "iliopsoas": "psoas_r",
-    "gluteus_maximus": "glut_max2_r",
-    "rectus_femoris": "rect_fem_r",
-    "hamstrings": "semimem_r",
-    "biceps_femoris_short": "bifemsh_r",
-    "vasti": "vas_int_r",
-    "gastrocnemius": "med_gas_r",
-    "soleus": "soleus_r",
-    "tibialis_anterior": "tib_ant_r",
-}
 MOCO_EFFORT = 0.314564
 """Objective (sum u^2 dt) of Moco's optimal 1 s rise (reference/moco/moco_rise_1s_solution.sto)."""
 
@@ -155,14 +144,14 @@ MOCO_EFFORT = 0.314564
 def _moco_rise(model, *, demonstrated: bool):
     """Rising from Moco's squat pose to standing in Moco's 1 s, foot welded (balance off): with
     Moco's optimal motion as the expert's, or with the two poses only."""
-    from tests.test_opensim_agreement import _moco_solution
+    from tests.test_opensim_agreement import OPENSIM, _moco_solution
 
     t, q, _, column = _moco_solution()
     start = plan.standing_start(model, q[0])
     stand = plan.Keyframe(q=q[-1], qd=np.zeros(4), velocity_tol=0.1, time=float(t[-1]), name="stand")
     reference = plan.Reference(t, q) if demonstrated else plan.Reference(t[[0, -1]], q[[0, -1]])
     problem = plan.Problem(model=model, start=start, keyframes=(stand,), balance=False, reference=reference)
-    activations = {ours: column(f"/forceset/{theirs}") for ours, theirs in MOCO_MUSCLES.items()}
+    activations = {ours: column(f"/forceset/{theirs}") for ours, theirs in OPENSIM.items()}
     return problem, t, activations
 
 
@@ -178,9 +167,7 @@ def test_moco_rise_effort_against_mocos_optimum(moco, demonstrated):
     assert nominal.startswith("expert") and (("reshaped" in nominal) != demonstrated), nominal
     assert result.cost_terms["effort"] <= 1.25 * MOCO_EFFORT
     ours_t = result.time / result.time[-1]
-    ours = np.concatenate(
-        [np.interp(t / t[-1], ours_t, result.activation[:, moco.muscle_index(n)]) for n in MOCO_MUSCLES]
-    )
+    ours = np.concatenate([np.interp(t / t[-1], ours_t, result.activation[:, moco.muscle_index(n)]) for n in theirs])
     assert np.corrcoef(ours, np.concatenate(list(theirs.values())))[0, 1] >= 0.8
     shares = fidelity.metrics(problem, result)["activation_share"]["start->stand"]
     assert fidelity.group_share(shares, fidelity.EXTENSORS) >= 0.5

@@ -75,6 +75,22 @@ def convert(coefficients, order, dimension):
     return [c * SIGN ** (p0 + p1) for c, (p0, p1) in zip(coefficients, terms)]
 
 
+def path_table(joints, order: int, coefficients, source: str) -> str:
+    """A [muscle.path] table: joint names, order, coefficients four to a line, source."""
+    names = ", ".join(f'"{j}"' for j in joints)
+    numbers = ",\n    ".join(
+        ", ".join(f"{c:.17g}" for c in coefficients[i : i + 4]) for i in range(0, len(coefficients), 4)
+    )
+    return f"""[muscle.path]
+joints = [{names}]
+order = {order}
+coefficients = [
+    {numbers},
+]
+source = "{source}"
+"""
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--shared", type=Path, default=ROOT.parent / "shared")
@@ -87,9 +103,11 @@ def main():
         m = params[name]
         coords, order, dimension, coefficients = fitted[name]
         converted = convert(coefficients, order, dimension)
-        joints = ", ".join(f'"{JOINTS[c]}"' for c in coords)
-        numbers = ",\n    ".join(
-            ", ".join(f"{c:.17g}" for c in converted[i : i + 4]) for i in range(0, len(converted), 4)
+        path = path_table(
+            [JOINTS[c] for c in coords],
+            order,
+            converted,
+            f"squatToStand_FunctionBasedPathSet.xml ({name}): OpenSim PolynomialPathFitter, as Moco's example used",
         )
         blocks.append(
             f"""[[muscle]]
@@ -102,14 +120,7 @@ l_tendon = {m["tendon_slack_length_m"]:.6g}
 pennation_deg = {m["pennation_angle_at_optimal_deg"]:.6g}
 source = "squatToStand_3dof9musc {note}; Fmax x2"
 
-[muscle.path]
-joints = [{joints}]
-order = {order}
-coefficients = [
-    {numbers},
-]
-source = "squatToStand_FunctionBasedPathSet.xml ({name}): OpenSim PolynomialPathFitter, as Moco's example used"
-"""
+{path}"""
         )
     preset = ROOT / "sim" / "presets" / "moco_squat.toml"
     text = preset.read_text()

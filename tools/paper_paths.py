@@ -49,6 +49,8 @@ SPANS = {  # segments whose length scales each muscle's path
 }
 
 
+OLD_STRAIN_COMMENTS = ("passive curve", "take all the stretch", "example turns the soleus")
+"""Phrases of the comments on pe_strain lines (the tool's own and the hand-written ones)."""
 DEFAULT_STRAIN = 0.6
 """The paper's passive strain at F_max ([muscle_defaults] pe_strain, Thelen 2003)."""
 BASE_STRAIN = {"gastrocnemius": 1.5, "soleus": 1.5}
@@ -96,22 +98,13 @@ def rewrite(text: str, softer: dict, fitted: dict, params: dict) -> str:
         s = scale(name)
         coords, order, dimension, coefficients = fitted[moco_name]
         converted = [c * s for c in moco_preset.convert(coefficients, order, dimension)]
-        joints = ", ".join(f'"{moco_preset.JOINTS[c]}"' for c in coords)
-        numbers = ",\n    ".join(
-            ", ".join(f"{c:.17g}" for c in converted[i : i + 4]) for i in range(0, len(converted), 4)
-        )
         keep = []
         for line in block.split("\n"):
             key = line.split("=")[0].strip()
             if key in ("l_rest", "moment_arm", "l_opt", "l_tendon", "pennation_deg", "rest_angle_deg", "pe_strain"):
                 continue
-            if (
-                line.strip().startswith("#")
-                and "passive curve" in line
-                or "take all the stretch" in line
-                or "example turns the soleus" in line
-            ):
-                continue
+            if line.strip().startswith("#") and any(p in line for p in OLD_STRAIN_COMMENTS):
+                continue  # the old comment on a softened passive curve: written anew below
             if line.startswith("[muscle.path]"):
                 break
             keep.append(line)
@@ -134,19 +127,10 @@ def rewrite(text: str, softer: dict, fitted: dict, params: dict) -> str:
             f"pennation_deg = {m['pennation_angle_at_optimal_deg']:.6g}{strain}\nsource =",
             1,
         )
-        out.append(
-            f"""{head}
-
-[muscle.path]
-joints = [{joints}]
-order = {order}
-coefficients = [
-    {numbers},
-]
-source = "{PATH_SOURCE.format(moco_name=moco_name, s=s)}"
-
-"""
+        path = moco_preset.path_table(
+            [moco_preset.JOINTS[c] for c in coords], order, converted, PATH_SOURCE.format(moco_name=moco_name, s=s)
         )
+        out.append(f"{head}\n\n{path}\n")
     out.append(text[last:])
     return "".join(out)
 
