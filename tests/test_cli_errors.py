@@ -89,6 +89,19 @@ def files(tmp_path_factory):
             }
         )
     )
+    (root / "targets_bad_velocity_tol.json").write_text(
+        json.dumps(
+            {
+                "format": "muscleplan-targets/1",
+                "base_preset": "paper",
+                "keyframes": [
+                    {"name": "a", "time_s": 0, "angles_deg": [0, 0, 0, 0]},
+                    {"name": "b", "time_s": 1, "angles_deg": [10, 20, 20, 0], "velocity_tol_rad_s": -0.3},
+                ],
+                "expert_motion": {"time_s": [0, 1], "angles_deg": [[0, 0, 0, 0], [10, 20, 20, 0]]},
+            }
+        )
+    )
     (root / "targets_empty_motion.json").write_text(
         json.dumps(
             {
@@ -144,6 +157,11 @@ CASES = [
     ("gravity 1e300", ["simulate", "--model", "{root}/gravity.toml", "--out", "{root}/o"], "gravity = 1e+300"),
     ("targets without angles", ["plan", "{root}/targets_no_angles.json", "--out", "{root}/o"], "angles_deg"),
     ("targets empty motion", ["plan", "{root}/targets_empty_motion.json", "--out", "{root}/o"], "expert_motion"),
+    (
+        "targets velocity_tol < 0",
+        ["plan", "{root}/targets_bad_velocity_tol.json", "--out", "{root}/o"],
+        "velocity_tol_rad_s = -0.3",
+    ),
     ("report without motion.csv", ["report", "{root}/report_folder"], "not a plan folder"),
     ("input folder named x.csv", ["run", "{root}/x.csv", "--out", "{root}/o"], "is a folder"),
     ("3-row CSV", ["run", "{root}/three_rows.csv", "--out", "{root}/o"], "too short"),
