@@ -125,7 +125,8 @@ def mujoco_call(model, nbatch, steps, seed, threads):
     from mujoco import rollout
     from muscleplan.sim.mjcf import to_mjcf
 
-    mj = mujoco.MjModel.from_xml_string(to_mjcf(model))
+    # a speed baseline: a translating knee (moco-squat) is exported as a pin, the same cost to MuJoCo
+    mj = mujoco.MjModel.from_xml_string(to_mjcf(model, pin_knee=True))
     datas = [mujoco.MjData(mj) for _ in range(threads)]
     rng = np.random.default_rng(seed)
     nstate = mujoco.mj_stateSize(mj, mujoco.mjtState.mjSTATE_FULLPHYSICS)

@@ -94,6 +94,13 @@ class ModelArrays:
     """Each muscle's length polynomial, 7 x 7 square layout (``sim.paths.square``), one row per muscle."""
     path_info: wp.array(dtype=wp.vec3)
     """Per muscle: joint of x0, joint of x1, 1 if the path depends on two joints (as floats)."""
+    knee_shift1: wp.vec2
+    """Knee centre translation d(q) = c1 q + c2 q^2 + c3 q^3 in the shank frame [m/rad^k]
+    (``sim.types.Model.knee_shift``); read only by kernels built with ``shifting``."""
+    knee_shift2: wp.vec2
+    knee_shift3: wp.vec2
+    mass_above_knee: float
+    """Mass of the bodies on the thigh and above [kg] (they ride on the moving knee centre)."""
 
 
 # --- muscle curves (method.md section 4) ---------------------------------------------------
@@ -311,6 +318,13 @@ def chain_centripetal_force(w: mat24, u: mat24, phid: wp.vec4):
 
 
 @wp.func
+def knee_centre(model: ModelArrays, x: float):
+    """The knee centre's shift d(x), d'(x) and d''(x) in the shank frame at knee angle x."""
+    c1, c2, c3 = model.knee_shift1, model.knee_shift2, model.knee_shift3
+    return (c1 + (c2 + c3 * x) * x) * x, c1 + (2.0 * c2 + 3.0 * c3 * x) * x, 2.0 * c2 + 6.0 * c3 * x
+
+
+@wp.func
 def fold_locked(mass: wp.mat44, rhs: wp.vec4, free: wp.vec4):
     """Merge each locked joint's outer link into the link below (distal to proximal order
     reversed, so chains of locked joints fold correctly); the outer link gets an identity row."""
@@ -357,15 +371,23 @@ def body_param_array(model: ModelArrays, b: int, column: int):
 
 
 def _make_rollout(
-    nmuscle: int, nbody: int, by_value: bool, linear: bool = False, dgf: bool = False, pennated: bool = False
+    nmuscle: int,
+    nbody: int,
+    by_value: bool,
+    linear: bool = False,
+    dgf: bool = False,
+    pennated: bool = False,
+    shifting: bool = False,
 ):
     """The rollout kernel function for a model with ``nmuscle`` muscles and ``nbody`` bodies;
     ``by_value``: read muscle and body rows from the by-value matrices (CUDA) or the arrays (CPU).
     ``linear``: every path is of order 1 (constant moment arms, the paper's pulleys), read as
     L(q) = L(0) - r . q from the muscle rows instead of evaluating the polynomials. ``dgf``: the
     DeGroote-Fregly curves instead of Hill-Stroeve's. ``pennated``: some muscle has a pennation
-    angle (otherwise the fibre is the path minus the tendon). All three are compile-time (``wp.static``), so a
-    model pays only for what it uses (registers on the GPU).
+    angle (otherwise the fibre is the path minus the tendon). ``shifting``: the knee centre
+    translates with the knee angle (``sim.types.Model.knee_shift``; the extra terms are derived in
+    ``sim.reference.kinematics``). All four are compile-time (``wp.static``), so a model pays only
+    for what it uses (registers on the GPU).
 
     The counts are compile-time constants (closure values), so the muscle and body loops are
     unrolled: the independent per-muscle chains then overlap, and per-thread activations live
@@ -506,12 +528,56 @@ def _make_rollout(
             sinp = wp.vec4(wp.sin(phi[0]), wp.sin(phi[1]), wp.sin(phi[2]), wp.sin(phi[3]))
             w = rotate_columns(cosp, sinp, model.link_next)
             u = rotate_columns(cosp, sinp, model.link_moment)
+            diag = model.link_diag
+            # 4b. a translating knee centre: the shank's link vector is n_0 + d(q_knee), and the
+            #     bodies above also move along D = R d' with the knee angle, with acceleration
+            #     centre_acc = 2 phid_0 qd_knee perp(D) + R d'' qd_knee^2 at qdd = 0.
+            slide = wp.vec2(0.0)
+            centre_acc = wp.vec2(0.0)
+            m_up = model.mass_above_knee
+            if wp.static(shifting):
+                shift, dshift, ddshift = knee_centre(model, q[1])
+                shift_w = rotate(cosp[0], sinp[0], shift)
+                slide = rotate(cosp[0], sinp[0], dshift)
+                centre_acc = perp(slide) * (2.0 * phid[0] * qd[1]) + rotate(cosp[0], sinp[0], ddshift) * (qd[1] * qd[1])
+                n0 = wp.vec2(model.link_next[0, 0], model.link_next[1, 0])
+                w[0, 0] = w[0, 0] + shift_w[0]
+                w[1, 0] = w[1, 0] + shift_w[1]
+                u[0, 0] = u[0, 0] + m_up * shift_w[0]
+                u[1, 0] = u[1, 0] + m_up * shift_w[1]
+                diag[0] = diag[0] + m_up * (2.0 * wp.dot(n0, shift) + wp.dot(shift, shift))
             # 5. equations of motion in link angles (composite links, see chain_mass_matrix):
             #    M_phi phidd = S^-T tau + Q_gravity + Q_centripetal
             tau = torque + passive
             rhs = wp.vec4(tau[0] + tau[1], -tau[1] - tau[2], tau[2] - tau[3], tau[3])
             rhs += chain_gravity_force(u, model.gravity) + chain_centripetal_force(w, u, phid)
-            mass = chain_mass_matrix(w, u, model.link_diag)
+            mass = chain_mass_matrix(w, u, diag)
+            if wp.static(shifting):
+                # J_b gains D (e_0 - e_1)^T for every body above the knee (phi_knee = phi_0 - phi_1):
+                # M += c e^T + e c^T + m_up |D|^2 e e^T with c_l (``couple``) = sum_b m_b dp_b/dphi_l . D, and
+                # Q gains -J_rigid^T m centre_acc plus e D . sum_b m_b (g - bias_b).
+                w0 = wp.vec2(w[0, 0], w[1, 0])
+                couple = wp.vec4(m_up * wp.dot(perp(w0), slide), 0.0, 0.0, 0.0)
+                push = wp.vec4(m_up * wp.dot(perp(w0), centre_acc), 0.0, 0.0, 0.0)
+                pull = m_up * (wp.dot(slide, gravity + w0 * (phid[0] * phid[0]) - centre_acc))
+                for k in range(1, 4):
+                    uk = wp.vec2(u[0, k], u[1, k])
+                    couple[k] = wp.dot(perp(uk), slide)
+                    push[k] = wp.dot(perp(uk), centre_acc)
+                    pull += wp.dot(slide, uk) * (phid[k] * phid[k])
+                kappa = m_up * wp.dot(slide, slide)
+                mass[0, 0] = mass[0, 0] + 2.0 * couple[0] + kappa
+                mass[1, 1] = mass[1, 1] - 2.0 * couple[1] + kappa
+                mass[0, 1] = mass[0, 1] + couple[1] - couple[0] - kappa
+                mass[1, 0] = mass[0, 1]
+                for k in range(2, 4):
+                    mass[0, k] = mass[0, k] + couple[k]
+                    mass[k, 0] = mass[0, k]
+                    mass[1, k] = mass[1, k] - couple[k]
+                    mass[k, 1] = mass[1, k]
+                rhs -= push
+                rhs[0] = rhs[0] + pull
+                rhs[1] = rhs[1] - pull
             free = model.joint_free
             mass, rhs = fold_locked(mass, rhs, free)
             phidd = solve_spd4(mass, rhs)
@@ -526,6 +592,9 @@ def _make_rollout(
             for k in range(4):
                 uk = wp.vec2(u[0, k], u[1, k])
                 grf += perp(uk) * phidd[k] - uk * (phid[k] * phid[k])
+            centre_move = slide * qdd[1] + centre_acc  # the knee centre's own acceleration (0 on a pin)
+            if wp.static(shifting):
+                grf += m_up * centre_move
             moment = -model.ankle_height * grf[0] - tau[0] + model.foot_com[0] * model.foot_mass * model.gravity
             grf = grf + wp.vec2(0.0, model.foot_mass * model.gravity)
             # segment forces N_b = m_b (pddot_b - g) and powers |N_b . pdot_b|, joint by joint
@@ -535,6 +604,10 @@ def _make_rollout(
                 wk = wp.vec2(w[0, k], w[1, k])
                 vel = wp.vec2(joint_vel[0, k], joint_vel[1, k]) + perp(wk) * phid[k]
                 acc = wp.vec2(joint_acc[0, k], joint_acc[1, k]) + perp(wk) * phidd[k] - wk * (phid[k] * phid[k])
+                if wp.static(shifting):
+                    if k == 0:
+                        vel += slide * qd[1]
+                        acc += centre_move
                 joint_vel[0, k + 1] = vel[0]
                 joint_vel[1, k + 1] = vel[1]
                 joint_acc[0, k + 1] = acc[0]
@@ -598,13 +671,15 @@ _VARIANTS: dict = {}
 
 def model_variant(model) -> dict:
     """The compile-time options a model's kernel is specialised for: ``linear`` (every path of
-    order 1), ``dgf`` (DeGroote-Fregly muscles) and ``pennated`` (some pennation angle > 0)."""
+    order 1), ``dgf`` (DeGroote-Fregly muscles), ``pennated`` (some pennation angle > 0) and
+    ``shifting`` (the knee centre translates)."""
     import numpy as np
 
     return {
         "linear": bool(np.all(model.path_order == 1)),
         "dgf": model.muscle_model == "degroote-fregly",
         "pennated": bool(np.any(model.pennation > 0)),
+        "shifting": model.knee_translates,
     }
 
 
@@ -618,6 +693,7 @@ def rollout_kernel(
     linear: bool = False,
     dgf: bool = False,
     pennated: bool = False,
+    shifting: bool = False,
 ):
     """The rollout kernel specialised to a model's muscle and body counts (cached).
 
@@ -626,7 +702,7 @@ def rollout_kernel(
     ``max_registers`` caps registers per thread on CUDA. ``by_value``: see ``_make_rollout``
     (the simulator sets it on CUDA).
     """
-    key = (nmuscle, nbody, fast_math, max_registers, by_value, linear, dgf, pennated)
+    key = (nmuscle, nbody, fast_math, max_registers, by_value, linear, dgf, pennated, shifting)
     if key not in _VARIANTS:
         # CPU: let clang fuse multiply-adds across Warp's one-operation statements (FMA is
         # exact-rounding per operation pair, so the NaN checks stay): 1.15x measured on a Xeon.
@@ -636,7 +712,7 @@ def rollout_kernel(
             "cpu_compiler_flags": "-march=native -ffp-contract=fast",
         }
         _VARIANTS[key] = wp.kernel(
-            _make_rollout(nmuscle, nbody, by_value, linear, dgf, pennated),
+            _make_rollout(nmuscle, nbody, by_value, linear, dgf, pennated, shifting),
             module="unique",
             cuda_max_registers=max_registers,
             module_options=options,

@@ -241,7 +241,13 @@ def primitives(lanes: int) -> dict:
 
 
 def _make_rollout(
-    nmuscle: int, nbody: int, lanes: int, linear: bool = False, dgf: bool = False, pennated: bool = False
+    nmuscle: int,
+    nbody: int,
+    lanes: int,
+    linear: bool = False,
+    dgf: bool = False,
+    pennated: bool = False,
+    shifting: bool = False,
 ):
     """The lane rollout kernel for ``nmuscle`` muscles and ``nbody`` bodies (compile-time
     counts, unrolled as in ``sim.kernels``). Thread t simulates candidates
@@ -286,6 +292,18 @@ def _make_rollout(
     def rotate_lanes(cosp: vl, sinp: vl, x: float, y: float):
         """Link-frame (x, y) -> world, per lane (``sim.kernels.rotate``)."""
         return cosp * x + sinp * y, cosp * y - sinp * x
+
+    @wp.func
+    def rotate_each(cosp: vl, sinp: vl, x: vl, y: vl):
+        """Per-lane link-frame (x, y) -> world."""
+        return wp.cw_mul(cosp, x) + wp.cw_mul(sinp, y), wp.cw_mul(cosp, y) - wp.cw_mul(sinp, x)
+
+    @wp.func
+    def cubic_lanes(x: vl, c1: float, c2: float, c3: float):
+        """c1 x + c2 x^2 + c3 x^3 and its first and second derivatives in x, per lane."""
+        value = wp.cw_mul(wp.cw_mul(x * c3 + vl(c2), x) + vl(c1), x)
+        slope = wp.cw_mul(x * (3.0 * c3) + vl(2.0 * c2), x) + vl(c1)
+        return value, slope, x * (6.0 * c3) + vl(2.0 * c2)
 
     @wp.func
     def cross_lanes(ax: vl, ay: vl, bx: vl, by: vl):
@@ -504,6 +522,28 @@ def _make_rollout(
             u1x, u1y = rotate_lanes(c1, s1, mom[0, 1], mom[1, 1])
             u2x, u2y = rotate_lanes(c2, s2, mom[0, 2], mom[1, 2])
             u3x, u3y = rotate_lanes(c3, s3, mom[0, 3], mom[1, 3])
+            # 4b. a translating knee centre (sim.kernels, step 4b): slide D = R d', centre_acc
+            m_up = model.mass_above_knee
+            slx, sly, cax, cay = zero, zero, zero, zero
+            grow = zero  # m_up (|n_0 + d|^2 - |n_0|^2), the change of M_phi[0, 0]
+            if wp.static(shifting):
+                k1, k2, k3 = model.knee_shift1, model.knee_shift2, model.knee_shift3
+                dfx, gfx, hfx = cubic_lanes(q1, k1[0], k2[0], k3[0])
+                dfy, gfy, hfy = cubic_lanes(q1, k1[1], k2[1], k3[1])
+                sx, sy = rotate_each(c0, s0, dfx, dfy)
+                w0x += sx
+                w0y += sy
+                u0x += sx * m_up
+                u0y += sy * m_up
+                grow = (
+                    dfx * (2.0 * nxt[0, 0]) + dfy * (2.0 * nxt[1, 0]) + wp.cw_mul(dfx, dfx) + wp.cw_mul(dfy, dfy)
+                ) * m_up
+                slx, sly = rotate_each(c0, s0, gfx, gfy)
+                hx, hy = rotate_each(c0, s0, hfx, hfy)
+                twice = wp.cw_mul(pd0, qd1) * 2.0
+                knee_sq = wp.cw_mul(qd1, qd1)
+                cax = wp.cw_mul(sly, twice) + wp.cw_mul(hx, knee_sq)
+                cay = -wp.cw_mul(slx, twice) + wp.cw_mul(hy, knee_sq)
             # 5. M_phi phidd = S^-T tau + Q_gravity + Q_centripetal (sim.kernels, step 5)
             diag = model.link_diag
             m00, m11, m22, m33 = vl(diag[0]), vl(diag[1]), vl(diag[2]), vl(diag[3])
@@ -530,6 +570,31 @@ def _make_rollout(
             rhs3 -= wp.cw_mul(sq0, cross_lanes(u3x, u3y, w0x, w0y))
             rhs3 -= wp.cw_mul(sq1, cross_lanes(u3x, u3y, w1x, w1y))
             rhs3 -= wp.cw_mul(sq2, cross_lanes(u3x, u3y, w2x, w2y))
+            if wp.static(shifting):
+                # the knee-centre terms of sim.kernels step 5; perp(v) . D = v_y D_x - v_x D_y
+                m00 += grow
+                cc0 = (wp.cw_mul(w0y, slx) - wp.cw_mul(w0x, sly)) * m_up
+                cc1 = wp.cw_mul(u1y, slx) - wp.cw_mul(u1x, sly)
+                cc2 = wp.cw_mul(u2y, slx) - wp.cw_mul(u2x, sly)
+                cc3 = wp.cw_mul(u3y, slx) - wp.cw_mul(u3x, sly)
+                pull = (
+                    wp.cw_mul(slx, wp.cw_mul(w0x, sq0) - cax) + wp.cw_mul(sly, wp.cw_mul(w0y, sq0) - cay) - sly * g
+                ) * m_up
+                pull += wp.cw_mul(wp.cw_mul(slx, u1x) + wp.cw_mul(sly, u1y), sq1)
+                pull += wp.cw_mul(wp.cw_mul(slx, u2x) + wp.cw_mul(sly, u2y), sq2)
+                pull += wp.cw_mul(wp.cw_mul(slx, u3x) + wp.cw_mul(sly, u3y), sq3)
+                kappa = (wp.cw_mul(slx, slx) + wp.cw_mul(sly, sly)) * m_up
+                m00 += cc0 * 2.0 + kappa
+                m11 += kappa - cc1 * 2.0
+                m01 += cc1 - cc0 - kappa
+                m02 += cc2
+                m12 -= cc2
+                m03 += cc3
+                m13 -= cc3
+                rhs0 += pull - (wp.cw_mul(w0y, cax) - wp.cw_mul(w0x, cay)) * m_up
+                rhs1 -= pull + wp.cw_mul(u1y, cax) - wp.cw_mul(u1x, cay)
+                rhs2 -= wp.cw_mul(u2y, cax) - wp.cw_mul(u2x, cay)
+                rhs3 -= wp.cw_mul(u3y, cax) - wp.cw_mul(u3x, cay)
             # locked joints fold the outer link into the one below (sim.kernels.fold_locked)
             if free[3] == 0.0:
                 m02 += m03
@@ -592,12 +657,23 @@ def _make_rollout(
             grf_y = vl(model.total_mass * g) - wp.cw_mul(u0x, pdd0) - wp.cw_mul(u0y, sq0)
             grf_y += -wp.cw_mul(u1x, pdd1) - wp.cw_mul(u1y, sq1) - wp.cw_mul(u2x, pdd2) - wp.cw_mul(u2y, sq2)
             grf_y += -wp.cw_mul(u3x, pdd3) - wp.cw_mul(u3y, sq3)
+            # the knee centre's own acceleration (zero on a pin): slide * qdd_knee + centre_acc
+            move_x = wp.cw_mul(slx, pdd0 - pdd1) + cax
+            move_y = wp.cw_mul(sly, pdd0 - pdd1) + cay
+            if wp.static(shifting):
+                grf_x += move_x * m_up
+                grf_y += move_y * m_up
             moment = vl(model.foot_com[0] * model.foot_mass * g) - grf_x * model.ankle_height - tau0
             grf_y += vl(model.foot_mass * g)
             # joint velocities and accelerations (ankle fixed), then segment powers |N_b . pdot_b|
             j1vx, j1vy = wp.cw_mul(w0y, pd0), -wp.cw_mul(w0x, pd0)
             j1ax = wp.cw_mul(w0y, pdd0) - wp.cw_mul(w0x, sq0)
             j1ay = -wp.cw_mul(w0x, pdd0) - wp.cw_mul(w0y, sq0)
+            if wp.static(shifting):
+                j1vx += wp.cw_mul(slx, qd1)
+                j1vy += wp.cw_mul(sly, qd1)
+                j1ax += move_x
+                j1ay += move_y
             j2vx, j2vy = j1vx + wp.cw_mul(w1y, pd1), j1vy - wp.cw_mul(w1x, pd1)
             j2ax = j1ax + wp.cw_mul(w1y, pdd1) - wp.cw_mul(w1x, sq1)
             j2ay = j1ay - wp.cw_mul(w1x, pdd1) - wp.cw_mul(w1y, sq1)
@@ -685,11 +761,17 @@ _VARIANTS: dict = {}
 
 
 def rollout_kernel(
-    nmuscle: int, nbody: int, lanes: int, linear: bool = False, dgf: bool = False, pennated: bool = False
+    nmuscle: int,
+    nbody: int,
+    lanes: int,
+    linear: bool = False,
+    dgf: bool = False,
+    pennated: bool = False,
+    shifting: bool = False,
 ):
     """The lane rollout kernel for a model's muscle and body counts (cached, CPU only);
-    ``linear``, ``dgf``, ``pennated``: see ``sim.kernels._make_rollout``."""
-    key = (nmuscle, nbody, lanes, linear, dgf, pennated)
+    ``linear``, ``dgf``, ``pennated``, ``shifting``: see ``sim.kernels._make_rollout``."""
+    key = (nmuscle, nbody, lanes, linear, dgf, pennated, shifting)
     if key not in _VARIANTS:
         # -ffp-contract=fast: FMA across Warp's one-operation statements, as in sim.kernels.
         # -fno-unroll-loops: clang otherwise unrolls each fixed-length lane loop of Warp's vector
@@ -701,6 +783,8 @@ def rollout_kernel(
             flags += " -mprefer-vector-width=512"
         options = {"enable_backward": False, "cpu_compiler_flags": flags}
         _VARIANTS[key] = wp.kernel(
-            _make_rollout(nmuscle, nbody, lanes, linear, dgf, pennated), module="unique", module_options=options
+            _make_rollout(nmuscle, nbody, lanes, linear, dgf, pennated, shifting),
+            module="unique",
+            module_options=options,
         )
     return _VARIANTS[key]

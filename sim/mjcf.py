@@ -14,12 +14,19 @@ def _vec(*values: float) -> str:
     return " ".join(f"{v:.17g}" for v in values)
 
 
-def to_mjcf(model: Model, *, dt: float = 1e-3, actuators: bool = True) -> str:
+def to_mjcf(model: Model, *, dt: float = 1e-3, actuators: bool = True, pin_knee: bool = False) -> str:
     """MJCF text of the chain: one hinge per free joint, motors with gear 1 if ``actuators``.
 
     Locked joints become welds. Gravity on, contacts off, no damping or armature, Euler
     (semi-implicit) integration at ``dt``, so ``qacc`` equals our rigid-chain accelerations.
+    A knee whose centre translates (``Model.knee_shift``) has no hinge equivalent: it is refused
+    unless ``pin_knee``, which exports it as a pin at the standing knee centre.
     """
+    if model.knee_translates and not pin_knee:
+        raise ValueError(
+            f"model {model.name!r}: its knee centre translates with the knee angle, which an MJCF hinge "
+            "cannot express; pass pin_knee=True to export a pin at the standing knee centre"
+        )
     inertials: dict[int, list[str]] = {k: [] for k in range(NJOINT)}
     for name, link, mass, com, inertia in zip(
         model.body_names, model.body_link, model.body_mass, model.body_com, model.body_inertia

@@ -27,7 +27,7 @@ MUSCLE_MODELS = ("hill-stroeve", "degroote-fregly")
 _KEYS = {
     "model": {"name", "description", "gravity", "source", "muscle_model", "passive_fibres", "legs"},
     "foot": {"ankle_height", "heel_x", "toe_x", "mass", "com", "source"},
-    "joint": {"name", "range_deg", "locked", "damping", "source"},
+    "joint": {"name", "range_deg", "locked", "damping", "centre_shift_forward", "centre_shift_along", "source"},
     "limits": {"stiffness", "angle_scale", "damping", "source"},
     "activation": {"tau_activation", "tau_deactivation", "activation_min", "source"},
     "segment": {
@@ -287,6 +287,7 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
         )
     joint_min, joint_max = np.zeros(NJOINT), np.zeros(NJOINT)
     joint_locked, joint_damping = np.zeros(NJOINT, bool), np.zeros(NJOINT)
+    knee_shift = np.zeros((3, 2))
     for k, table in enumerate(joints):
         jr = _Reader(origin, f"joint.{JOINT_NAMES[k]}", table, "joint")
         lo, hi = jr.vector("range_deg", 2)
@@ -295,6 +296,11 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
         joint_min[k], joint_max[k] = np.radians(lo), np.radians(hi)
         joint_locked[k] = jr.boolean("locked", False)
         joint_damping[k] = jr.number("damping", 0.0, nonnegative=True)
+        for column, key in enumerate(("centre_shift_forward", "centre_shift_along")):
+            if jr.has(key):
+                if JOINT_NAMES[k] != "knee":
+                    jr.fail(key, table[key], "only the knee's centre may translate with its angle")
+                knee_shift[:, column] = jr.vector(key, 3)
         sources[f"joint.{JOINT_NAMES[k]}"] = jr.string("source")
     if joint_locked[0]:
         raise InputError(f"{origin}: joint.ankle.locked = true: the ankle cannot be locked")
@@ -496,6 +502,7 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
         muscle_model=muscle_model,
         passive_fibres=passive_fibres,
         legs=int(legs),
+        knee_shift=knee_shift,
         sources=sources,
     )
     validate(model, origin=origin)
@@ -536,6 +543,7 @@ def validate(model: Model, *, origin: str = "<model>") -> Model:
         "pennation": (nm,),
         "fl_width_scale": (nm,),
         "fiber_damping": (nm,),
+        "knee_shift": (3, 2),
     }
     for field, shape in shapes.items():
         value = np.asarray(getattr(model, field))
@@ -579,6 +587,16 @@ def validate(model: Model, *, origin: str = "<model>") -> Model:
             f"{origin}: muscle {model.muscle_names[i]!r}: path length standing {length[0, i]:.4f} m is not longer "
             f"than its tendon ({model.l_tendon[i]:.4f} m)"
         )
+    if model.knee_translates:
+        from muscleplan.sim.reference import knee_shift
+
+        angles = np.linspace(model.joint_min[1], model.joint_max[1], 49)
+        travel = np.linalg.norm(knee_shift(model, angles)[0], axis=-1).max()
+        if travel > 0.05:
+            raise InputError(
+                f"{origin}: joint.knee centre_shift moves the knee centre {travel * 1000:.0f} mm over its range "
+                f"(coefficients {model.knee_shift.T.tolist()} m/rad^k): expected at most 50 mm"
+            )
     if set(np.unique(model.body_link)) != set(range(NJOINT)):
         raise InputError(f"{origin}: body_link = {model.body_link.tolist()}: every link needs a body")
     return model
@@ -649,6 +667,7 @@ def build_model(spec: BodySpec, base: Model) -> Model:
         base,
         name=spec.name,
         link_next=base.link_next * link_scale[:, None],
+        knee_shift=base.knee_shift * link_scale[0],
         body_mass=mass,
         body_com=base.body_com * scale[:, None],
         body_inertia=inertia,

@@ -163,12 +163,28 @@ class Kinematics:
     """Body COM acceleration at qdd = 0 [m/s^2], (nbatch, nbody, 2) (needs qd; zero if None)."""
 
 
+def knee_shift(model: Model, q_knee):
+    """The knee centre's translation d(q) in the shank frame [m] and its first and second
+    derivatives in the knee angle, each (..., 2) as (forward, along): d = sum_k c_k q^k."""
+    q = np.asarray(q_knee, dtype=np.float64)[..., None]
+    c1, c2, c3 = model.knee_shift
+    return (c1 * q + c2 * q**2 + c3 * q**3, c1 + 2.0 * c2 * q + 3.0 * c3 * q**2, 2.0 * c2 + 6.0 * c3 * q)
+
+
 def kinematics(model: Model, q, qd=None) -> Kinematics:
-    """Forward kinematics with Jacobians built column by column from the link geometry."""
+    """Forward kinematics with Jacobians built column by column from the link geometry.
+
+    A translating knee (``Model.knee_shift``) lengthens the shank's link vector to
+    n_0 + d(q_knee): every body above the knee then also moves with dq_knee along
+    D = R(phi_shank) d'(q_knee), and its acceleration at qdd = 0 gains
+    2 phid_shank qd_knee dD/dphi + R(phi_shank) d'' qd_knee^2."""
     q = np.asarray(q, dtype=np.float64)
     nbatch = q.shape[0]
     phi = q @ _S.T
-    seg = _rotate(phi, model.link_next[None])  # world vector of each link, (b, 4, 2)
+    local = np.broadcast_to(model.link_next, (nbatch, NJOINT, 2)).copy()
+    shift, dshift, ddshift = knee_shift(model, q[:, 1])
+    local[:, 0] += shift
+    seg = _rotate(phi, local)  # world vector of each link, (b, 4, 2)
     joint_pos = np.zeros((nbatch, NJOINT, 2))
     joint_pos[:, 0] = (0.0, model.ankle_height)
     for k in range(1, NJOINT):
@@ -185,13 +201,20 @@ def kinematics(model: Model, q, qd=None) -> Kinematics:
             dphi[:, b, :, lk] = perp(seg[:, lk])
         dphi[:, b, :, k] = perp(com[:, b])
     jacobian = dphi @ _S
+    slide = _rotate(phi[:, 0], dshift)  # D = d(knee centre) / d q_knee in the world, (b, 2)
+    above = (link >= 1)[None, :, None]
+    jacobian[..., 1] += above * slide[:, None]
     bias = np.zeros((nbatch, model.nbody, 2))
     if qd is not None:
-        phid = np.asarray(qd, dtype=np.float64) @ _S.T
+        qd = np.asarray(qd, dtype=np.float64)
+        phid = qd @ _S.T
         for b, k in enumerate(link):
             for lk in range(k):
                 bias[:, b] -= seg[:, lk] * phid[:, lk, None] ** 2
             bias[:, b] -= com[:, b] * phid[:, k, None] ** 2
+        knee_rate = qd[:, 1, None]
+        centre = 2.0 * perp(slide) * phid[:, 0, None] * knee_rate + _rotate(phi[:, 0], ddshift) * knee_rate**2
+        bias += above * centre[:, None]
     return Kinematics(phi, joint_pos, body_pos, jacobian, bias)
 
 

@@ -177,6 +177,8 @@ class Simulator:
         arr.link_moment = self._kernels.mat24(*moment.T.ravel())
         arr.link_diag = wp.vec4(*diag)
         arr.total_mass = float(model.body_mass.sum())
+        arr.knee_shift1, arr.knee_shift2, arr.knee_shift3 = (wp.vec2(*row) for row in model.knee_shift)
+        arr.mass_above_knee = float(model.body_mass[model.body_link >= 1].sum())
         bodies = np.zeros((kernels.MAX_BODIES, 4))
         bodies[: model.nbody, 0] = model.body_link
         bodies[: model.nbody, 1] = model.body_mass

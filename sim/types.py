@@ -153,6 +153,13 @@ class Model:
     """How many legs the chain stands for: 2 (both lumped into one, the paper's body: masses and
     muscle forces are of both legs) or 1 (Moco's squat model: one leg)."""
 
+    knee_shift: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((3, 2)))
+    """Translation of the knee centre with the knee angle (OpenSim's CustomJoint with spline
+    translations, e.g. Rajagopal 2016 and Moco's squat model): the knee sits at
+    n_shank + d(q_knee) in the shank frame, d(q) = sum_k knee_shift[k-1] q^k for k = 1..3
+    [m per rad^k] as (forward, along), so d(0) = 0 and ``link_next[0]`` is the standing knee.
+    Zero: a pin (the paper's body). The thigh and everything above move with the centre."""
+
     sources: dict = dataclasses.field(default_factory=dict, compare=False)
     """Citation of every number, keyed like the model file ("muscle.vasti", "segment.head")."""
 
@@ -163,6 +170,11 @@ class Model:
     @property
     def nmuscle(self) -> int:
         return len(self.muscle_names)
+
+    @property
+    def knee_translates(self) -> bool:
+        """True when the knee centre moves with the knee angle (``knee_shift`` non-zero)."""
+        return bool(np.any(self.knee_shift != 0.0))
 
     @property
     def total_mass(self) -> float:

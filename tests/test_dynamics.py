@@ -29,8 +29,10 @@ def test_mass_matrix_symmetric_positive_definite(name, rng):
 
 @pytest.mark.parametrize("name", ["paper", "moco-squat"])
 def test_forward_dynamics_matches_mujoco(name, rng):
-    """Same chain written as MJCF: qacc and M agree to 1e-8 in float64."""
-    model = sim.preset(name)
+    """Same chain written as MJCF: qacc and M agree to 1e-8 in float64. MJCF hinges cannot move
+    their centre, so moco-squat's translating knee is pinned here (its knee centre is held to
+    OpenSim's own dynamics in test_opensim_agreement, and to closed-form checks below)."""
+    model = dataclasses.replace(sim.preset(name), knee_shift=np.zeros((3, 2)))
     mj = mujoco.MjModel.from_xml_string(to_mjcf(model))
     data = mujoco.MjData(mj)
     free = _free(model)
@@ -149,3 +151,64 @@ def test_sign_conventions(paper):
     # a flexor shortens when its joint flexes
     length, _ = reference.muscle_state(paper, np.array([[0, 0, 0.3, 0]]), np.zeros((1, 4)))
     assert length[0, paper.muscle_index("iliopsoas")] < paper.l_rest[paper.muscle_index("iliopsoas")]
+
+
+def _cubic_knee(model):
+    """moco-squat's knee with an exaggerated cubic centre path (every term of d, d', d'' used)."""
+    shift = np.array([[-0.0059, -0.0031], [0.004, -0.003], [-0.0015, 0.001]])
+    return dataclasses.replace(model, knee_shift=shift)
+
+
+def test_translating_knee_kinematics_closed_form(rng):
+    """The knee centre sits at n_0 + d(q_knee) in the shank frame; body Jacobians are the
+    derivatives of the body positions and the bias accelerations are d/dt (J) qd (central
+    differences, float64)."""
+    model = _cubic_knee(sim.preset("moco-squat"))
+    q, qd, _ = random_states(model, rng, 8, spread=0.7, speed=2.0)
+    q[:, 1] = rng.uniform(0.1, 2.0, 8)
+    kin = reference.kinematics(model, q, qd)
+    phi0 = q[:, 0]
+    shift = reference.knee_shift(model, q[:, 1])[0]
+    local = model.link_next[0] + shift
+    knee = np.stack(
+        [
+            local[:, 0] * np.cos(phi0) + local[:, 1] * np.sin(phi0),
+            -local[:, 0] * np.sin(phi0) + local[:, 1] * np.cos(phi0),
+        ],
+        -1,
+    )
+    np.testing.assert_allclose(kin.joint_pos[:, 1], knee + [0.0, model.ankle_height], atol=1e-15)
+    h = 1e-6
+    for j in range(4):
+        step = np.zeros(4)
+        step[j] = h
+        fd = (reference.kinematics(model, q + step).body_pos - reference.kinematics(model, q - step).body_pos) / (2 * h)
+        np.testing.assert_allclose(kin.jacobian[..., j], fd, atol=1e-8)
+    dt = 1e-6
+    jdot = (
+        np.einsum("nbcj,nj->nbc", reference.kinematics(model, q + qd * dt).jacobian, qd)
+        - np.einsum("nbcj,nj->nbc", reference.kinematics(model, q - qd * dt).jacobian, qd)
+    ) / (2 * dt)
+    np.testing.assert_allclose(kin.bias_accel, jdot, atol=1e-6)
+
+
+def test_translating_knee_conserves_energy():
+    """Muscles off, no damping: the chain with a moving knee centre keeps its energy to first
+    order in dt (an inconsistent mass matrix or bias term would drift at any dt)."""
+    model = _passive_chain(_cubic_knee(sim.preset("moco-squat")), gravity=-9.81)
+    q0 = np.array([[0.5, 1.2, -0.4, 0.0]])
+    errors = []
+    for dt in (1e-3, 5e-4):
+        q, qd = q0.copy(), np.zeros((1, 4))
+        e0, drift, scale = reference.energy(model, q, qd)[0], 0.0, 0.0
+        for _ in range(round(1.0 / dt)):
+            qdd, _ = reference.forward_dynamics(model, q, qd, reference.limit_torque(model, q, qd))
+            qd = np.where(model.joint_locked, 0.0, qd + qdd * dt)
+            q = q + qd * dt
+            drift = max(drift, abs(reference.energy(model, q, qd)[0] - e0))
+            scale = max(scale, 0.5 * float(qd[0] @ sim.mass_matrix(model, q)[0] @ qd[0]))
+        errors.append(drift)
+        # this hanging chain swings faster than the paper's (C ~ 110-140 /s, with or without the
+        # translation; a wrong mass matrix or bias term would not shrink with dt)
+        assert drift <= 200.0 * dt * scale, (dt, drift, scale)
+    assert 1.6 < errors[0] / errors[1] < 2.5, errors  # first order: the scheme's error, not the model's

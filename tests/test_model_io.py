@@ -124,3 +124,28 @@ def test_build_model_identity_and_scaling():
         sim.build_model(sim.BodySpec(segment_scale={}, segment_mass={}, muscle_strength={"deltoid": 1.0}), base)
     with pytest.raises(ValueError, match="segment 'thigh' = -2"):
         sim.build_model(sim.BodySpec(segment_scale={}, segment_mass={"thigh": -2.0}), base)
+
+
+def test_knee_centre_shift_in_model_files():
+    """centre_shift_* is read on the knee (moco-squat: OpenSim's linear translation), scaled with
+    the shank by build_model, refused on another joint or when it moves the centre > 50 mm."""
+    base = tomllib.loads((PRESET_DIR / "moco_squat.toml").read_text())
+    model = sim.model_from_dict(copy.deepcopy(base), origin="moco.toml")
+    np.testing.assert_allclose(model.knee_shift[0], [-0.0058837, -0.00313084])
+    assert model.knee_translates and not sim.preset("paper").knee_translates
+    built = sim.build_model(sim.BodySpec(segment_scale={"shank": 1.1}, segment_mass={}), model)
+    np.testing.assert_allclose(built.knee_shift, model.knee_shift * 1.1)
+    hip = copy.deepcopy(base)
+    hip["joint"][2]["centre_shift_forward"] = [0.001, 0.0, 0.0]
+    with pytest.raises(ValueError, match=r"joint.hip.centre_shift_forward = .*only the knee's centre"):
+        sim.model_from_dict(hip, origin="x.toml")
+    far = copy.deepcopy(base)
+    far["joint"][1]["centre_shift_along"] = [0.1, 0.0, 0.0]
+    with pytest.raises(
+        ValueError, match=r"x.toml: joint.knee centre_shift moves the knee centre 210 mm over its range"
+    ):
+        sim.model_from_dict(far, origin="x.toml")
+    short = copy.deepcopy(base)
+    short["joint"][1]["centre_shift_along"] = [0.1]
+    with pytest.raises(ValueError, match=r"centre_shift_along = \[0.1\]: expected a list of 3 numbers"):
+        sim.model_from_dict(short, origin="x.toml")

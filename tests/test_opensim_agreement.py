@@ -5,6 +5,7 @@ lengths and moment arms from the fitted paths at 300 poses, forward simulations)
 optimal rise: ``../shared/reference/moco/moco_rise_1s_solution.sto``.
 """
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -112,52 +113,116 @@ def _moco_solution():
     return table[:, 0], q, qd, column
 
 
+def _inverse_dynamics(model, q, qd, qdd, torque=None):
+    """Net joint moments of a motion on our model [N m], (T, 4): M (qdd - qdd_free)."""
+    free_acc, _ = reference.forward_dynamics(model, q, qd, np.zeros_like(q) if torque is None else torque)
+    return np.einsum("nij,nj->ni", reference.mass_matrix(model, q), qdd - free_acc)
+
+
 def test_inverse_dynamics_of_moco_motion_matches_its_muscle_moments(moco):
     """Moco's solution has no reserve actuators: its muscles under its activations produce the
-    net joint moments of its motion. Our muscles under the same activations against our inverse
-    dynamics of the same motion: the hip agrees within the issue's 3 N m RMS. The knee (6.2) and
-    the ankle (7.7) do not yet: Moco's knee is a CustomJoint whose centre translates with the
-    angle, with a patella; ours is a pin (the bounds below guard what is reached)."""
+    net joint moments of its motion. Our muscles under the same activations against OpenSim's
+    inverse dynamics of the same motion agree within the issue's 3 N m RMS at every joint (0.2 /
+    1.1 / 0.3 measured): the muscle side is OpenSim's."""
     from scipy.interpolate import CubicSpline
 
     t, q, qd, column = _moco_solution()
     a = np.column_stack([column(f"/forceset/{OPENSIM[n]}") for n in moco.muscle_names])
-    qdd = CubicSpline(t, qd, axis=0)(t, 1)
     force = reference.muscle_force(moco, q, qd, a)
-    muscle = reference.muscle_torque(moco, q, force)
-    passive = reference.limit_torque(moco, q, qd)
-    free_acc, _ = reference.forward_dynamics(moco, q, qd, passive)
-    needed = np.einsum("nij,nj->ni", reference.mass_matrix(moco, q), qdd - free_acc)
-    rms = np.sqrt(np.mean((muscle - needed)[:, :3] ** 2, axis=0))
-    assert rms[2] <= 3.0, rms  # hip: the issue's target
-    assert rms[1] <= 7.0 and rms[0] <= 8.5, rms  # knee, ankle: target 3 N m missed (pin knee)
+    muscle = reference.muscle_torque(moco, q, force)[:, :3]
+    opensim = -np.asarray(DATA["inverse_dynamics_moco_rise"]["net_moment_Nm"])
+    rms = np.sqrt(np.mean((muscle - opensim) ** 2, axis=0))
+    assert rms.max() <= 1.5, rms
+    # and against our own inverse dynamics (the chain below): within the chain's error
+    needed = _inverse_dynamics(moco, q, qd, CubicSpline(t, qd, axis=0)(t, 1), reference.limit_torque(moco, q, qd))
+    assert np.sqrt(np.mean((muscle - needed[:, :3]) ** 2, axis=0)).max() <= 4.5
 
 
 def test_rigid_chain_against_opensim_inverse_dynamics(moco):
     """Our inverse dynamics of Moco's rise against OpenSim's InverseDynamicsSolver on the same
-    motion and accelerations. Standing geometry agrees (segment COMs within 2 mm while the knee is
-    nearly straight); at the squat the knee centre of Moco's CustomJoint has moved 13.6 mm,
-    which our pin does not do: static moments at Moco's squat pose differ by 16 / 5 / 1.5 N m
-    (ankle / knee / hip), RMS over the rise 24 / 11.6 / 8.0 N m (the issue's 3 N m: missed).
-    The bounds guard what is reached."""
+    motion and accelerations, with the knee centre translating as Moco's CustomJoint has it.
+
+    On the model with its ankle axis perpendicular to the sagittal plane (the one change
+    ``tools/opensim_reference.py`` makes for ``net_moment_planar_ankle_Nm``) the two agree to
+    0.02 N m RMS. On Moco's model itself the ankle is off by 4.1 N m RMS (target 3: missed),
+    knee 1.8, hip 0.9: its ankle PinJoint axis is turned 6 deg about the vertical, and with the
+    upper body 8 cm medial of the right ankle gravity has a moment about that axis that no
+    planar chain has (about 3 N m standing). With the knee as a pin it was 24 / 11.6 / 8 N m."""
     ref = DATA["inverse_dynamics_moco_rise"]
     t, q, qd, _ = _moco_solution()
-    qdd = _ours(ref["acceleration_rad_s2"])
-    free_acc, _ = reference.forward_dynamics(moco, q, qd, np.zeros_like(q))
-    ours = np.einsum("nij,nj->ni", reference.mass_matrix(moco, q), qdd - free_acc)[:, :3]
-    opensim = -np.asarray(ref["net_moment_Nm"])
-    static = np.abs(ours[0] - opensim[0])
-    assert static[2] <= 2.0 and static[1] <= 6.0 and static[0] <= 17.0, static
-    rms = np.sqrt(np.mean((ours - opensim) ** 2, axis=0))
-    assert rms[0] <= 25.0 and rms[1] <= 12.5 and rms[2] <= 8.5, rms
-    # the knee translation is the cause: body COMs agree where the knee is nearly straight
+    ours = _inverse_dynamics(moco, q, qd, _ours(ref["acceleration_rad_s2"]))[:, :3]
+    planar = -np.asarray(ref["net_moment_planar_ankle_Nm"])
+    assert np.sqrt(np.mean((ours - planar) ** 2, axis=0)).max() <= 0.1
+    rms = np.sqrt(np.mean((ours + np.asarray(ref["net_moment_Nm"])) ** 2, axis=0))
+    assert rms[1] <= 3.0 and rms[2] <= 3.0 and rms[0] <= 4.5, rms
+    pin = dataclasses.replace(moco, knee_shift=np.zeros((3, 2)))
+    pinned = _inverse_dynamics(pin, q, qd, _ours(ref["acceleration_rad_s2"]))[:, :3]
+    assert np.sqrt(np.mean((pinned - planar) ** 2, axis=0))[:2].min() > 3.0  # the translation is what mattered
+    # the knee centre itself: OpenSim's joint centres at 60 poses within 1.1 mm (the oblique ankle)
     poses = np.asarray(DATA["poses_rad"][:60])
     kin = reference.kinematics(moco, _ours(poses))
     ankle_x = DATA["bodies_standing"]["joint_centres"]["ankle_r"][0][0]
-    thigh = np.asarray(DATA["bodies_at_poses"]["bodies"]["femur_r"]["com"]) - [ankle_x, 0.0]
-    error = np.linalg.norm(kin.body_pos[:, moco.body_names.index("thigh")] - thigh, axis=1)
-    straight = np.abs(poses[:, 1]) < 0.2  # knee within 11 deg of straight: the centre moved <= 2 mm
-    assert straight.any() and error[straight].max() < 2.5e-3 and error.max() < 15e-3
+    knee = np.asarray(DATA["bodies_at_poses"]["joint_centres"]["knee_r"]) - [ankle_x, 0.0]
+    assert np.linalg.norm(kin.joint_pos[:, 1] - knee, axis=1).max() < 1.1e-3
+
+
+def _replay(model, run, *, lanes=None):
+    """Our Warp simulator (CPU, float32) from OpenSim's start under the run's controls
+    (OpenSim's PiecewiseLinearFunction, sampled at each 1 ms step's middle): angles every 10 ms."""
+    order = [DATA["muscles"].index(OPENSIM[n]) for n in model.muscle_names]
+    knots, controls = np.asarray(run["control_time_s"]), np.asarray(run["controls"])[:, order]
+    dt, seconds = 1e-3, run["time_s"][-1]
+    steps = round(seconds / dt)
+    middle = (np.arange(steps) + 0.5) * dt
+    schedule = np.column_stack([np.interp(middle, knots, controls[:, i]) for i in range(model.nmuscle)])[None]
+    start = _ours(np.column_stack([run[c][:1] for c in DATA["coordinates"]]))
+    out = sim.Simulator(model, dt=dt, lanes=lanes).rollout(
+        start, np.zeros((1, 4)), schedule[:, 0], schedule, steps, record_every=10
+    )
+    return np.vstack([start[:, :3], out.trajectory.q[0, :, :3]])
+
+
+def _without_limits(model):
+    """OpenSim applies no force at a coordinate's range (the model's ranges only clamp assembly),
+    so the runs that fall go far past ours: compare the dynamics with our limit springs out of reach."""
+    far = np.full(4, 100.0)
+    return dataclasses.replace(
+        model,
+        joint_min=np.where(model.joint_locked, model.joint_min, -far),
+        joint_max=np.where(model.joint_locked, model.joint_max, far),
+    )
+
+
+@pytest.mark.parametrize("name", ["moco_optimal_1s", "all_minimum_falls", "constant_extensors", "moco_ramped"])
+def test_forward_simulation_tracks_opensim(moco, name):
+    """The issue's check: driven by each committed OpenSim schedule from the same start, our
+    simulator tracks OpenSim's joint angles within 2 deg RMS over the run, on the model whose
+    ankle axis is perpendicular to the sagittal plane (0.2-1.0 deg measured). On Moco's own model,
+    Moco's optimal controls are an unstable open-loop rise: there the 6 deg turn of the ankle axis
+    alone moves OpenSim's own run by 30 / 56 deg (knee / hip), and ours follows OpenSim's planar
+    run, not the oblique one; the three other schedules stay within 4 deg of the oblique model."""
+    model = _without_limits(moco)
+    planar = next(f for f in DATA["forward_planar_ankle"] if f["name"] == name)
+    oblique = next(f for f in DATA["forward"] if f["name"] == name)
+    truth = _ours(np.column_stack([planar[c] for c in DATA["coordinates"]]))[:, :3]
+    ours = _replay(model, planar)
+    n = min(len(ours), len(truth))
+    rms = np.degrees(np.sqrt(np.mean((ours[:n] - truth[:n]) ** 2, axis=0)))
+    assert rms.max() <= 2.0, rms
+    other = _ours(np.column_stack([oblique[c] for c in DATA["coordinates"]]))[:, :3]
+    against_oblique = np.degrees(np.sqrt(np.mean((ours[:n] - other[:n]) ** 2, axis=0)))
+    opensim_gap = np.degrees(np.sqrt(np.mean((truth[:n] - other[:n]) ** 2, axis=0)))
+    if name == "moco_optimal_1s":
+        assert opensim_gap.max() > 20.0 and against_oblique.max() > 20.0  # the oblique axis, in OpenSim too
+    else:
+        assert against_oblique.max() <= 4.0, against_oblique
+
+
+def test_scalar_kernel_replay_matches_lane_kernel(moco):
+    """The one-candidate kernel (CUDA's) replays like the CPU lane kernel on the translating knee."""
+    run = next(f for f in DATA["forward_planar_ankle"] if f["name"] == "constant_extensors")
+    model = _without_limits(moco)
+    np.testing.assert_allclose(_replay(model, run, lanes=1), _replay(model, run), atol=np.radians(0.05))
 
 
 def test_minimum_effort_activations_for_moco_motion_correlate_with_moco(moco):

@@ -191,3 +191,19 @@ def test_by_value_parameter_layout_matches_arrays(paper, rng):
     np.testing.assert_allclose(by_value.cost, arrays.cost, rtol=1e-5)
     np.testing.assert_array_equal(by_value.flags, arrays.flags)
     np.testing.assert_allclose(by_value.trajectory.q, arrays.trajectory.q, rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("lanes", [1, None])
+def test_translating_knee_kernels_match_reference(rng, lanes):
+    """Both kernels (one candidate per thread, as on CUDA; SIMD lanes) on a knee centre moving
+    along a cubic path: states, costs, flags and COP margins as the float64 reference."""
+    model = dataclasses.replace(
+        sim.preset("moco-squat"), knee_shift=np.array([[-0.0059, -0.0031], [0.004, -0.003], [-0.0015, 0.001]])
+    )
+    q, qd, a = random_states(model, rng, 64)
+    control = np.clip(a + rng.choice([-0.05, 0.0, 0.05], size=a.shape), 0, 1)
+    got = sim.Simulator(model, lanes=lanes).rollout(q, qd, a, control, 20)
+    ref = reference.rollout(model, q, qd, a, control, 20)
+    _compare(got, ref)
+    pin = reference.rollout(dataclasses.replace(model, knee_shift=np.zeros((3, 2))), q, qd, a, control, 20)
+    assert np.abs(pin.q - ref.q).max() > 1e-4  # the translation changed the motion the kernels matched

@@ -15,7 +15,10 @@ FunctionBasedPaths Moco used. From that model it writes:
 - ``paths``: every muscle's length and moment arms at a few hundred poses, from the fitted paths
   and from the model's original GeometryPaths (the fit error);
 - ``forward``: OpenSim forward simulations (``Manager``) from Moco's squat pose under Moco's 1 s
-  optimal controls and three other activation schedules (one of them falls), states every 10 ms.
+  optimal controls and three other activation schedules (one of them falls), states every 10 ms;
+  ``forward_planar_ankle``: the same on the model whose ankle axis is made perpendicular to the
+  sagittal plane (in the .osim it is turned 6 deg about the vertical, which no planar chain has);
+- ``inverse_dynamics_moco_rise``: InverseDynamicsSolver net moments of Moco's rise on both models.
 
 Angles are OpenSim's (negative = flexion/dorsiflexion); the tests convert.
 """
@@ -37,8 +40,22 @@ MUSCLES = (
 )  # fmt: skip
 
 
-def processed_model(osim, folder: Path, fbp: bool):
-    mp = osim.ModelProcessor(str(folder / "squatToStand_3dof9musc.osim"))
+OBLIQUE_ANKLE = "<orientation>0 -0.105208 0.0186622</orientation>"
+"""The ankle_r PinJoint's two offset frames: its axis is turned 6 deg about the vertical."""
+
+
+def processed_model(osim, folder: Path, fbp: bool, planar_ankle: bool = False):
+    """The model as Moco's example processes it. ``planar_ankle``: the same with the ankle axis
+    perpendicular to the sagittal plane (both offset frames unrotated; the standing pose is
+    unchanged), the one joint a planar chain cannot represent as OpenSim has it."""
+    source = folder / "squatToStand_3dof9musc.osim"
+    if planar_ankle:
+        text = source.read_text()
+        if text.count(OBLIQUE_ANKLE) != 2:
+            raise SystemExit(f"{source}: expected the ankle's two offset frames {OBLIQUE_ANKLE}")
+        source = folder / "squatToStand_3dof9musc_planar_ankle.osim"
+        source.write_text(text.replace(OBLIQUE_ANKLE, "<orientation>0 0 0</orientation>"))
+    mp = osim.ModelProcessor(str(source))
     mp.append(osim.ModOpScaleMaxIsometricForce(2.0))
     mp.append(osim.ModOpReplaceMusclesWithDeGrooteFregly2016())
     mp.append(osim.ModOpIgnorePassiveFiberForcesDGF())
@@ -51,10 +68,13 @@ def processed_model(osim, folder: Path, fbp: bool):
 
 
 def set_pose(model, state, q):
+    """The three angles and the patella's coupled angle (beta = -knee), set directly. Not by
+    ``model.assemble``: it keeps clamped coordinates inside their range, and the model clamps
+    ankle_angle_r to -0.5236..0.6981 rad while Moco's problem bounds it to +-0.75 and its optimal
+    rise dorsiflexes to 36 deg (assembled poses had the ankle at 30 deg from 0.05 to 0.55 s)."""
     for name, value in zip(COORDS, q):
         model.getCoordinateSet().get(name).setValue(state, float(value), False)
     model.getCoordinateSet().get("knee_angle_r_beta").setValue(state, float(-q[1]), False)
-    model.assemble(state)
     model.realizeVelocity(state)
 
 
@@ -87,8 +107,8 @@ def geometry(osim, model, poses):
     return out
 
 
-def forward(osim, folder: Path, name: str, times, controls, seconds: float):
-    model = processed_model(osim, folder, fbp=True)
+def forward(osim, folder: Path, name: str, times, controls, seconds: float, planar_ankle: bool = False):
+    model = processed_model(osim, folder, fbp=True, planar_ankle=planar_ankle)
     controller = osim.PrescribedController()
     for i, m in enumerate(MUSCLES):
         controller.addActuator(model.getMuscles().get(m))
@@ -218,11 +238,22 @@ def main():
             qdd_moco = CubicSpline(times, qd_moco, axis=0)(times, 1)
             id_model = processed_model(osim, folder, fbp=True)
             id_model.updForceSet().clearAndDestroy()  # net moments: the motion's own dynamics
+            id_planar = processed_model(osim, folder, fbp=True, planar_ankle=True)
+            id_planar.updForceSet().clearAndDestroy()
+            schedules = [
+                ("moco_optimal_1s", moco, 1.0),
+                ("all_minimum_falls", low, 0.6),
+                ("constant_extensors", extensors, 1.0),
+                ("moco_ramped", np.minimum(ramp, 1.0), 1.0),
+            ]
             doc_id = {
                 "time_s": times.tolist(),
                 "speed_derivative": "cubic spline of the solution's speeds",
                 "acceleration_rad_s2": qdd_moco.tolist(),
                 "net_moment_Nm": inverse_dynamics(osim, id_model, times, q_moco, qd_moco, qdd_moco).tolist(),
+                "net_moment_planar_ankle_Nm": inverse_dynamics(
+                    osim, id_planar, times, q_moco, qd_moco, qdd_moco
+                ).tolist(),
             }
             doc = {
                 "inverse_dynamics_moco_rise": doc_id,
@@ -238,11 +269,9 @@ def main():
                 "paths_geometry": geometry(osim, geo, poses),
                 "bodies_standing": body_positions(osim, fbp, np.zeros((1, 3))),
                 "bodies_at_poses": body_positions(osim, fbp, poses[:60]),
-                "forward": [
-                    forward(osim, folder, "moco_optimal_1s", times, moco, 1.0),
-                    forward(osim, folder, "all_minimum_falls", times, low, 0.6),
-                    forward(osim, folder, "constant_extensors", times, extensors, 1.0),
-                    forward(osim, folder, "moco_ramped", times, np.minimum(ramp, 1.0), 1.0),
+                "forward": [forward(osim, folder, n, times, u, T) for n, u, T in schedules],
+                "forward_planar_ankle": [
+                    forward(osim, folder, n, times, u, T, planar_ankle=True) for n, u, T in schedules
                 ],
             }
         finally:
