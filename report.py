@@ -71,10 +71,19 @@ def write_tables(folder: Path, result) -> None:
         ["time_s", *[f"{j}_moment_Nm" for j in joints]],
         [[f"{t[i]:.4f}", *np.round(result.joint_torque[i], 4)] for i in range(len(t))],
     )
+    seat = result.seat_force  # with a seat: its reaction beside the ground's (the foot's share)
     _write_csv(
         folder / "grf.csv",
-        ["time_s", "grf_x_N", "grf_y_N", "cop_x_m"],
-        [[f"{t[i]:.4f}", *np.round(result.grf[i], 4), f"{result.cop[i]:.5f}"] for i in range(len(t))],
+        ["time_s", "grf_x_N", "grf_y_N", "cop_x_m", *([] if seat is None else ["seat_x_N", "seat_y_N"])],
+        [
+            [
+                f"{t[i]:.4f}",
+                *np.round(result.grf[i], 4),
+                f"{result.cop[i]:.5f}",
+                *([] if seat is None else np.round(seat[i], 4)),
+            ]
+            for i in range(len(t))
+        ],
     )
     _storage(folder / "plan.mot", "muscleplan joint angles", ["time", *joints], np.column_stack([t, deg]), degrees=True)
     _storage(
@@ -171,6 +180,7 @@ def read_tables(folder: Path, summary: dict, problem):
         stats=dict(summary.get("search") or {}),
         muscle_names=tuple(muscles),
         body_names=tuple(bodies),
+        seat_force=table("grf.csv", ["seat_x_N", "seat_y_N"]) if model.has_seat else None,
     )
 
 
@@ -413,6 +423,8 @@ def _figures(folder: Path, result, problem, *, expert=None):
     ax.legend(fontsize=9, loc="upper right")
     ax2.plot(t, result.grf[:, 1], label="vertical", lw=1.8)
     ax2.plot(t, result.grf[:, 0], label="horizontal", lw=1.8)
+    if result.seat_force is not None:
+        ax2.plot(t, result.seat_force[:, 1], label="seat, vertical", lw=1.8, ls="--")
     ax2.set(xlabel="time [s]", ylabel="ground reaction [N]")
     ax2.legend(fontsize=9)
     for a in (ax, ax2):

@@ -650,6 +650,7 @@ def _assemble(problem, search, goals, schedule, reached_at, status, expansions, 
         stats=stats,
         muscle_names=model.muscle_names,
         body_names=model.body_names,
+        seat_force=dyn.seat_force if model.has_seat else None,
     )
 
 

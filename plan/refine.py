@@ -284,6 +284,9 @@ def _cop_rows_batch(model, q, qd):
     rot = reference._S[model.body_link]  # d phidd_b / d qdd
     m0 = np.sum(pos[..., 0] * fy0 - pos[..., 1] * fx0, axis=1) + model.foot_com[0] * foot
     m1 = (pos[..., 0, None] * fy1 - pos[..., 1, None] * fx1).sum(1) - model.body_inertia @ rot
+    if model.has_seat:  # the seat's push depends on the state only: the foot carries the rest
+        seat = reference.seat_reaction(model, q, qd)
+        g0, m0 = g0 - seat.total[:, 1], m0 - seat.moment
     return g0, g1, m0, m1
 
 
@@ -446,7 +449,7 @@ def _torques_needed(model, q, qd, qdd):
     kin = reference.kinematics(model, q, qd)
     force = model.body_mass[None, :, None] * (np.array([0.0, -model.gravity]) - kin.bias_accel)
     generalised = np.einsum("nbc,nbcj->nj", force, kin.jacobian)
-    passive = reference.limit_torque(model, q, qd)
+    passive = reference.limit_torque(model, q, qd) + reference.seat_reaction(model, q, qd).generalised
     return np.einsum("nij,nj->ni", reference.mass_matrix(model, q), qdd) - generalised - passive
 
 

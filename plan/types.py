@@ -341,3 +341,6 @@ class Plan:
     """Search statistics: expansions, successors simulated, wall seconds, device, heuristic."""
     muscle_names: tuple[str, ...]
     body_names: tuple[str, ...]
+    seat_force: np.ndarray | None = None
+    """Force of the seat on the body [N], shape (T, 2); None for a model without a seat. Seat-off
+    is where its vertical part reaches zero."""

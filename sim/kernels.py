@@ -9,7 +9,7 @@ Equations: method.md sections 4-5; the float64 oracle is ``sim.reference``.
 from __future__ import annotations
 
 import warp as wp
-from muscleplan.sim.types import FLAG_BALANCE, FLAG_JOINT_LIMIT, FLAG_NONFINITE
+from muscleplan.sim.types import FLAG_BALANCE, FLAG_JOINT_LIMIT, FLAG_NONFINITE, SEAT_FRICTION_DAMPING, SEAT_POINTS
 
 # Rollouts are never differentiated: skip adjoint code (smaller, faster to compile).
 wp.set_module_options({"enable_backward": False})
@@ -17,6 +17,9 @@ wp.set_module_options({"enable_backward": False})
 _BALANCE = wp.constant(FLAG_BALANCE)
 _JOINT_LIMIT = wp.constant(FLAG_JOINT_LIMIT)
 _NONFINITE = wp.constant(FLAG_NONFINITE)
+_SEAT_SHARE0 = wp.constant(SEAT_POINTS[0])
+_SEAT_SHARE1 = wp.constant(SEAT_POINTS[1])
+_SEAT_FRICTION = wp.constant(SEAT_FRICTION_DAMPING)
 
 
 mat24 = wp.types.matrix(shape=(2, 4), dtype=wp.float32)
@@ -101,6 +104,11 @@ class ModelArrays:
     knee_shift3: wp.vec2
     mass_above_knee: float
     """Mass of the bodies on the thigh and above [kg] (they ride on the moving knee centre)."""
+    seat_box: wp.vec3
+    """The seat (``sim.types.Model.seat``; kernels built with ``seated``): contact level
+    (height + tissue), front edge x and back edge x [m]."""
+    seat_spring: wp.vec3
+    """Seat stiffness [N/m], damping [N·s/m] and friction coefficient [-]."""
 
 
 # --- muscle curves (method.md section 4) ---------------------------------------------------
@@ -325,6 +333,18 @@ def knee_centre(model: ModelArrays, x: float):
 
 
 @wp.func
+def seat_push(model: ModelArrays, point: wp.vec2, vel: wp.vec2):
+    """The seat's force on a thigh point (zero off the seat): N = max(k pen - c v_y, 0) where the
+    point is sunk pen > 0 below the contact level over the seat, friction -c_f v_x within mu N."""
+    pen = model.seat_box[0] - point[1]
+    normal = float(0.0)
+    if pen > 0.0 and point[0] <= model.seat_box[1] and point[0] >= model.seat_box[2]:
+        normal = wp.max(model.seat_spring[0] * pen - model.seat_spring[1] * vel[1], 0.0)
+    limit = model.seat_spring[2] * normal
+    return wp.vec2(wp.clamp(-_SEAT_FRICTION * vel[0], -limit, limit), normal)
+
+
+@wp.func
 def fold_locked(mass: wp.mat44, rhs: wp.vec4, free: wp.vec4):
     """Merge each locked joint's outer link into the link below (distal to proximal order
     reversed, so chains of locked joints fold correctly); the outer link gets an identity row."""
@@ -378,6 +398,7 @@ def _make_rollout(
     dgf: bool = False,
     pennated: bool = False,
     shifting: bool = False,
+    seated: bool = False,
 ):
     """The rollout kernel function for a model with ``nmuscle`` muscles and ``nbody`` bodies;
     ``by_value``: read muscle and body rows from the by-value matrices (CUDA) or the arrays (CPU).
@@ -386,8 +407,9 @@ def _make_rollout(
     DeGroote-Fregly curves instead of Hill-Stroeve's. ``pennated``: some muscle has a pennation
     angle (otherwise the fibre is the path minus the tendon). ``shifting``: the knee centre
     translates with the knee angle (``sim.types.Model.knee_shift``; the extra terms are derived in
-    ``sim.reference.kinematics``). All four are compile-time (``wp.static``), so a model pays only
-    for what it uses (registers on the GPU).
+    ``sim.reference.kinematics``). ``seated``: the model has a seat (``sim.reference.seat_reaction``).
+    All five are compile-time (``wp.static``), so a model pays only for what it uses (registers on
+    the GPU).
 
     The counts are compile-time constants (closure values), so the muscle and body loops are
     unrolled: the independent per-muscle chains then overlap, and per-thread activations live
@@ -415,6 +437,7 @@ def _make_rollout(
         work_out: wp.array(dtype=wp.vec4),
         margin_out: wp.array(dtype=float),
         flags_out: wp.array(dtype=int),
+        seat_out: wp.array(dtype=float),
         traj_q: wp.array2d(dtype=wp.vec4),
         traj_qd: wp.array2d(dtype=wp.vec4),
         traj_act: wp.array3d(dtype=float),
@@ -431,6 +454,7 @@ def _make_rollout(
         work = wp.vec4(0.0)
         margin = float(1.0e30)
         flags = int(0)
+        seat_last = float(0.0)
         for step in range(steps):
             segment = step // per_segment
             # 1. activations used this step (excitation -> activation when switched on)
@@ -546,10 +570,28 @@ def _make_rollout(
                 u[0, 0] = u[0, 0] + m_up * shift_w[0]
                 u[1, 0] = u[1, 0] + m_up * shift_w[1]
                 diag[0] = diag[0] + m_up * (2.0 * wp.dot(n0, shift) + wp.dot(shift, shift))
+            # 4c. the seat's push on two points of the thigh's axis, as link-angle forces J^T F:
+            #     dp/dphi_0 = perp(w_0), dp/dphi_1 = share perp(w_1), and D along e_0 - e_1
+            seat = wp.vec2(0.0)
+            seat_phi = wp.vec4(0.0)
+            if wp.static(seated):
+                w0 = wp.vec2(w[0, 0], w[1, 0])
+                w1 = wp.vec2(w[0, 1], w[1, 1])
+                knee_pos = wp.vec2(0.0, model.ankle_height) + w0
+                knee_vel = perp(w0) * phid[0] + slide * qd[1]
+                for p in range(2):
+                    share = _SEAT_SHARE0
+                    if p == 1:
+                        share = _SEAT_SHARE1
+                    push = seat_push(model, knee_pos + w1 * share, knee_vel + perp(w1) * (phid[1] * share))
+                    seat += push
+                    along = wp.dot(push, slide)
+                    seat_phi[0] = seat_phi[0] + wp.dot(push, perp(w0)) + along
+                    seat_phi[1] = seat_phi[1] + share * wp.dot(push, perp(w1)) - along
             # 5. equations of motion in link angles (composite links, see chain_mass_matrix):
-            #    M_phi phidd = S^-T tau + Q_gravity + Q_centripetal
+            #    M_phi phidd = S^-T tau + Q_gravity + Q_centripetal (+ the seat)
             tau = torque + passive
-            rhs = wp.vec4(tau[0] + tau[1], -tau[1] - tau[2], tau[2] - tau[3], tau[3])
+            rhs = wp.vec4(tau[0] + tau[1], -tau[1] - tau[2], tau[2] - tau[3], tau[3]) + seat_phi
             rhs += chain_gravity_force(u, model.gravity) + chain_centripetal_force(w, u, phid)
             mass = chain_mass_matrix(w, u, diag)
             if wp.static(shifting):
@@ -595,6 +637,8 @@ def _make_rollout(
             centre_move = slide * qdd[1] + centre_acc  # the knee centre's own acceleration (0 on a pin)
             if wp.static(shifting):
                 grf += m_up * centre_move
+            grf = grf - seat  # the foot carries what the seat does not
+            seat_last = seat[1]
             moment = -model.ankle_height * grf[0] - tau[0] + model.foot_com[0] * model.foot_mass * model.gravity
             grf = grf + wp.vec2(0.0, model.foot_mass * model.gravity)
             # segment forces N_b = m_b (pddot_b - g) and powers |N_b . pdot_b|, joint by joint
@@ -662,6 +706,7 @@ def _make_rollout(
         work_out[tid] = work
         margin_out[tid] = margin
         flags_out[tid] = flags
+        seat_out[tid] = seat_last
 
     return _rollout
 
@@ -672,7 +717,7 @@ _VARIANTS: dict = {}
 def model_variant(model) -> dict:
     """The compile-time options a model's kernel is specialised for: ``linear`` (every path of
     order 1), ``dgf`` (DeGroote-Fregly muscles), ``pennated`` (some pennation angle > 0) and
-    ``shifting`` (the knee centre translates)."""
+    ``shifting`` (the knee centre translates) and ``seated`` (a seat)."""
     import numpy as np
 
     return {
@@ -680,6 +725,7 @@ def model_variant(model) -> dict:
         "dgf": model.muscle_model == "degroote-fregly",
         "pennated": bool(np.any(model.pennation > 0)),
         "shifting": model.knee_translates,
+        "seated": model.has_seat,
     }
 
 
@@ -694,6 +740,7 @@ def rollout_kernel(
     dgf: bool = False,
     pennated: bool = False,
     shifting: bool = False,
+    seated: bool = False,
 ):
     """The rollout kernel specialised to a model's muscle and body counts (cached).
 
@@ -702,7 +749,7 @@ def rollout_kernel(
     ``max_registers`` caps registers per thread on CUDA. ``by_value``: see ``_make_rollout``
     (the simulator sets it on CUDA).
     """
-    key = (nmuscle, nbody, fast_math, max_registers, by_value, linear, dgf, pennated, shifting)
+    key = (nmuscle, nbody, fast_math, max_registers, by_value, linear, dgf, pennated, shifting, seated)
     if key not in _VARIANTS:
         # CPU: let clang fuse multiply-adds across Warp's one-operation statements (FMA is
         # exact-rounding per operation pair, so the NaN checks stay): 1.15x measured on a Xeon.
@@ -712,7 +759,7 @@ def rollout_kernel(
             "cpu_compiler_flags": "-march=native -ffp-contract=fast",
         }
         _VARIANTS[key] = wp.kernel(
-            _make_rollout(nmuscle, nbody, by_value, linear, dgf, pennated, shifting),
+            _make_rollout(nmuscle, nbody, by_value, linear, dgf, pennated, shifting, seated),
             module="unique",
             cuda_max_registers=max_registers,
             module_options=options,

@@ -43,7 +43,7 @@ from muscleplan.sim.kernels import (
     MAX_MUSCLES,
     ModelArrays,
 )
-from muscleplan.sim.types import FLAG_BALANCE, FLAG_JOINT_LIMIT, FLAG_NONFINITE
+from muscleplan.sim.types import FLAG_BALANCE, FLAG_JOINT_LIMIT, FLAG_NONFINITE, SEAT_FRICTION_DAMPING, SEAT_POINTS
 
 _BALANCE = wp.constant(FLAG_BALANCE)
 _JOINT_LIMIT = wp.constant(FLAG_JOINT_LIMIT)
@@ -248,11 +248,14 @@ def _make_rollout(
     dgf: bool = False,
     pennated: bool = False,
     shifting: bool = False,
+    seated: bool = False,
 ):
     """The lane rollout kernel for ``nmuscle`` muscles and ``nbody`` bodies (compile-time
     counts, unrolled as in ``sim.kernels``). Thread t simulates candidates
     offset + t * lanes + l for l < lanes, those below ``end``."""
     p = primitives(lanes)
+    share0, share1 = float(SEAT_POINTS[0]), float(SEAT_POINTS[1])  # closure constants of the kernel
+    friction_slope = -float(SEAT_FRICTION_DAMPING)
     vl, vexp, vsin, vcos, vsqrt, vlog = p["vl"], p["vexp"], p["vsin"], p["vcos"], p["vsqrt"], p["vlog"]
     vwhere, vfinite, vunbalanced, voutside, vnan_to = (
         p["vwhere"], p["vfinite"], p["vunbalanced"], p["voutside"], p["vnan_to"]
@@ -304,6 +307,16 @@ def _make_rollout(
         value = wp.cw_mul(wp.cw_mul(x * c3 + vl(c2), x) + vl(c1), x)
         slope = wp.cw_mul(x * (3.0 * c3) + vl(2.0 * c2), x) + vl(c1)
         return value, slope, x * (6.0 * c3) + vl(2.0 * c2)
+
+    @wp.func
+    def seat_lanes(model: ModelArrays, px: vl, py: vl, vx: vl, vy: vl):
+        """``sim.kernels.seat_push`` per lane: the seat's (F_x, F_y) on a thigh point."""
+        box, spring = model.seat_box, model.seat_spring
+        pen = vl(box[0]) - py
+        normal = wp.max(pen * spring[0] - vy * spring[1], vl(0.0))
+        normal = vwhere(pen, vwhere(vl(box[1]) - px, vwhere(px - vl(box[2]), normal, vl(0.0)), vl(0.0)), vl(0.0))
+        limit = normal * spring[2]
+        return wp.min(wp.max(vx * friction_slope, -limit), limit), normal
 
     @wp.func
     def cross_lanes(ax: vl, ay: vl, bx: vl, by: vl):
@@ -391,6 +404,7 @@ def _make_rollout(
         work_out: wp.array(dtype=wp.vec4),
         margin_out: wp.array(dtype=float),
         flags_out: wp.array(dtype=int),
+        seat_out: wp.array(dtype=float),
         traj_q: wp.array2d(dtype=wp.vec4),
         traj_qd: wp.array2d(dtype=wp.vec4),
         traj_act: wp.array3d(dtype=float),
@@ -420,6 +434,7 @@ def _make_rollout(
         segment_work = zero
         muscle_work = zero
         effort_sum = zero
+        seat_last = zero
         free = model.joint_free
         g = model.gravity
         for step in range(steps):
@@ -544,6 +559,27 @@ def _make_rollout(
                 knee_sq = wp.cw_mul(qd1, qd1)
                 cax = wp.cw_mul(sly, twice) + wp.cw_mul(hx, knee_sq)
                 cay = -wp.cw_mul(slx, twice) + wp.cw_mul(hy, knee_sq)
+            # 4c. the seat's push on the thigh (sim.kernels, step 4c)
+            seat_x, seat_y, seat_q0, seat_q1 = zero, zero, zero, zero
+            if wp.static(seated):
+                kvx = wp.cw_mul(w0y, pd0) + wp.cw_mul(slx, qd1)
+                kvy = -wp.cw_mul(w0x, pd0) + wp.cw_mul(sly, qd1)
+                for p in range(2):
+                    share = share0
+                    if p == 1:
+                        share = share1
+                    fx, fy = seat_lanes(
+                        model,
+                        w0x + w1x * share,
+                        vl(model.ankle_height) + w0y + w1y * share,
+                        kvx + wp.cw_mul(w1y, pd1) * share,
+                        kvy - wp.cw_mul(w1x, pd1) * share,
+                    )
+                    seat_x += fx
+                    seat_y += fy
+                    along = wp.cw_mul(fx, slx) + wp.cw_mul(fy, sly)
+                    seat_q0 += wp.cw_mul(fx, w0y) - wp.cw_mul(fy, w0x) + along
+                    seat_q1 += (wp.cw_mul(fx, w1y) - wp.cw_mul(fy, w1x)) * share - along
             # 5. M_phi phidd = S^-T tau + Q_gravity + Q_centripetal (sim.kernels, step 5)
             diag = model.link_diag
             m00, m11, m22, m33 = vl(diag[0]), vl(diag[1]), vl(diag[2]), vl(diag[3])
@@ -554,11 +590,11 @@ def _make_rollout(
             m13 = wp.cw_mul(w1x, u3x) + wp.cw_mul(w1y, u3y)
             m23 = wp.cw_mul(w2x, u3x) + wp.cw_mul(w2y, u3y)
             sq0, sq1, sq2, sq3 = wp.cw_mul(pd0, pd0), wp.cw_mul(pd1, pd1), wp.cw_mul(pd2, pd2), wp.cw_mul(pd3, pd3)
-            rhs0 = tau0 + tau1 + u0x * g
+            rhs0 = tau0 + tau1 + u0x * g + seat_q0
             rhs0 -= wp.cw_mul(sq1, cross_lanes(w0x, w0y, u1x, u1y))
             rhs0 -= wp.cw_mul(sq2, cross_lanes(w0x, w0y, u2x, u2y))
             rhs0 -= wp.cw_mul(sq3, cross_lanes(w0x, w0y, u3x, u3y))
-            rhs1 = -tau1 - tau2 + u1x * g
+            rhs1 = -tau1 - tau2 + u1x * g + seat_q1
             rhs1 -= wp.cw_mul(sq2, cross_lanes(w1x, w1y, u2x, u2y))
             rhs1 -= wp.cw_mul(sq3, cross_lanes(w1x, w1y, u3x, u3y))
             rhs1 -= wp.cw_mul(sq0, cross_lanes(u1x, u1y, w0x, w0y))
@@ -663,6 +699,10 @@ def _make_rollout(
             if wp.static(shifting):
                 grf_x += move_x * m_up
                 grf_y += move_y * m_up
+            if wp.static(seated):
+                grf_x -= seat_x  # the foot carries what the seat does not
+                grf_y -= seat_y
+                seat_last = vwhere(alive, seat_y, seat_last)
             moment = vl(model.foot_com[0] * model.foot_mass * g) - grf_x * model.ankle_height - tau0
             grf_y += vl(model.foot_mass * g)
             # joint velocities and accelerations (ankle fixed), then segment powers |N_b . pdot_b|
@@ -753,6 +793,7 @@ def _make_rollout(
                 if nonfinite[lane] > 0.0:
                     flags = flags | _NONFINITE
                 flags_out[c] = flags
+                seat_out[c] = seat_last[lane]
 
     return _rollout
 
@@ -768,10 +809,11 @@ def rollout_kernel(
     dgf: bool = False,
     pennated: bool = False,
     shifting: bool = False,
+    seated: bool = False,
 ):
     """The lane rollout kernel for a model's muscle and body counts (cached, CPU only);
-    ``linear``, ``dgf``, ``pennated``, ``shifting``: see ``sim.kernels._make_rollout``."""
-    key = (nmuscle, nbody, lanes, linear, dgf, pennated, shifting)
+    ``linear``, ``dgf``, ``pennated``, ``shifting``, ``seated``: see ``sim.kernels._make_rollout``."""
+    key = (nmuscle, nbody, lanes, linear, dgf, pennated, shifting, seated)
     if key not in _VARIANTS:
         # -ffp-contract=fast: FMA across Warp's one-operation statements, as in sim.kernels.
         # -fno-unroll-loops: clang otherwise unrolls each fixed-length lane loop of Warp's vector
@@ -783,7 +825,7 @@ def rollout_kernel(
             flags += " -mprefer-vector-width=512"
         options = {"enable_backward": False, "cpu_compiler_flags": flags}
         _VARIANTS[key] = wp.kernel(
-            _make_rollout(nmuscle, nbody, lanes, linear, dgf, pennated, shifting),
+            _make_rollout(nmuscle, nbody, lanes, linear, dgf, pennated, shifting, seated),
             module="unique",
             module_options=options,
         )

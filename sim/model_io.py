@@ -60,8 +60,9 @@ _KEYS = {
     }
     | set(_MUSCLE_CURVE_KEYS),
     "path": {"joints", "order", "coefficients", "source", "fit_range_deg", "fit_error"},
+    "seat": {"height", "front_x", "depth", "tissue", "stiffness", "damping", "friction", "source"},
 }
-_TOP = {"model", "foot", "joint", "limits", "activation", "segment", "muscle_defaults", "muscle"}
+_TOP = {"model", "foot", "joint", "limits", "activation", "segment", "muscle_defaults", "muscle", "seat"}
 _LISTS = {"joint", "segment", "muscle"}
 """Top-level keys that are arrays of tables ([[joint]]); the others are single tables."""
 _MAGNITUDE = 1e6
@@ -304,6 +305,21 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
         sources[f"joint.{JOINT_NAMES[k]}"] = jr.string("source")
     if joint_locked[0]:
         raise InputError(f"{origin}: joint.ankle.locked = true: the ankle cannot be locked")
+    seat = np.zeros(7)
+    if "seat" in data:
+        st = _Reader(origin, "seat", data["seat"], "seat")
+        seat[:] = (
+            st.number("height", positive=True),
+            st.number("front_x"),
+            st.number("depth", 0.45, positive=True),
+            st.number("tissue", 0.08, nonnegative=True),
+            st.number("stiffness", 5.0e4, positive=True),
+            st.number("damping", 3.0e3, nonnegative=True),
+            st.number("friction", 0.6, nonnegative=True),
+        )
+        if seat[0] > 1.5:
+            st.fail("height", float(seat[0]), "expected a seat height below 1.5 m")
+        sources["seat"] = st.string("source", "model file")
     lim = _Reader(origin, "limits", data.get("limits", {}), "limits")
     act = _Reader(origin, "activation", data.get("activation", {}), "activation")
 
@@ -503,6 +519,7 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
         passive_fibres=passive_fibres,
         legs=int(legs),
         knee_shift=knee_shift,
+        seat=seat,
         sources=sources,
     )
     validate(model, origin=origin)
@@ -544,6 +561,7 @@ def validate(model: Model, *, origin: str = "<model>") -> Model:
         "fl_width_scale": (nm,),
         "fiber_damping": (nm,),
         "knee_shift": (3, 2),
+        "seat": (7,),
     }
     for field, shape in shapes.items():
         value = np.asarray(getattr(model, field))

@@ -16,6 +16,8 @@ from muscleplan.sim.types import (
     FLAG_NONFINITE,
     JOINT_SIGN,
     NJOINT,
+    SEAT_FRICTION_DAMPING,
+    SEAT_POINTS,
     Model,
     RolloutResult,
     Trajectory,
@@ -161,6 +163,8 @@ class Kinematics:
     """d body_pos / d q [m/rad], (nbatch, nbody, 2, 4)."""
     bias_accel: np.ndarray
     """Body COM acceleration at qdd = 0 [m/s^2], (nbatch, nbody, 2) (needs qd; zero if None)."""
+    joint_jacobian: np.ndarray
+    """d joint_pos / d q [m/rad], (nbatch, 4, 2, 4)."""
 
 
 def knee_shift(model: Model, q_knee):
@@ -204,6 +208,10 @@ def kinematics(model: Model, q, qd=None) -> Kinematics:
     slide = _rotate(phi[:, 0], dshift)  # D = d(knee centre) / d q_knee in the world, (b, 2)
     above = (link >= 1)[None, :, None]
     jacobian[..., 1] += above * slide[:, None]
+    joint_jacobian = np.zeros((nbatch, NJOINT, 2, NJOINT))
+    for k in range(1, NJOINT):
+        joint_jacobian[:, k] = joint_jacobian[:, k - 1] + perp(seg[:, k - 1])[..., None] * _S[k - 1]
+    joint_jacobian[:, 1:, :, 1] += slide[:, None]
     bias = np.zeros((nbatch, model.nbody, 2))
     if qd is not None:
         qd = np.asarray(qd, dtype=np.float64)
@@ -215,7 +223,48 @@ def kinematics(model: Model, q, qd=None) -> Kinematics:
         knee_rate = qd[:, 1, None]
         centre = 2.0 * perp(slide) * phid[:, 0, None] * knee_rate + _rotate(phi[:, 0], ddshift) * knee_rate**2
         bias += above * centre[:, None]
-    return Kinematics(phi, joint_pos, body_pos, jacobian, bias)
+    return Kinematics(phi, joint_pos, body_pos, jacobian, bias, joint_jacobian)
+
+
+@dataclasses.dataclass(frozen=True)
+class SeatReaction:
+    """The seat's push on the thigh at its contact points (``sim.types.SEAT_POINTS``)."""
+
+    point: np.ndarray
+    """Contact points on the thigh's axis [m], (nbatch, npoint, 2)."""
+    force: np.ndarray
+    """Force of the seat on each point [N], (nbatch, npoint, 2) (zero off the seat)."""
+    generalised: np.ndarray
+    """Their joint-space force sum_p J_p^T F_p [N·m], (nbatch, 4)."""
+    total: np.ndarray
+    """Sum over the points [N], (nbatch, 2)."""
+    moment: np.ndarray
+    """Moment of the seat forces about the floor under the ankle [N·m], (nbatch,)."""
+
+
+def seat_reaction(model: Model, q, qd) -> SeatReaction:
+    """Unilateral spring-damper seat (``Model.seat``): at each contact point on the thigh's axis,
+    over the seat (front_x - depth <= x <= front_x) and sunk below height + tissue by pen > 0,
+    N = max(k pen - c v_y, 0) and a friction force -c_f v_x capped at mu N."""
+    q, qd = np.asarray(q, dtype=np.float64), np.asarray(qd, dtype=np.float64)
+    kin = kinematics(model, q)
+    height, front, depth, tissue, stiffness, damping, friction = model.seat
+    points, forces, generalised = [], [], np.zeros_like(q)
+    for share in SEAT_POINTS:
+        point = kin.joint_pos[:, 1] + share * (kin.joint_pos[:, 2] - kin.joint_pos[:, 1])
+        jac = kin.joint_jacobian[:, 1] + share * (kin.joint_jacobian[:, 2] - kin.joint_jacobian[:, 1])
+        vel = np.einsum("ncj,nj->nc", jac, qd)
+        pen = height + tissue - point[:, 1]
+        over = (pen > 0.0) & (point[:, 0] <= front) & (point[:, 0] >= front - depth) & model.has_seat
+        normal = np.where(over, np.maximum(stiffness * pen - damping * vel[:, 1], 0.0), 0.0)
+        limit = friction * normal
+        force = np.stack([np.clip(-SEAT_FRICTION_DAMPING * vel[:, 0], -limit, limit), normal], -1)
+        points.append(point)
+        forces.append(force)
+        generalised += np.einsum("nc,ncj->nj", force, jac)
+    point, force = np.stack(points, 1), np.stack(forces, 1)
+    moment = (point[..., 0] * force[..., 1] - point[..., 1] * force[..., 0]).sum(1)
+    return SeatReaction(point, force, generalised, force.sum(1), moment)
 
 
 def mass_matrix(model: Model, q) -> np.ndarray:
@@ -260,6 +309,8 @@ class Dynamics:
     """Ground reaction force on the foot [N], (nbatch, 2)."""
     cop: np.ndarray
     """Centre of pressure x [m] (relative to the ankle), (nbatch,)."""
+    seat_force: np.ndarray
+    """Force of the seat on the body [N], (nbatch, 2) (zero without a seat or off it)."""
 
 
 def forward_dynamics(model: Model, q, qd, tau):
@@ -282,22 +333,24 @@ def dynamics(model: Model, q, qd, a) -> Dynamics:
     _, rate = muscle_state(model, q, qd)
     torque = muscle_torque(model, q, force)
     passive = limit_torque(model, q, qd)
-    qdd, kin = forward_dynamics(model, q, qd, torque + passive)
+    seat = seat_reaction(model, q, qd)
+    qdd, kin = forward_dynamics(model, q, qd, torque + passive + seat.generalised)
     vel = np.einsum("nbcj,nj->nbc", kin.jacobian, qd)
     acc = np.einsum("nbcj,nj->nbc", kin.jacobian, qdd) + kin.bias_accel
     gravity = np.array([0.0, -model.gravity])
     body_force = model.body_mass[None, :, None] * (acc - gravity)
     foot_force = -model.foot_mass * gravity
-    grf = body_force.sum(1) + foot_force
+    grf = body_force.sum(1) + foot_force - seat.total
     # Moment balance about the origin (floor under the ankle): x_cop R_y equals the rate of
-    # angular momentum minus the gravity moment, sum_b p_b x N_b - I_b phidd_b.
+    # angular momentum minus the gravity moment, sum_b p_b x N_b - I_b phidd_b, less the moment
+    # of the seat's forces.
     phidd = qdd @ _S.T
     cross = kin.body_pos[..., 0] * body_force[..., 1] - kin.body_pos[..., 1] * body_force[..., 0]
-    moment = cross.sum(1) - phidd[:, model.body_link] @ model.body_inertia
+    moment = cross.sum(1) - phidd[:, model.body_link] @ model.body_inertia - seat.moment
     moment += model.foot_com[0] * foot_force[1] - model.foot_com[1] * foot_force[0]
     with np.errstate(divide="ignore", invalid="ignore"):
         cop = moment / grf[:, 1]
-    return Dynamics(qdd, torque, passive, force, rate, kin.body_pos, vel, body_force, grf, cop)
+    return Dynamics(qdd, torque, passive, force, rate, kin.body_pos, vel, body_force, grf, cop, seat.total)
 
 
 def rollout(
@@ -324,6 +377,7 @@ def rollout(
     margin = np.full(nbatch, 1e30)
     flags = np.zeros(nbatch, np.int32)
     alive = np.ones(nbatch, bool)
+    seat_force = np.zeros(nbatch)
     record = []
     for step in range(steps):
         u = np.clip(control[:, step // per_seg], 0.0, 1.0)
@@ -352,6 +406,7 @@ def rollout(
         flags[alive] |= np.where(out, FLAG_JOINT_LIMIT, 0)[alive]
         flags[alive] |= np.where(bad, FLAG_NONFINITE, 0)[alive]
         a[alive] = a_next[alive]
+        seat_force[alive] = dyn.seat_force[alive, 1]
         keep = alive & ~bad
         q[keep], qd[keep] = q_new[keep], qd_new[keep]
         alive = keep
@@ -376,4 +431,5 @@ def rollout(
         cop_margin=margin,
         flags=flags,
         trajectory=trajectory,
+        seat_force=seat_force,
     )

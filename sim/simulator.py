@@ -179,6 +179,9 @@ class Simulator:
         arr.total_mass = float(model.body_mass.sum())
         arr.knee_shift1, arr.knee_shift2, arr.knee_shift3 = (wp.vec2(*row) for row in model.knee_shift)
         arr.mass_above_knee = float(model.body_mass[model.body_link >= 1].sum())
+        height, front, depth, tissue, stiffness, damping, friction = model.seat
+        arr.seat_box = wp.vec3(height + tissue, front, front - depth)
+        arr.seat_spring = wp.vec3(stiffness, damping, friction)
         bodies = np.zeros((kernels.MAX_BODIES, 4))
         bodies[: model.nbody, 0] = model.body_link
         bodies[: model.nbody, 1] = model.body_mass
@@ -233,6 +236,7 @@ class Simulator:
                 "work_out": wp.empty(nbatch, dtype=wp.vec4, device=dev),
                 "margin_out": wp.empty(nbatch, dtype=wp.float32, device=dev),
                 "flags_out": wp.empty(nbatch, dtype=wp.int32, device=dev),
+                "seat_out": wp.empty(nbatch, dtype=wp.float32, device=dev),
                 "traj_q": wp.empty((nbatch if nrecord else 1, nr), dtype=wp.vec4, device=dev),
                 "traj_qd": wp.empty((nbatch if nrecord else 1, nr), dtype=wp.vec4, device=dev),
                 "traj_act": wp.empty((nbatch if nrecord else 1, nr, nm), dtype=wp.float32, device=dev),
@@ -253,6 +257,7 @@ class Simulator:
                 "work_out",
                 "margin_out",
                 "flags_out",
+                "seat_out",
                 "traj_q",
                 "traj_qd",
                 "traj_act",
@@ -339,6 +344,7 @@ class Simulator:
             cop_margin=buf["margin_out"].numpy().astype(np.float64),
             flags=buf["flags_out"].numpy(),
             trajectory=trajectory,
+            seat_force=buf["seat_out"].numpy().astype(np.float64),
         )
 
     def _check(self, q, qd, activation, control, steps, record_every):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from muscleplan.sim import reference
 from muscleplan.sim.types import Model
@@ -9,10 +11,12 @@ from muscleplan.sim.types import Model
 
 def gravity_torque(model: Model, q) -> np.ndarray:
     """Joint torques that hold the chain still at q against gravity and the passive joint
-    torques [N·m], shape (nbatch, 4) (zero on locked joints)."""
+    torques (and a seat's push, with its sinkage at q) [N·m], shape (nbatch, 4) (zero on
+    locked joints)."""
     q = np.atleast_2d(np.asarray(q, dtype=np.float64))
     qd = np.zeros_like(q)
-    qdd, _ = reference.forward_dynamics(model, q, qd, reference.limit_torque(model, q, qd))
+    held = reference.limit_torque(model, q, qd) + reference.seat_reaction(model, q, qd).generalised
+    qdd, _ = reference.forward_dynamics(model, q, qd, held)
     need = -(reference.mass_matrix(model, q) @ qdd[..., None])[..., 0]
     need[:, model.joint_locked] = 0.0
     return need
@@ -91,3 +95,34 @@ def rebalance_pose(model: Model, q, free, lo_x: float, hi_x: float) -> np.ndarra
             f"(closest: x = {com_x(result.x):+.3f} m)"
         )
     return full(result.x)
+
+
+def seat_under(
+    model: Model,
+    q,
+    *,
+    tissue: float = 0.08,
+    depth: float = 0.7,
+    stiffness: float = 5.0e4,
+    damping: float = 3.0e3,
+    friction: float = 0.6,
+) -> Model:
+    """``model`` with a seat under its thighs at the sitting pose ``q`` (e.g. a recording's first
+    frame): the seat top ``tissue`` below the lower of the thigh's contact points (its axis at
+    the hip centre and mid-thigh), its front edge 3 cm behind the knee, ``depth`` deep. At ``q``
+    the body then touches the seat without load; it settles by a few millimetres under its weight."""
+    from muscleplan.errors import InputError
+    from muscleplan.sim.types import SEAT_POINTS
+
+    q = np.atleast_2d(np.asarray(q, dtype=np.float64))[:1]
+    kin = reference.kinematics(model, q)
+    knee, hip = kin.joint_pos[0, 1], kin.joint_pos[0, 2]
+    lowest = min((knee + share * (hip - knee))[1] for share in SEAT_POINTS)
+    height = lowest - tissue
+    if height <= 0.05:
+        raise InputError(
+            f"model {model.name!r}: the thighs at pose {np.degrees(q[0]).round(1).tolist()} deg are "
+            f"{lowest:.3f} m above the floor, tissue {tissue} m: not a sitting pose (no room for a seat)"
+        )
+    seat = np.array([height, knee[0] - 0.03, depth, tissue, stiffness, damping, friction])
+    return dataclasses.replace(model, seat=seat)

@@ -31,6 +31,12 @@ JOINT_SIGN: tuple[float, ...] = (1.0, -1.0, 1.0, 1.0)
 
 NJOINT = 4
 
+SEAT_POINTS: tuple[float, ...] = (1.0, 0.5)
+"""Where the seat touches the thigh: fractions of the knee-to-hip vector from the knee (the hip
+centre, over the ischial tuberosities, and mid-thigh)."""
+SEAT_FRICTION_DAMPING = 2000.0
+"""Slope of the regularised seat friction [N·s/m]: the tangential force is -c v, capped at mu N."""
+
 FLAG_BALANCE = 1
 """Centre of pressure left the foot (heel..toe) or the vertical ground reaction went negative."""
 FLAG_JOINT_LIMIT = 2
@@ -160,6 +166,14 @@ class Model:
     [m per rad^k] as (forward, along), so d(0) = 0 and ``link_next[0]`` is the standing knee.
     Zero: a pin (the paper's body). The thigh and everything above move with the centre."""
 
+    seat: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(7))
+    """An optional seat under the thighs (all zero: none), as (height, front_x, depth, tissue,
+    stiffness, damping, friction): the seat top's height above the floor [m], its front edge's x
+    relative to the ankle [m] and its depth behind that edge [m]; the soft tissue between the
+    thigh's axis and the seat [m]; a unilateral spring-damper [N/m, N·s/m] at two contact points
+    on the thigh's axis (the hip centre and mid-thigh, ``SEAT_POINTS``); Coulomb friction
+    coefficient [-] (regularised: viscous up to mu times the normal force)."""
+
     sources: dict = dataclasses.field(default_factory=dict, compare=False)
     """Citation of every number, keyed like the model file ("muscle.vasti", "segment.head")."""
 
@@ -175,6 +189,11 @@ class Model:
     def knee_translates(self) -> bool:
         """True when the knee centre moves with the knee angle (``knee_shift`` non-zero)."""
         return bool(np.any(self.knee_shift != 0.0))
+
+    @property
+    def has_seat(self) -> bool:
+        """True when the model has a seat (``seat`` height > 0)."""
+        return bool(self.seat[0] > 0.0)
 
     @property
     def total_mass(self) -> float:
@@ -217,6 +236,9 @@ class RolloutResult:
     flags: np.ndarray
     """Bitwise OR of FLAG_* over the steps, shape (nbatch,), int32."""
     trajectory: Trajectory | None = None
+    seat_force: np.ndarray | None = None
+    """Vertical seat reaction at the last step [N], shape (nbatch,): > 0 while still seated
+    (zero after seat-off and for models without a seat)."""
 
     @property
     def cost(self) -> np.ndarray:

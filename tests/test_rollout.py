@@ -9,7 +9,7 @@ from muscleplan.sim import reference
 
 from tests.conftest import random_states
 
-OUT_NAMES = ("q_out", "qd_out", "act_out", "work_out", "margin_out", "flags_out")
+OUT_NAMES = ("q_out", "qd_out", "act_out", "work_out", "margin_out", "flags_out", "seat_out")
 
 
 def _compare(got, ref, *, q_tol=1e-5):
