@@ -602,7 +602,7 @@ class InProcess:
         return [(spec, run_trial(spec))]
 
     def close(self):
-        pass
+        """Nothing to release: the trials ran in this process."""
 
 
 class LocalPool:

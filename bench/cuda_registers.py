@@ -75,7 +75,7 @@ def main() -> int:
     rows = []
     for variant, fast in (("precise", False), ("fast", True)):
         kernel = kernels.rollout_kernel(
-            model.nmuscle, model.nbody, fast_math=fast, by_value=True, **kernels.model_variant(model)
+            model.nmuscle, model.nbody, fast_math=fast, by_value=True, variant=kernels.model_variant(model)
         )
         with tempfile.TemporaryDirectory() as folder:
             wp.compile_aot_module(kernel.module, arch=args.arch, module_dir=folder, use_ptx=False)

@@ -80,12 +80,12 @@ def main() -> int:
             simulator = sim.Simulator(model, device=args.device, threads=1, lanes=lanes)
             if simulator.lanes > 1:
                 simulator._kernel = lane_kernels.rollout_kernel(
-                    nmuscle, nbody, simulator.lanes, **kernels.model_variant(model)
+                    nmuscle, nbody, simulator.lanes, kernels.model_variant(model)
                 )
             else:
                 simulator._kernel = kernels.rollout_kernel(
                     nmuscle, nbody, fast_math=simulator.fast_math, by_value=simulator._device.is_cuda,
-                    **kernels.model_variant(model),
+                    variant=kernels.model_variant(model),
                 )  # fmt: skip
             wp.load_module(simulator._kernel.module, device=simulator._device, block_dim=simulator.block_dim)
         buf = _fill(simulator, model, args.batch)

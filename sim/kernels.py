@@ -8,6 +8,8 @@ Equations: method.md sections 4-5; the float64 oracle is ``sim.reference``.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import warp as wp
 from muscleplan.sim.types import FLAG_BALANCE, FLAG_JOINT_LIMIT, FLAG_NONFINITE, SEAT_FRICTION_DAMPING, SEAT_POINTS
 
@@ -390,32 +392,37 @@ def body_param_array(model: ModelArrays, b: int, column: int):
     return model.body_rows[b][column]
 
 
-def _make_rollout(
-    nmuscle: int,
-    nbody: int,
-    by_value: bool,
-    linear: bool = False,
-    dgf: bool = False,
-    pennated: bool = False,
-    shifting: bool = False,
-    seated: bool = False,
-):
+class Variant(NamedTuple):
+    """The compile-time options a rollout kernel is specialised for (``model_variant``); each is
+    a ``wp.static`` branch, so a model pays only for what it uses (registers on the GPU)."""
+
+    linear: bool = False
+    dgf: bool = False
+    pennated: bool = False
+    shifting: bool = False
+    seated: bool = False
+
+
+PLAIN = Variant()
+"""Every option off (the default kernel)."""
+
+
+def _make_rollout(nmuscle: int, nbody: int, by_value: bool, variant: Variant):
     """The rollout kernel function for a model with ``nmuscle`` muscles and ``nbody`` bodies;
     ``by_value``: read muscle and body rows from the by-value matrices (CUDA) or the arrays (CPU).
-    ``linear``: every path is of order 1 (constant moment arms, the paper's pulleys), read as
+    ``variant`` (``Variant``): ``linear``: every path is of order 1 (constant moment arms, the paper's pulleys), read as
     L(q) = L(0) - r . q from the muscle rows instead of evaluating the polynomials. ``dgf``: the
     DeGroote-Fregly curves instead of Hill-Stroeve's. ``pennated``: some muscle has a pennation
     angle (otherwise the fibre is the path minus the tendon). ``shifting``: the knee centre
     translates with the knee angle (``sim.types.Model.knee_shift``; the extra terms are derived in
     ``sim.reference.kinematics``). ``seated``: the model has a seat (``sim.reference.seat_reaction``).
-    All five are compile-time (``wp.static``), so a model pays only for what it uses (registers on
-    the GPU).
 
     The counts are compile-time constants (closure values), so the muscle and body loops are
     unrolled: the independent per-muscle chains then overlap, and per-thread activations live
     in registers rather than local memory on the GPU.
     """
 
+    linear, dgf, pennated, shifting, seated = variant  # closure constants of the kernel
     par = muscle_param_by_value if by_value else muscle_param_array
     body_value = body_param_by_value if by_value else body_param_array
 
@@ -714,19 +721,19 @@ def _make_rollout(
 _VARIANTS: dict = {}
 
 
-def model_variant(model) -> dict:
+def model_variant(model) -> Variant:
     """The compile-time options a model's kernel is specialised for: ``linear`` (every path of
-    order 1), ``dgf`` (DeGroote-Fregly muscles), ``pennated`` (some pennation angle > 0) and
+    order 1), ``dgf`` (DeGroote-Fregly muscles), ``pennated`` (some pennation angle > 0),
     ``shifting`` (the knee centre translates) and ``seated`` (a seat)."""
     import numpy as np
 
-    return {
-        "linear": bool(np.all(model.path_order == 1)),
-        "dgf": model.muscle_model == "degroote-fregly",
-        "pennated": bool(np.any(model.pennation > 0)),
-        "shifting": model.knee_translates,
-        "seated": model.has_seat,
-    }
+    return Variant(
+        linear=bool(np.all(model.path_order == 1)),
+        dgf=model.muscle_model == "degroote-fregly",
+        pennated=bool(np.any(model.pennation > 0)),
+        shifting=model.knee_translates,
+        seated=model.has_seat,
+    )
 
 
 def rollout_kernel(
@@ -736,20 +743,16 @@ def rollout_kernel(
     fast_math: bool = False,
     max_registers: int | None = None,
     by_value: bool = False,
-    linear: bool = False,
-    dgf: bool = False,
-    pennated: bool = False,
-    shifting: bool = False,
-    seated: bool = False,
+    variant: Variant = PLAIN,
 ):
-    """The rollout kernel specialised to a model's muscle and body counts (cached).
+    """The rollout kernel specialised to a model's muscle and body counts and ``variant`` (cached).
 
     ``fast_math`` (CUDA only): approximate exp/sin/cos and division. On the CPU, clang's fast
     math assumes finite values and would drop the checks that raise FLAG_NONFINITE.
     ``max_registers`` caps registers per thread on CUDA. ``by_value``: see ``_make_rollout``
     (the simulator sets it on CUDA).
     """
-    key = (nmuscle, nbody, fast_math, max_registers, by_value, linear, dgf, pennated, shifting, seated)
+    key = (nmuscle, nbody, fast_math, max_registers, by_value, variant)
     if key not in _VARIANTS:
         # CPU: let clang fuse multiply-adds across Warp's one-operation statements (FMA is
         # exact-rounding per operation pair, so the NaN checks stay): 1.15x measured on a Xeon.
@@ -759,7 +762,7 @@ def rollout_kernel(
             "cpu_compiler_flags": "-march=native -ffp-contract=fast",
         }
         _VARIANTS[key] = wp.kernel(
-            _make_rollout(nmuscle, nbody, by_value, linear, dgf, pennated, shifting, seated),
+            _make_rollout(nmuscle, nbody, by_value, variant),
             module="unique",
             cuda_max_registers=max_registers,
             module_options=options,

@@ -41,7 +41,9 @@ from muscleplan.sim.kernels import (
     M_VSHL,
     M_VVM,
     MAX_MUSCLES,
+    PLAIN,
     ModelArrays,
+    Variant,
 )
 from muscleplan.sim.types import FLAG_BALANCE, FLAG_JOINT_LIMIT, FLAG_NONFINITE, SEAT_FRICTION_DAMPING, SEAT_POINTS
 
@@ -240,20 +242,12 @@ def primitives(lanes: int) -> dict:
     }
 
 
-def _make_rollout(
-    nmuscle: int,
-    nbody: int,
-    lanes: int,
-    linear: bool = False,
-    dgf: bool = False,
-    pennated: bool = False,
-    shifting: bool = False,
-    seated: bool = False,
-):
+def _make_rollout(nmuscle: int, nbody: int, lanes: int, variant: Variant):
     """The lane rollout kernel for ``nmuscle`` muscles and ``nbody`` bodies (compile-time
     counts, unrolled as in ``sim.kernels``). Thread t simulates candidates
     offset + t * lanes + l for l < lanes, those below ``end``."""
     p = primitives(lanes)
+    linear, dgf, pennated, shifting, seated = variant  # closure constants (sim.kernels.Variant)
     share0, share1 = float(SEAT_POINTS[0]), float(SEAT_POINTS[1])  # closure constants of the kernel
     friction_slope = -float(SEAT_FRICTION_DAMPING)
     vl, vexp, vsin, vcos, vsqrt, vlog = p["vl"], p["vexp"], p["vsin"], p["vcos"], p["vsqrt"], p["vlog"]
@@ -801,19 +795,10 @@ def _make_rollout(
 _VARIANTS: dict = {}
 
 
-def rollout_kernel(
-    nmuscle: int,
-    nbody: int,
-    lanes: int,
-    linear: bool = False,
-    dgf: bool = False,
-    pennated: bool = False,
-    shifting: bool = False,
-    seated: bool = False,
-):
-    """The lane rollout kernel for a model's muscle and body counts (cached, CPU only);
-    ``linear``, ``dgf``, ``pennated``, ``shifting``, ``seated``: see ``sim.kernels._make_rollout``."""
-    key = (nmuscle, nbody, lanes, linear, dgf, pennated, shifting, seated)
+def rollout_kernel(nmuscle: int, nbody: int, lanes: int, variant: Variant = PLAIN):
+    """The lane rollout kernel for a model's muscle and body counts and ``variant``
+    (``sim.kernels.Variant``; cached, CPU only)."""
+    key = (nmuscle, nbody, lanes, variant)
     if key not in _VARIANTS:
         # -ffp-contract=fast: FMA across Warp's one-operation statements, as in sim.kernels.
         # -fno-unroll-loops: clang otherwise unrolls each fixed-length lane loop of Warp's vector
@@ -825,7 +810,7 @@ def rollout_kernel(
             flags += " -mprefer-vector-width=512"
         options = {"enable_backward": False, "cpu_compiler_flags": flags}
         _VARIANTS[key] = wp.kernel(
-            _make_rollout(nmuscle, nbody, lanes, linear, dgf, pennated, shifting, seated),
+            _make_rollout(nmuscle, nbody, lanes, variant),
             module="unique",
             module_options=options,
         )

@@ -247,6 +247,10 @@ def seat_reaction(model: Model, q, qd) -> SeatReaction:
     over the seat (front_x - depth <= x <= front_x) and sunk below height + tissue by pen > 0,
     N = max(k pen - c v_y, 0) and a friction force -c_f v_x capped at mu N."""
     q, qd = np.asarray(q, dtype=np.float64), np.asarray(qd, dtype=np.float64)
+    npoint = len(SEAT_POINTS)
+    if not model.has_seat:  # nothing to touch: skip the kinematics (dynamics calls this every step)
+        zero = np.zeros((len(q), npoint, 2))
+        return SeatReaction(zero, zero, np.zeros_like(q), np.zeros((len(q), 2)), np.zeros(len(q)))
     kin = kinematics(model, q)
     height, front, depth, tissue, stiffness, damping, friction = model.seat
     points, forces, generalised = [], [], np.zeros_like(q)
@@ -255,7 +259,7 @@ def seat_reaction(model: Model, q, qd) -> SeatReaction:
         jac = kin.joint_jacobian[:, 1] + share * (kin.joint_jacobian[:, 2] - kin.joint_jacobian[:, 1])
         vel = np.einsum("ncj,nj->nc", jac, qd)
         pen = height + tissue - point[:, 1]
-        over = (pen > 0.0) & (point[:, 0] <= front) & (point[:, 0] >= front - depth) & model.has_seat
+        over = (pen > 0.0) & (point[:, 0] <= front) & (point[:, 0] >= front - depth)
         normal = np.where(over, np.maximum(stiffness * pen - damping * vel[:, 1], 0.0), 0.0)
         limit = friction * normal
         force = np.stack([np.clip(-SEAT_FRICTION_DAMPING * vel[:, 0], -limit, limit), normal], -1)

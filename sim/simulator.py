@@ -140,13 +140,13 @@ class Simulator:
         self.lanes = int(lanes)
         # pulley models (every path of order 1) get the kernel with constant moment arms
         variant = kernels.model_variant(model)
-        self._linear = variant["linear"]
+        self._linear = variant.linear
         if self.lanes > 1:
-            self._kernel = lane_kernels.rollout_kernel(model.nmuscle, model.nbody, self.lanes, **variant)
+            self._kernel = lane_kernels.rollout_kernel(model.nmuscle, model.nbody, self.lanes, variant)
         else:
             self._kernel = kernels.rollout_kernel(
                 model.nmuscle, model.nbody, fast_math=self.fast_math, max_registers=max_registers,
-                by_value=self._device.is_cuda if by_value is None else bool(by_value), **variant,
+                by_value=self._device.is_cuda if by_value is None else bool(by_value), variant=variant,
             )  # fmt: skip
         self.model, self.dt, self.activation_dynamics = model, float(dt), bool(activation_dynamics)
         self.device = str(self._device)

@@ -5,8 +5,9 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from muscleplan.errors import InputError
 from muscleplan.sim import reference
-from muscleplan.sim.types import Model
+from muscleplan.sim.types import SEAT_POINTS, Model
 
 
 def gravity_torque(model: Model, q) -> np.ndarray:
@@ -111,9 +112,6 @@ def seat_under(
     frame): the seat top ``tissue`` below the lower of the thigh's contact points (its axis at
     the hip centre and mid-thigh), its front edge 3 cm behind the knee, ``depth`` deep. At ``q``
     the body then touches the seat without load; it settles by a few millimetres under its weight."""
-    from muscleplan.errors import InputError
-    from muscleplan.sim.types import SEAT_POINTS
-
     q = np.atleast_2d(np.asarray(q, dtype=np.float64))[:1]
     kin = reference.kinematics(model, q)
     knee, hip = kin.joint_pos[0, 1], kin.joint_pos[0, 2]

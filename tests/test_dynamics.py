@@ -77,6 +77,20 @@ def _passive_chain(model, **changes):
     )
 
 
+def _energy_drift(model, q0, dt):
+    """Semi-implicit Euler from rest at q0 for 1 s on the float64 reference: the largest energy
+    error [J] and the largest kinetic energy reached [J]."""
+    q, qd = q0.copy(), np.zeros((1, 4))
+    e0, drift, scale = reference.energy(model, q, qd)[0], 0.0, 0.0
+    for _ in range(round(1.0 / dt)):
+        qdd, _ = reference.forward_dynamics(model, q, qd, reference.limit_torque(model, q, qd))
+        qd = np.where(model.joint_locked, 0.0, qd + qdd * dt)
+        q = q + qd * dt
+        drift = max(drift, abs(reference.energy(model, q, qd)[0] - e0))
+        scale = max(scale, 0.5 * float(qd[0] @ sim.mass_matrix(model, q)[0] @ qd[0]))
+    return drift, scale
+
+
 def test_energy_drift_first_order(paper):
     """Semi-implicit Euler is first order: with muscles off and no damping the energy error over
     1 s stays below C * dt * E_scale and halves with dt. E_scale = max kinetic energy reached."""
@@ -85,15 +99,7 @@ def test_energy_drift_first_order(paper):
     q0 = np.array([[0.6, -0.5, 0.4, -0.3]])
     errors = []
     for dt in (1e-3, 5e-4):
-        q, qd = q0.copy(), np.zeros((1, 4))
-        e0, drift, scale = reference.energy(model, q, qd)[0], 0.0, 0.0
-        for _ in range(round(1.0 / dt)):
-            qdd, _ = reference.forward_dynamics(model, q, qd, reference.limit_torque(model, q, qd))
-            qd = qd + qdd * dt
-            q = q + qd * dt
-            e = reference.energy(model, q, qd)[0]
-            drift = max(drift, abs(e - e0))
-            scale = max(scale, 0.5 * float(qd[0] @ sim.mass_matrix(model, q)[0] @ qd[0]))
+        drift, scale = _energy_drift(model, q0, dt)
         errors.append(drift)
         # Bound: |dE| <= C dt E_scale with C = 20 /s (an oscillation at a few Hz; symplectic-like
         # schemes keep the error bounded and proportional to dt).
@@ -199,14 +205,7 @@ def test_translating_knee_conserves_energy():
     q0 = np.array([[0.5, 1.2, -0.4, 0.0]])
     errors = []
     for dt in (1e-3, 5e-4):
-        q, qd = q0.copy(), np.zeros((1, 4))
-        e0, drift, scale = reference.energy(model, q, qd)[0], 0.0, 0.0
-        for _ in range(round(1.0 / dt)):
-            qdd, _ = reference.forward_dynamics(model, q, qd, reference.limit_torque(model, q, qd))
-            qd = np.where(model.joint_locked, 0.0, qd + qdd * dt)
-            q = q + qd * dt
-            drift = max(drift, abs(reference.energy(model, q, qd)[0] - e0))
-            scale = max(scale, 0.5 * float(qd[0] @ sim.mass_matrix(model, q)[0] @ qd[0]))
+        drift, scale = _energy_drift(model, q0, dt)
         errors.append(drift)
         # this hanging chain swings faster than the paper's (C ~ 110-140 /s, with or without the
         # translation; a wrong mass matrix or bias term would not shrink with dt)

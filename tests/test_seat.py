@@ -35,8 +35,8 @@ def test_seat_force_closed_form():
     N = k pen straight up, the joint-space force is the virtual work of those forces (central
     differences of the points' heights), and a point beyond the front edge gets nothing."""
     model = _seated()
-    height, front, depth, tissue, stiffness, damping, friction = model.seat
-    q = SITTING[None] + [[0.0, 0.0, 0.0, 0.0]]
+    stiffness, friction = model.seat[4], model.seat[6]
+    q = SITTING[None]
     lowered = dataclasses.replace(model, seat=model.seat + [0.005, 0, 0, 0, 0, 0, 0])
     seat = reference.seat_reaction(lowered, q, np.zeros((1, 4)))
     np.testing.assert_allclose(seat.force[0, :, 1], stiffness * 0.005, rtol=1e-12)
@@ -59,7 +59,7 @@ def test_seat_force_closed_form():
     off = reference.seat_reaction(beyond, q, np.zeros((1, 4)))
     assert off.force[0, 0, 1] > 0 and off.force[0, 1, 1] == 0.0  # mid-thigh is now past the edge
     # sliding: friction opposes the motion, capped at mu N
-    moving = reference.seat_reaction(lowered, q, np.array([[0.0, 0.0, 0.0, 0.0]]) + [[1.0, 0, 0, 0]])
+    moving = reference.seat_reaction(lowered, q, np.array([[1.0, 0.0, 0.0, 0.0]]))
     assert np.all(np.abs(moving.force[0, :, 0]) <= friction * moving.force[0, :, 1] + 1e-9)
     assert sim.preset("paper").has_seat is False
     with pytest.raises(ValueError, match=r"not a sitting pose"):
