@@ -24,6 +24,41 @@ def expert_squat(duration: float = 3.0, rate: float = 100.0, depth_deg=SQUAT_DEG
     return t, q, np.gradient(q, t, axis=0)
 
 
+SEATED_DEG = np.array([15.0, 105.0, 90.0, 0.0])
+"""Sitting pose of the demo sit-to-stand: feet drawn back (shank 15 deg forward), thigh level,
+trunk upright [deg]."""
+LEAN_DEG = np.array([20.0, 110.0, 108.0, 35.0])
+"""Its pose at seat-off: shank forward (knee flexed with it, thigh still level), trunk leaning
+forward [deg]."""
+
+
+def expert_sit_to_stand(
+    rate: float = 100.0,
+    *,
+    sit_s: float = 0.5,
+    lean_s: float = 0.8,
+    rise_s: float = 1.4,
+    overlap_s: float = 0.35,
+    lag_s: float = 0.15,
+):
+    """A smooth expert sit-to-stand sampled at ``rate`` [Hz]: seated still for ``sit_s``, the trunk
+    leans forward over ``lean_s``, the body rises to standing over ``rise_s`` from ``overlap_s``
+    before the lean ends (the trunk's forward momentum carries the body off the seat; hip and
+    trunk ``lag_s`` behind the knee), then stands still for 0.8 s. Minimum-jerk profiles. Returns
+    time [s] (T,), q [rad] (T, 4), qd [rad/s]."""
+    t = np.arange(0.0, sit_s + lean_s - overlap_s + rise_s + 0.9 + 1e-9, 1.0 / rate)
+
+    def smooth(x):
+        x = np.clip(x, 0.0, 1.0)
+        return x**3 * (10.0 - 15.0 * x + 6.0 * x * x)
+
+    seated, lean = np.radians(SEATED_DEG), np.radians(LEAN_DEG)
+    leaning = smooth((t - sit_s) / lean_s)[:, None]
+    rising = smooth((t[:, None] - sit_s - lean_s + overlap_s - np.array([0.0, 0.0, lag_s, lag_s])) / rise_s)
+    q = seated + (lean - seated) * leaning - lean * rising
+    return t, q, np.gradient(q, t, axis=0)
+
+
 def squat_keyframes(t, q, qd):
     """The deepest frame (by knee flexion) and the last frame, as planner keyframes."""
     deepest = int(np.argmax(q[:, 1]))

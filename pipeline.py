@@ -28,6 +28,13 @@ from muscleplan.output import write_json
 TARGETS_FORMAT = "muscleplan-targets/1"
 PLAN_FORMAT = "muscleplan-plan/1"
 
+SEAT_FIELDS = ("height_m", "front_x_m", "depth_m", "tissue_m", "stiffness_N_m", "damping_N_s_m", "friction")
+"""``sim.Model.seat``'s values by name, as targets.json and plan.json hold them."""
+
+SEATED_CONTROL_STEPS = 10
+"""Control interval [steps of 1 ms] of a problem with a seat: its stiff contact moves the load
+between seat and feet within a few milliseconds, and 20 ms intervals let the tracking rock it."""
+
 START_VELOCITY_TOL = 0.3
 """Velocity tolerance of an intermediate keyframe [rad/s]: the plan passes through it moving."""
 END_VELOCITY_TOL = 0.1
@@ -60,12 +67,18 @@ class Targets:
     capture_notes: tuple[str, ...] = ()
     video: dict | None = None
     """For a video input: the mapping onto its pixels and the expert's tracked points."""
+    seat: dict | None = None
+    """The seat the user rises from (``seat_block``): the seven ``sim.Model.seat`` values by
+    name, with where they came from; None: no seat."""
 
     def expert_model(self) -> sim.Model:
         return _model(self.base_preset, self.expert_profile)
 
     def user_model(self) -> sim.Model:
-        return _model(self.base_preset, self.user_profile if self.user_profile is not None else self.expert_profile)
+        model = _model(self.base_preset, self.user_profile if self.user_profile is not None else self.expert_profile)
+        if self.seat is None:
+            return model
+        return dataclasses.replace(model, seat=np.array([self.seat[k] for k in SEAT_FIELDS], dtype=np.float64))
 
     def problem(self, model: sim.Model | None = None) -> plan.Problem:
         """The planning task: from the first keyframe at rest through the others."""
@@ -78,7 +91,8 @@ class Targets:
         reference = None
         if len(anchors) == len(self.keyframes):
             reference = expert_reference(self.expert.time, self.expert.q, self.keyframes[0].time, anchors)
-        return plan.Problem(model=model, start=start, keyframes=goals, reference=reference)
+        steps = SEATED_CONTROL_STEPS if model.has_seat else plan.Problem.control_steps
+        return plan.Problem(model=model, start=start, keyframes=goals, reference=reference, control_steps=steps)
 
     # -- file form ---------------------------------------------------------------------------
 
@@ -99,9 +113,11 @@ class Targets:
                     "velocities_deg_s": np.degrees(t.qd).tolist(),
                     "velocity_tol_rad_s": t.velocity_tol,
                     "com_m": np.asarray(t.com).tolist(),
+                    "seat": t.seat,
                 }
                 for t in self.keyframes
             ],
+            "seat": self.seat,
             "changes": change_dicts(self.changes),
             "expert_motion": {"time_s": self.expert.time.tolist(), "angles_deg": np.degrees(self.expert.q).tolist()},
             "capture_notes": list(self.capture_notes),
@@ -193,11 +209,31 @@ class Targets:
             user_profile_path=doc.get("user_profile_path"),
             capture_notes=tuple(str(n) for n in doc.get("capture_notes") or ()),
             video=doc.get("video"),
+            seat=_seat(doc.get("seat"), f"{origin}: seat"),
         )
         for key in ("expert_profile", "user_profile"):  # the profiles must build a body
             if profiles[key] is not None:
                 _model(base, profiles[key], origin=f"{origin}: {key}")
         return targets
+
+
+def _seat(doc, where) -> dict | None:
+    """A targets file's seat block: null, or a table with every ``SEAT_FIELDS`` value."""
+    if doc is None:
+        return None
+    if not isinstance(doc, dict):
+        raise InputError(f"{where} = {doc!r}: expected a table or null")
+    seat = dict(doc)
+    for key in SEAT_FIELDS:
+        if key not in doc:
+            raise InputError(f"{where}: missing field {key!r}")
+        seat[key] = _finite(doc[key], f"{where}.{key}")
+        if seat[key] < 0 or (key == "height_m" and not 0.05 < seat[key] < 1.5):
+            raise InputError(
+                f"{where}.{key} = {seat[key]}: expected "
+                + ("a seat height in 0.05..1.5 m" if key == "height_m" else "a value >= 0")
+            )
+    return seat
 
 
 def _finite(value, where) -> float:
@@ -243,6 +279,9 @@ def _target(doc, where) -> retarget.Target:
             raise InputError(f"{where}.velocity_tol_rad_s = {velocity_tol}: expected a value > 0")
     # a keyframe built in code (plan.Keyframe(time=None)) has no expert time: null in the file
     time = math.nan if doc["time_s"] is None else _finite(doc["time_s"], f"{where}.time_s")
+    seat = doc.get("seat")
+    if seat not in (None, "on", "off"):
+        raise InputError(f'{where}.seat = {seat!r}: expected "on", "off" or null')
     return retarget.Target(
         str(doc.get("name", "")),
         time,
@@ -251,6 +290,7 @@ def _target(doc, where) -> retarget.Target:
         qd,
         com,
         velocity_tol,
+        seat,
     )
 
 
@@ -303,6 +343,7 @@ def keyframe_from_target(target: retarget.Target, *, last: bool) -> plan.Keyfram
         time=target.time,
         name=target.name,
         velocity_tol=END_VELOCITY_TOL if last else max(START_VELOCITY_TOL, target.velocity_tol or 0.0),
+        seat=target.seat,
     )
 
 
@@ -317,8 +358,14 @@ def retarget_kinematics(
     expert_mass=70.0,
     base_name="paper",
     rep=1,
+    seat="auto",
 ) -> Targets:
-    """Stage 2: identify the keyframes of ``kin`` on the expert's body and adapt them to the user."""
+    """Stage 2: identify the keyframes of ``kin`` on the expert's body and adapt them to the user.
+
+    ``seat`` "auto": a motion that rises from a seat (``retarget.find_rises``) is planned from a
+    seat under the user's seated pose (``seat_block``); "none": never a seat."""
+    if seat not in ("auto", "none"):
+        raise InputError(f"--seat {seat!r}: expected 'auto' or 'none'")
     angles_only = set(kin.points) == {"ankle", "knee", "hip", "lumbar"} and Path(source).suffix.lower() in (
         ".mot",
         ".sto",
@@ -352,7 +399,7 @@ def retarget_kinematics(
                         "clipped to it",
                     )
                 )
-    found = retarget.identify_keyframes(kin.time, q, expert, times=times, rep=rep)
+    found = retarget.identify_keyframes(kin.time, q, expert, times=times, rep=rep, seats=seat == "auto")
     distinct = [found[0]]
     for target in found[1:]:  # e.g. a recording that starts at its lowest point
         if target.frame != distinct[-1].frame:
@@ -364,18 +411,51 @@ def retarget_kinematics(
         )
     found = distinct
     adapted = retarget.adapt(found, user, energy_ratio=energy_ratio, expert=expert)
+    keyframes, changes, seat_doc = list(adapted.targets), list(clipped) + list(adapted.changes), None
+    seated = [i for i, t in enumerate(keyframes) if t.seat == "on"]
+    if seated:
+        seat_doc, keyframes[seated[0]], settled = seat_block(user, keyframes[seated[0]])
+        changes += settled
     return Targets(
         source=source,
         base_preset=base_name,
         expert_profile=expert_profile,
         user_profile=user_dict,
         user_profile_path=user_profile_path,
-        keyframes=tuple(adapted.targets),
-        changes=tuple(clipped) + tuple(adapted.changes),
+        keyframes=tuple(keyframes),
+        changes=tuple(changes),
         expert=ExpertMotion(kin.time, kin.q),
         capture_notes=tuple(kin.notes),
         video=None if kin.video is None else video_block(kin, adapted.targets[0].time),
+        seat=seat_doc,
     )
+
+
+def seat_block(model: sim.Model, target: retarget.Target):
+    """The seat for ``model`` sitting as ``target`` (``sim.settle_on_seat``): its targets.json
+    block, the target in the pose the body rests in on it, and the changes that made."""
+    chair, pose = sim.settle_on_seat(model, target.q)
+    touching = sim.seat_under(model, pose)
+    doc = {
+        **{k: float(v) for k, v in zip(SEAT_FIELDS, chair.seat, strict=True)},
+        "sink_m": float(chair.seat[0] - touching.seat[0]),
+        "source": f"under the user's thighs in the pose of keyframe {target.name!r} "
+        f"(the expert's at {target.time:.2f} s), settled under the body's weight",
+    }
+    changes = [
+        retarget.Change(
+            target.name,
+            name,
+            float(target.q[j]),
+            float(pose[j]),
+            "seated: the thighs settle onto "
+            f"the seat ({1000 * doc['sink_m']:.1f} mm into it), the trunk keeps its lean",
+        )
+        for j, name in enumerate(sim.JOINT_NAMES)
+        if abs(pose[j] - target.q[j]) > 1e-6
+    ]
+    settled = dataclasses.replace(target, q=pose, com=sim.kinematics(model, pose[None]).body_pos[0])
+    return doc, settled, changes
 
 
 def video_block(kin, start_time: float) -> dict:

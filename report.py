@@ -210,7 +210,7 @@ def plan_summary(record) -> dict:
     """plan.json's content: inputs, versions, keyframe errors, feasibility, costs, search."""
     import warp
     from muscleplan import plan
-    from muscleplan.pipeline import PLAN_FORMAT
+    from muscleplan.pipeline import PLAN_FORMAT, SEAT_FIELDS
     from muscleplan.plan import fidelity
 
     result, problem, search = record.result, record.problem, record.search
@@ -243,6 +243,12 @@ def plan_summary(record) -> dict:
                 }
                 for kf in problem.keyframes
             ],
+            "seat": None
+            if not model.has_seat
+            else {
+                **(record.targets.seat if record.targets is not None and record.targets.seat else {}),
+                **dict(zip(SEAT_FIELDS, model.seat.tolist())),
+            },
             "control_interval_s": problem.control_steps * problem.dt,
             "cost_weights": dataclasses.asdict(problem.weights),
             "search": None
@@ -418,8 +424,19 @@ def _figures(folder: Path, result, problem, *, expert=None):
 
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True, constrained_layout=True)
     ax.fill_between(t, model.heel_x, model.toe_x, color="tab:green", alpha=0.15, label="foot (heel..toe)")
-    ax.plot(t, result.cop, color="tab:red", lw=1.8, label="centre of pressure")
-    ax.set(ylabel="x from the ankle [m]", title="Balance: the centre of pressure must stay inside the foot")
+    ax.plot(t, result.cop, color="tab:red", lw=1.8, label="centre of pressure (feet)")
+    title = "Balance: the centre of pressure must stay inside the foot"
+    if result.seat_force is not None and np.any(result.seat_force[:, 1] > 0):
+        # seated, the feet and the seat together carry the body: their joint COP must lie
+        # between the seat's rear edge and the toes (sim.reference.Dynamics.support_margin)
+        on = result.seat_force[:, 1] > 0
+        seat_moment = sim.reference.seat_reaction(model, result.q, result.qd).moment
+        with np.errstate(divide="ignore", invalid="ignore"):
+            both = (result.cop * result.grf[:, 1] + seat_moment) / (result.grf[:, 1] + result.seat_force[:, 1])
+        ax.plot(t, np.where(on, both, np.nan), color="tab:purple", lw=1.5, label="feet and seat, while seated")
+        ax.axhline(model.seat[1] - model.seat[2], color="tab:purple", ls=":", lw=1, label="seat's rear edge")
+        title += " (seated: feet and seat together)"
+    ax.set(ylabel="x from the ankle [m]", title=title)
     ax.legend(fontsize=9, loc="upper right")
     ax2.plot(t, result.grf[:, 1], label="vertical", lw=1.8)
     ax2.plot(t, result.grf[:, 0], label="horizontal", lw=1.8)

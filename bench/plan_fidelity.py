@@ -1,7 +1,7 @@
 """Plan fidelity benchmark (issue 13): how believable the default plans are, case by case.
 
-    python bench/plan_fidelity.py --json fidelity.json [--cases demo-squat,opencap-squat,moco-rise,moco-rise-poses]
-                                  [--moco-python /path/to/venv/bin/python]
+    python bench/plan_fidelity.py --json fidelity.json [--moco-python /path/to/venv/bin/python]
+        [--cases demo-squat,opencap-squat,moco-rise,moco-rise-poses,sit-to-stand]
 
 Cases:
 - demo-squat: the built-in expert squat on ``paper`` (what ``muscleplan demo`` plans);
@@ -11,7 +11,10 @@ Cases:
 - moco-rise: rising from Moco's squat pose to standing on ``moco-squat`` with Moco's optimal 1 s
   rise as the expert motion (balance off: Moco's model welds the foot to the floor);
 - moco-rise-poses: the same task with only the start and end poses and the 1 s duration given
-  (no expert motion): the search finds the motion, refinement re-times it to 1 s.
+  (no expert motion): the search finds the motion, refinement re-times it to 1 s;
+- sit-to-stand: the built-in synthetic rise from a chair (``demo.expert_sit_to_stand``) as
+  joint angles on ``paper``: seated -> seat-off -> standing from a seat under the seated pose
+  (``seat_off_s`` against ``expert_seat_off_s``).
 
 Per case: ``plan.fidelity.metrics`` (effort, duration against the expert's, angle RMS against
 the time-aligned expert, keyframe time errors, per-phase effort shares, end activation excess
@@ -143,11 +146,22 @@ def demo_problem() -> plan.Problem:
     return demo.demo_problem(sim.preset("paper"))[0]
 
 
+def sit_to_stand_problem() -> plan.Problem:
+    """The built-in sit-to-stand (``demo.expert_sit_to_stand``) as joint angles through the
+    pipeline: a rise found, a seat under the seated pose, seated -> seat-off -> standing."""
+    from muscleplan import capture
+
+    t, q, _ = demo.expert_sit_to_stand()
+    kin = capture.kinematics_from_angles(t, q, sim.preset("paper"), source="sit_to_stand.mot")
+    return pipeline.retarget_kinematics(kin, source="sit_to_stand.mot").problem()
+
+
 CASES = {
     "demo-squat": lambda moco: (demo_problem(), None),
     "opencap-squat": lambda moco: (opencap_problem(), None),
     "moco-rise": lambda moco: (moco_problem(moco, with_reference=True), moco),
     "moco-rise-poses": lambda moco: (moco_problem(moco, with_reference=False), moco),
+    "sit-to-stand": lambda moco: (sit_to_stand_problem(), None),
 }
 
 
@@ -243,6 +257,8 @@ def main(argv=None) -> int:
         ("rise_extensor_share", "{:.2f}"),
         ("rise_anterior_share", "{:.2f}"),
         ("end_activation_excess", "{:.3f}"),
+        ("seat_off_s", "{:.2f}"),
+        ("expert_seat_off_s", "{:.2f}"),
         ("grf_roughness_N_per_s", "{:.0f}"),
         ("plan_seconds", "{:.1f}"),
     ]

@@ -469,6 +469,7 @@ def _targets(args, kin):
         expert_mass=args.expert_mass,
         base_name=preset,
         rep=_rep(args.rep),
+        seat=args.seat,
     )
 
 
@@ -792,13 +793,20 @@ def _retarget_options(parser) -> None:
     parser.add_argument(
         "--keyframes",
         default="auto",
-        help="'auto' (each repetition's start, lowest whole-body COM and end; see --rep) or times "
-        "'T1,T2,...' [s] [auto]",
+        help="'auto' (each repetition's start, lowest whole-body COM and end, or for a rise from a seat "
+        "its seated, seat-off and standing frames; see --rep) or times 'T1,T2,...' [s] [auto]",
     )
     parser.add_argument(
         "--rep",
         default="1",
-        help="with --keyframes auto: which repetition to plan (1, 2, ...) or 'all' [1]",
+        help="with --keyframes auto: which repetition (or rise from a seat) to plan (1, 2, ...) or 'all' [1]",
+    )
+    parser.add_argument(
+        "--seat",
+        choices=("auto", "none"),
+        default="auto",
+        help="'auto': a recording that sits (thighs level, body behind the heels) and rises is planned from "
+        "a seat under the user's seated pose; 'none': never a seat [auto]",
     )
     parser.add_argument(
         "--energy-ratio",

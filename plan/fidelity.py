@@ -6,7 +6,8 @@ aligned through the keyframes before the last, then at the expert's own pace, so
 slower shows it; ``angle_rms_shape_deg``: aligned through every keyframe, the shape alone), each keyframe's
 time against the expert's, each muscle's share of the effort in each phase (between
 consecutive keyframes), how far the end activations lie above the minimum-effort hold of the
-end pose, and the roughness of the ground reaction (RMS of its rate of change).
+end pose, the roughness of the ground reaction (RMS of its rate of change) and, with a seat,
+when the plan leaves it (``seat_off_s``) against the expert's seat-off keyframe.
 """
 
 from __future__ import annotations
@@ -100,6 +101,14 @@ def metrics(problem: Problem, result: Plan) -> dict:
     out["end_activation_excess"] = float(np.max(result.activation[-1] - hold))
     rate = np.diff(result.grf, axis=0) / dt
     out["grf_roughness_N_per_s"] = float(np.sqrt(np.mean(np.sum(rate**2, 1)))) if len(rate) else 0.0
+    if result.seat_force is not None:
+        # seat-off: the first time the seat carries nothing after it carried the body
+        on = result.seat_force[:, 1] > 0.0
+        off = np.flatnonzero(~on & np.maximum.accumulate(on))
+        out["seat_off_s"] = float(result.time[off[0]]) if off.size else None
+        expert_off = next((kf.time for kf in problem.keyframes if kf.seat == "off"), None)
+        if ref is not None and expert_off is not None:
+            out["expert_seat_off_s"] = float(expert_off - ref.time[0])
     return out
 
 

@@ -45,6 +45,8 @@ class Goal:
     """Mechanical energy at the goal (q, qd or 0) [J]."""
     energy_trans: float
     """Translational kinetic + potential energy at the goal [J]."""
+    seat: str | None = None
+    """``Keyframe.seat``: "on" / "off" / None."""
 
 
 def mechanical_energy(model, q, qd):

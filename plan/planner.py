@@ -20,6 +20,7 @@ from muscleplan.errors import InfeasibleError
 from muscleplan.plan import heuristics, refine
 from muscleplan.plan.astar import astar
 from muscleplan.plan.types import KeyframeResult, Plan, PlanState, Problem, Search
+from muscleplan.sim import reference
 
 _MAX_ENUMERATED = 200_000
 BALANCE_TOLERANCE = 1e-3
@@ -102,6 +103,7 @@ def _resolve(problem: Problem) -> list[heuristics.Goal]:
                 np.abs(sim.gravity_torque(model, q))[0],
                 float(energy[0]),
                 float(trans[0]),
+                kf.seat,
             )
         )
     return goals
@@ -194,6 +196,9 @@ class _Search:
     def is_goal(self, goal, state: PlanState) -> bool:
         angle, com, vel = _errors(self.model, goal, state.q[None], state.qd[None])
         ok = angle.max() <= goal.angle_tol and np.all(com <= goal.com_tol)
+        if ok and goal.seat is not None:  # seat-off (or still seated) is part of the state
+            on = reference.seat_reaction(self.model, state.q[None], state.qd[None]).total[0, 1] > 0.0
+            ok = on == (goal.seat == "on")
         return bool(ok and (vel is None or vel.max() <= goal.velocity_tol))
 
     def successors(self, goal, nodes):
@@ -460,8 +465,9 @@ def _refine(problem: Problem, search: _Search, searched: Plan | None, tried: lis
         nominal, lead, _ = nominal.eased()  # from rest, as the problem starts
         fixed = [f + lead for f in fixed]
         moved, change = (nominal.smoothed(settings.smoothing_hz) if nominal.noisy else nominal), 0.0
+        seated = _seated_spans(problem.keyframes, fixed)
         if problem.balance:
-            moved, change = refine.balanced(problem.model, moved, fixed, settings.cop_margin + 0.015)
+            moved, change = refine.balanced(problem.model, moved, fixed, settings.cop_margin + 0.015, seated=seated)
         tracked = refine.track(
             problem,
             search.simulator,
@@ -493,6 +499,16 @@ def _refine(problem: Problem, search: _Search, searched: Plan | None, tried: lis
         result.stats["refinement"] = dict(nominal=nominal.name, tried=tried)
         return result
     return None
+
+
+def _seated_spans(keyframes, times) -> list[tuple[float, float]]:
+    """(begin, end) [s] of each stretch spent on the seat: up to each seat-off keyframe from the
+    keyframe before it (the start for the first), on the clock of ``times`` (one per keyframe)."""
+    spans = []
+    for i, kf in enumerate(keyframes):
+        if kf.seat == "off" and times is not None:
+            spans.append((times[i - 1] if i > 0 else 0.0, times[i]))
+    return spans
 
 
 @dataclasses.dataclass(frozen=True)

@@ -296,6 +296,12 @@ def _cop_rows(model, q, qd):
     return float(g0[0]), g1[0], float(m0[0]), m1[0]
 
 
+SEATED_PIN = 1e3
+"""Weight of holding a seated nominal's COM where it is (``balanced``; a COP excess weighs 1)."""
+SEATED_FOOT_SHARE = 0.1
+"""Least share of the body weight the feet carry while tracking a seated motion (``_pressed``)."""
+
+
 def _balanced(model, q, qd, qdd, margin):
     """The joint accelerations nearest qdd (in the mass-matrix metric) whose COP lies at least
     ``margin`` inside the foot; qdd itself when it already does."""
@@ -313,8 +319,25 @@ def _balanced(model, q, qd, qdd, margin):
     return out
 
 
+def _pressed(model, q, qd, qdd, share: float = SEATED_FOOT_SHARE):
+    """While seated: the joint accelerations nearest qdd (mass-matrix metric) with the feet
+    pressed on the floor by at least ``share`` of the body weight (the seat carries the rest;
+    a thigh sunk a fraction of a millimetre deeper would otherwise take the feet's load)."""
+    free = ~model.joint_locked
+    g0, g1, _, _ = _cop_rows(model, q, qd)
+    row = g1[free]
+    value = g0 + row @ qdd[free] - share * model.total_mass * model.gravity
+    out = qdd.copy()
+    if value < 0:
+        step = np.linalg.solve(reference.mass_matrix(model, q)[0][np.ix_(free, free)], row)
+        out[free] += step * (-value / (row @ step))
+    return out
+
+
 def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_goal, balance_tol) -> Tracked:
-    """Follow ``nominal`` from ``problem.start`` with least-effort activations (module text)."""
+    """Follow ``nominal`` from ``problem.start`` with least-effort activations (module text).
+    While a seat carries the body, the desired accelerations also keep the feet pressed on the
+    floor by ``SEATED_FOOT_SHARE`` of the weight (``_pressed``)."""
     model, steps = problem.model, problem.control_steps
     interval = steps * problem.dt
     spline, duration = nominal.spline()
@@ -345,7 +368,12 @@ def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_g
             2.0 * (model.joint_max - edge - drift) / interval**2,
         )
         if problem.balance:
-            qdd = _balanced(model, (q + 0.5 * interval * qd)[None], qd[None], qdd, settings.cop_margin)
+            middle = (q + 0.5 * interval * qd)[None]
+            on = model.has_seat and reference.seat_reaction(model, middle, qd[None]).total[0, 1] > 0.0
+            for _ in range(3 if on else 1):
+                if on:  # the feet take their share of the load, with their COP in the foot
+                    qdd = _pressed(model, middle, qd[None], qdd)
+                qdd = _balanced(model, middle, qd[None], qdd, settings.cop_margin)
         q_mid = q + 0.5 * interval * qd + 0.125 * interval**2 * qdd
         qd_mid = qd + 0.5 * interval * qdd
         need = _torque_needed(model, q_mid[None], qd_mid[None], qdd)
@@ -392,9 +420,11 @@ def nominal_cop(model: sim.Model, nominal: Nominal, times) -> np.ndarray:
     return (m0 + np.einsum("nj,nj->n", m1, qdd)) / (g0 + np.einsum("nj,nj->n", g1, qdd))
 
 
-def balanced(model: sim.Model, nominal: Nominal, fixed_times, margin: float, *, rate=50.0, iterations=6):
+def balanced(model: sim.Model, nominal: Nominal, fixed_times, margin: float, *, seated=(), rate=50.0, iterations=6):
     """The nominal changed the least that makes the COP its own motion needs stay ``margin``
-    inside the foot, with the poses at ``fixed_times`` (the keyframes) kept.
+    inside the foot, with the poses at ``fixed_times`` (the keyframes) kept. Within the
+    ``seated`` spans ((begin, end) [s] on the nominal's clock: sitting until seat-off) the seat
+    carries the body and the feet's COP is left as it is.
 
     Inverted-pendulum correction: where the COP would leave the band by e(t), the whole-body COM
     is moved by d(t) with d - (y_com / g) d'' = e (least squares; d = d' = 0 at the start and the
@@ -409,10 +439,14 @@ def balanced(model: sim.Model, nominal: Nominal, fixed_times, margin: float, *, 
     lo, hi = model.heel_x + margin, model.toe_x - margin
     fixed = sorted({0, len(t) - 1, *(int(np.argmin(np.abs(t - f))) for f in fixed_times)})
     h = t[1] - t[0]
+    on_seat = np.zeros(len(t), bool)
+    for begin, end in seated:
+        on_seat |= (t >= begin - 1e-9) & (t <= end + 1e-9)
     for _ in range(iterations):
         current = Nominal(nominal.name, t, q)
         cop = nominal_cop(model, current, t)
         excess = np.where(cop < lo, lo - cop, np.where(cop > hi, hi - cop, 0.0))
+        excess[on_seat] = 0.0  # the seat carries the body there
         if np.abs(excess).max() < 1e-3:
             break
         com = sim.whole_body_com(model, q)
@@ -433,7 +467,11 @@ def balanced(model: sim.Model, nominal: Nominal, fixed_times, margin: float, *, 
             pin[1, max(f - 1, 0)], pin[1, min(f + 1, n - 1)] = -weight, weight
             rows.append(pin)
             rhs.append(np.zeros(2))
+        if on_seat.any():  # seated poses stay as they are (the seat, not the feet, carries them)
+            rows.append(SEATED_PIN * np.eye(n)[on_seat])
+            rhs.append(np.zeros(int(on_seat.sum())))
         shift = np.clip(np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0], -0.05, 0.05)
+        shift[on_seat] = 0.0
         # least-norm pose change that moves the whole-body COM by the shift (linearised)
         jac = (
             np.einsum("b,nbj->nj", model.body_mass, reference.kinematics(model, q).jacobian[:, :, 0]) / model.total_mass

@@ -55,6 +55,9 @@ class Keyframe:
     velocity_tol: float = 0.1
     """[rad/s]"""
     name: str = ""
+    seat: str | None = None
+    """"on": reached only while the seat carries the body; "off": only once it carries nothing
+    (seat-off); None: either. Needs a model with a seat."""
 
     @classmethod
     def from_target(cls, target, **tolerances) -> Keyframe:
@@ -64,6 +67,8 @@ class Keyframe:
     def __post_init__(self):
         object.__setattr__(self, "q", _vector(f"keyframe {self.name!r} q", self.q, NJOINT))
         object.__setattr__(self, "qd", _vector(f"keyframe {self.name!r} qd", self.qd, NJOINT, allow_none=True))
+        if self.seat not in (None, "on", "off"):
+            raise InputError(f"keyframe {self.name!r}: seat = {self.seat!r}: expected 'on', 'off' or None")
         for field in ("angle_tol", "com_tol", "velocity_tol"):
             value = getattr(self, field)
             if field == "com_tol" and value is None:
@@ -233,6 +238,8 @@ class Problem:
                     f"keyframe {kf.name!r} q = {np.degrees(kf.q).round(2).tolist()} deg: "
                     "outside the model's joint ranges"
                 )
+            if kf.seat is not None and not self.model.has_seat:
+                raise InputError(f"keyframe {kf.name!r}: seat = {kf.seat!r} but model {self.model.name!r} has no seat")
             if kf.com is not None and np.shape(kf.com) != (self.model.nbody, 2):
                 raise InputError(
                     f"keyframe {kf.name!r} com has shape {np.shape(kf.com)}, expected ({self.model.nbody}, 2)"

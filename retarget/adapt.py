@@ -27,8 +27,11 @@ def adapt(
        ``expert`` body): where step 1 changed a keyframe, the other joints move as little as
        possible so that the user's change of potential energy from standing, relative to
        standing (COM height drop / standing COM height), equals the expert's.
-    3. If the whole-body COM is then not over the foot (heel + margin .. toe - margin), the
-       other joints move as little as possible (least squares in angle) to bring it back.
+    3. If the whole-body COM, extrapolated for its speed at the target (``_com_lead``; the COM
+       itself at the first and the last target, where the plan is at rest), is then not over
+       the foot (heel + margin .. toe - margin), the other joints move as little as possible
+       (least squares in angle) to bring it back (not for a seated target, ``seat`` "on": the
+       seat carries it).
        The 4 cm default margin leaves room to arrive at the pose: a keyframe at rest right at
        the heel is reachable in statics but hardly in dynamics (planning failed far more often).
     Segment COMs are recomputed on the user's body. Every change is recorded with its reason.
@@ -37,7 +40,7 @@ def adapt(
         raise InputError("adapt: energy_ratio needs the expert's body (expert=...)")
     out, changes = [], []
     lo_x, hi_x = user.heel_x + balance_margin, user.toe_x - balance_margin
-    for target in targets:
+    for index, target in enumerate(targets):
         q = target.q.copy()
         clamped = np.zeros(4, bool)
         for j, name in enumerate(sim.JOINT_NAMES):
@@ -54,9 +57,14 @@ def adapt(
                     )
                 )
                 q[j], clamped[j] = limited, True
+        qd = target.qd.copy()
+        qd[clamped] = 0.0
+        # the plan starts and ends at rest: only the keyframes between are passed moving
+        lead = _com_lead(user, q, qd) if 0 < index < len(targets) - 1 else 0.0
         if energy_ratio and clamped.any():
             before = q.copy()
-            q = _match_energy_ratio(user, expert, target.q, q, ~clamped & ~user.joint_locked, lo_x, hi_x)
+            free = ~clamped & ~user.joint_locked
+            q = _match_energy_ratio(user, expert, target.q, q, free, lo_x - lead, hi_x - lead)
             ratio = _drop_ratio(expert, target.q)
             _record(
                 changes,
@@ -66,23 +74,32 @@ def adapt(
                 f"energy ratio: COM height drop matched to the expert's {100 * ratio:.1f}% of standing COM height",
             )
         com_x = whole_body_com(user, q[None])[0, 0]
-        if not lo_x <= com_x <= hi_x:
+        if target.seat != "on" and not lo_x <= com_x + lead <= hi_x:  # a seat carries a seated pose
             fixed = q.copy()
-            q = sim.rebalance_pose(user, q, ~clamped & ~user.joint_locked, lo_x, hi_x)
+            q = sim.rebalance_pose(user, q, ~clamped & ~user.joint_locked, lo_x - lead, hi_x - lead)
             new_x = whole_body_com(user, q[None])[0, 0]
+            moving = f" (extrapolated by {lead:+.3f} m for its speed)" if abs(lead) > 1e-4 else ""
             _record(
                 changes,
                 target.name,
                 fixed,
                 q,
-                f"balance: whole-body COM at x = {com_x:+.3f} m was not over the foot "
-                f"({lo_x:+.3f}..{hi_x:+.3f} m); now {new_x:+.3f} m",
+                f"balance: whole-body COM{moving} at x = {com_x + lead:+.3f} m was not over the foot "
+                f"({lo_x:+.3f}..{hi_x:+.3f} m); now {new_x + lead:+.3f} m",
             )
-        qd = target.qd.copy()
-        qd[clamped] = 0.0
         com = sim.kinematics(user, q[None]).body_pos[0]
         out.append(dataclasses.replace(target, q=q, qd=qd, com=com))
     return Retargeted(tuple(out), tuple(changes))
+
+
+def _com_lead(model: sim.Model, q, qd) -> float:
+    """How far ahead of the whole-body COM its extrapolated position lies, v / omega_0 with
+    omega_0 = sqrt(g / COM height) [m] (Hof et al. 2005, J Biomech 38:1): a body passing through a
+    pose with the COM moving forward is balanced with the COM further back."""
+    kin = sim.kinematics(model, np.asarray(q)[None])
+    velocity = np.einsum("b,bj,j->", model.body_mass, kin.jacobian[0, :, 0], np.asarray(qd)) / model.total_mass
+    height = whole_body_com(model, np.asarray(q)[None])[0, 1]
+    return float(velocity / np.sqrt(model.gravity / max(height, 0.1)))
 
 
 def _record(changes, name, before, after, reason):

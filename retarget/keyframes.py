@@ -16,6 +16,14 @@ REP_STANDING_BAND = 0.02
 REP_REST_SPEED = 0.03
 """[m/s] ... and moving up or down slower than this (standing nearly still)."""
 
+SEATED_THIGH_DEG = 30.0
+"""[deg] A seated frame has the thigh within this of horizontal..."""
+SEATED_MIN_S = 0.2
+"""[s] ... and the whole-body COM behind the heel (a pose the feet alone cannot hold) for at
+least this long: the seat carries the body."""
+SEAT_OFF_RISE = 0.01
+"""[m] Seat-off: the first frame after sitting with the hip this far above its lowest since."""
+
 
 VELOCITY_CUTOFF_HZ = 2.5
 """[Hz] Keyframe velocities come from the motion low-passed here (as refinement tracks it)."""
@@ -23,20 +31,29 @@ VELOCITY_TOL = 0.3
 """[rad/s] Least velocity tolerance of a keyframe passed through."""
 
 
+def lowpass(time, x, cutoff_hz: float = VELOCITY_CUTOFF_HZ) -> np.ndarray:
+    """``x`` (T, ...) low-passed at ``cutoff_hz`` (4th-order Butterworth, both directions); as it
+    is when the recording is too short or too coarse to filter."""
+    import scipy.signal
+
+    time, x = np.asarray(time, dtype=np.float64), np.asarray(x, dtype=np.float64)
+    rate = 1.0 / float(np.median(np.diff(time)))
+    if cutoff_hz >= 0.45 * rate or len(time) < 30:
+        return x
+    return scipy.signal.sosfiltfilt(scipy.signal.butter(4, cutoff_hz, fs=rate, output="sos"), x, axis=0)
+
+
 def smoothed_velocity(time, q, cutoff_hz: float = VELOCITY_CUTOFF_HZ):
     """Joint velocities of the motion low-passed at ``cutoff_hz`` (4th-order Butterworth, both
     directions) [rad/s], (T, 4), and the recording's velocity noise: the RMS over frames of the
     difference to the raw central differences, per joint's worst [rad/s]. A recording too short
     or too coarse to filter gives the raw differences and zero noise."""
-    import scipy.signal
-
     time, q = np.asarray(time, dtype=np.float64), np.asarray(q, dtype=np.float64)
     raw = np.gradient(q, time, axis=0)
     rate = 1.0 / float(np.median(np.diff(time)))
     if cutoff_hz >= 0.45 * rate or len(time) < 30:
         return raw, 0.0
-    sos = scipy.signal.butter(4, cutoff_hz, fs=rate, output="sos")
-    smooth = np.gradient(scipy.signal.sosfiltfilt(sos, q, axis=0), time, axis=0)
+    smooth = np.gradient(lowpass(time, q, cutoff_hz), time, axis=0)
     return smooth, float(np.sqrt(np.mean((raw - smooth) ** 2, axis=0)).max())
 
 
@@ -68,13 +85,62 @@ def find_repetitions(time, height) -> list[tuple[int, int, int]]:
     return reps
 
 
-def identify_keyframes(time, q, model: sim.Model, *, times=None, extrema: bool = False, rep=1) -> list[Target]:
+def _runs(mask) -> list[tuple[int, int]]:
+    """(first, last) frame of each stretch where ``mask`` holds."""
+    edges = np.diff(np.concatenate([[0], np.asarray(mask, np.int8), [0]]))
+    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1, strict=True))
+
+
+def find_rises(time, q, model: sim.Model) -> list[tuple[int, int, int]]:
+    """Rises from a seat (seated, seat-off, standing frame) in a motion (time (T,) [s], q (T, 4)
+    [rad]) on ``model``'s body.
+
+    Seated: held still (the COM, low-passed as ``lowpass``, slower than ``REP_REST_SPEED``) for
+    ``SEATED_MIN_S`` or longer with the thigh within ``SEATED_THIGH_DEG`` of horizontal and the
+    whole-body COM behind the heel, which the feet alone cannot do; the seated keyframe is the
+    last such frame before the rise. Seat-off: the first frame after it with the hip
+    ``SEAT_OFF_RISE`` above the lowest it has been since. Standing: the first frame after
+    seat-off within ``REP_STANDING_BAND`` of the highest COM before the next sitting and that
+    slow (the highest frame if none is). Empty when the body never sits, or never stands up
+    after sitting."""
+    time, q = np.asarray(time, dtype=np.float64), np.asarray(q, dtype=np.float64)
+    kin = sim.kinematics(model, q)
+    knee, hip = kin.joint_pos[:, 1], kin.joint_pos[:, 2]
+    thigh = np.degrees(np.arctan2(np.abs(hip[:, 1] - knee[:, 1]), np.abs(hip[:, 0] - knee[:, 0])))
+    com = whole_body_com(model, q)
+    speed = np.linalg.norm(np.gradient(lowpass(time, com), time, axis=0), axis=1)
+    # held still with the COM behind the heel: only a seat can do that (a squat passes through)
+    seated = (thigh <= SEATED_THIGH_DEG) & (com[:, 0] < model.heel_x) & (speed < REP_REST_SPEED)
+    runs = [(a, b) for a, b in _runs(seated) if time[b] - time[a] >= SEATED_MIN_S]
+    rises = []
+    for i, (_, sit) in enumerate(runs):  # the last frame sitting still
+        stop = runs[i + 1][0] if i + 1 < len(runs) else len(time) - 1
+        height = hip[sit : stop + 1, 1]
+        up = np.flatnonzero(height > np.minimum.accumulate(height) + SEAT_OFF_RISE)
+        if not up.size:
+            continue
+        off = sit + int(up[0])
+        top = off + int(np.argmax(com[off : stop + 1, 1]))
+        still = speed[off : top + 1] < REP_REST_SPEED
+        near = np.flatnonzero((com[off : top + 1, 1] >= com[top, 1] - REP_STANDING_BAND) & still)
+        stand = off + int(near[0]) if near.size else top
+        if sit < off < stand and com[stand, 1] - com[sit, 1] > REP_PROMINENCE:
+            rises.append((sit, off, stand))
+    return rises
+
+
+def identify_keyframes(
+    time, q, model: sim.Model, *, times=None, extrema: bool = False, rep=1, seats: bool = True
+) -> list[Target]:
     """Keyframes of an expert motion (time (T,) [s], q (T, 4) [rad]) on ``model``'s body.
 
-    Automatic (``times`` None): repetitions are found from the whole-body COM height
-    (``find_repetitions``); ``rep`` = N (1-based) gives that repetition's start, lowest point and
-    end, ``rep`` = "all" the start of the first, then each repetition's lowest point and end. A
-    motion without a prominent drop (or ``rep`` None): the start, the lowest point of the COM and
+    Automatic (``times`` None): a motion that rises from a seat (``find_rises``) gives, for
+    ``rep`` = N, that rise's seated, seat-off and standing frames (targets with ``seat`` "on"
+    and "off"), for ``rep`` = "all" those of every rise in order (not with ``seats`` False).
+    Otherwise repetitions are found from the whole-body COM height (``find_repetitions``);
+    ``rep`` = N (1-based) gives that repetition's start, lowest point and end, ``rep`` = "all"
+    the start of the first, then each repetition's lowest point and end. A motion without a
+    prominent drop (or ``rep`` None): the start, the lowest point of the COM and
     the end; with ``extrema`` also every other local extremum of COM height that stands out by
     more than 2 cm. Given ``times`` [s]: the nearest frame to each. Velocities from the motion
     low-passed at ``VELOCITY_CUTOFF_HZ``, with a tolerance of ``VELOCITY_TOL`` plus twice the
@@ -97,17 +163,25 @@ def identify_keyframes(time, q, model: sim.Model, *, times=None, extrema: bool =
             frames.append(int(np.argmin(np.abs(time - t))))
         names = [f"t={time[f]:.2f}s" for f in frames]
     else:
-        reps = find_repetitions(time, height) if rep is not None else []
+        rises = find_rises(time, q, model) if rep is not None and seats else []
+        reps = rises or (find_repetitions(time, height) if rep is not None else [])
+        kinds = ("seated", "seat-off", "standing") if rises else ("start", "deepest", "end")
+        what = "rise(s) from a seat" if rises else "repetition(s)"
         if reps and rep != "all":
             if not (isinstance(rep, int) and 1 <= rep <= len(reps)):
                 raise InputError(
-                    f"--rep {rep}: the recording has {len(reps)} repetition(s) "
-                    f"(lowest points at {', '.join(f'{time[b]:.2f}' for _, b, _ in reps)} s); "
+                    f"--rep {rep}: the recording has {len(reps)} {what} "
+                    f"({kinds[1]} at {', '.join(f'{time[b]:.2f}' for _, b, _ in reps)} s); "
                     f"expected 1..{len(reps)} or 'all'"
                 )
-            frames, names = list(reps[rep - 1]), ["start", "deepest", "end"]
+            frames, names = list(reps[rep - 1]), list(kinds)
             if len(reps) > 1:
-                names = ["start", f"deepest (rep {rep} of {len(reps)})", "end"]
+                names[1] = f"{kinds[1]} (rep {rep} of {len(reps)})"
+        elif rises:
+            frames, names = [], []
+            for i, (s, b, e) in enumerate(rises, 1):
+                frames += [s, b, e]
+                names += [f"seated {i}", f"seat-off {i}", f"standing {i}" if i < len(rises) else "end"]
         elif reps:
             frames, names = [reps[0][0]], ["start"]
             for i, (_, b, e) in enumerate(reps, 1):
@@ -126,7 +200,10 @@ def identify_keyframes(time, q, model: sim.Model, *, times=None, extrema: bool =
         order = np.argsort(frames, kind="stable")
         frames, names = [frames[i] for i in order], [names[i] for i in order]
     com = sim.kinematics(model, q[frames]).body_pos
+    seat = {}
+    if times is None and rises:
+        seat = {f: "on" for f, *_ in rises} | {f: "off" for _, f, _ in rises}
     return [
-        Target(name, float(time[f]), f, q[f].copy(), qd[f].copy(), com[i], velocity_tol)
+        Target(name, float(time[f]), f, q[f].copy(), qd[f].copy(), com[i], velocity_tol, seat.get(f))
         for i, (f, name) in enumerate(zip(frames, names))
     ]

@@ -25,6 +25,9 @@ class Target:
     velocity_tol: float | None = None
     """How far a plan's joint velocities may be from ``qd`` [rad/s], from the recording's noise
     (``retarget.keyframes.smoothed_velocity``); None: the planner's default."""
+    seat: str | None = None
+    """"on": the expert sat here (a seat carries the body); "off": the expert had just left the
+    seat (seat-off); None: on the feet alone."""
 
 
 @dataclasses.dataclass(frozen=True)

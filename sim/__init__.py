@@ -18,7 +18,14 @@ from muscleplan.sim.model_io import (
 from muscleplan.sim.reference import Dynamics, energy, kinematics, mass_matrix
 from muscleplan.sim.reference import dynamics as evaluate
 from muscleplan.sim.simulator import Simulator
-from muscleplan.sim.statics import gravity_torque, hold_activations, rebalance_pose, seat_under, whole_body_com
+from muscleplan.sim.statics import (
+    gravity_torque,
+    hold_activations,
+    rebalance_pose,
+    seat_under,
+    settle_on_seat,
+    whole_body_com,
+)
 from muscleplan.sim.types import (
     FLAG_BALANCE,
     FLAG_JOINT_LIMIT,
@@ -49,6 +56,7 @@ __all__ = [
     "Trajectory",
     "build_model",
     "seat_under",
+    "settle_on_seat",
     "energy",
     "evaluate",
     "gravity_torque",

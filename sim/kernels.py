@@ -581,6 +581,7 @@ def _make_rollout(nmuscle: int, nbody: int, by_value: bool, variant: Variant):
             #     dp/dphi_0 = perp(w_0), dp/dphi_1 = share perp(w_1), and D along e_0 - e_1
             seat = wp.vec2(0.0)
             seat_phi = wp.vec4(0.0)
+            seat_moment = float(0.0)  # about the floor under the ankle
             if wp.static(seated):
                 w0 = wp.vec2(w[0, 0], w[1, 0])
                 w1 = wp.vec2(w[0, 1], w[1, 1])
@@ -590,8 +591,10 @@ def _make_rollout(nmuscle: int, nbody: int, by_value: bool, variant: Variant):
                     share = _SEAT_SHARE0
                     if p == 1:
                         share = _SEAT_SHARE1
-                    push = seat_push(model, knee_pos + w1 * share, knee_vel + perp(w1) * (phid[1] * share))
+                    point = knee_pos + w1 * share
+                    push = seat_push(model, point, knee_vel + perp(w1) * (phid[1] * share))
                     seat += push
+                    seat_moment += point[0] * push[1] - point[1] * push[0]
                     along = wp.dot(push, slide)
                     seat_phi[0] = seat_phi[0] + wp.dot(push, perp(w0)) + along
                     seat_phi[1] = seat_phi[1] + share * wp.dot(push, perp(w1)) - along
@@ -672,6 +675,10 @@ def _make_rollout(nmuscle: int, nbody: int, by_value: bool, variant: Variant):
                 segment_power += wp.abs(body_value(model, b, 1) * wp.dot(acc - gravity, vel))
             cop = moment / grf[1]
             inside = wp.min(cop - model.heel_x, model.toe_x - cop)
+            if wp.static(seated):
+                if seat[1] > 0.0:  # seated: the COP of feet and seat within rear edge..toe
+                    both = (moment + seat_moment) / (grf[1] + seat[1])
+                    inside = wp.min(both - model.seat_box[2], model.toe_x - both)
             if not (inside >= 0.0 and grf[1] >= 0.0):
                 flags = flags | _BALANCE
             if wp.isnan(inside):

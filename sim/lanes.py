@@ -554,7 +554,7 @@ def _make_rollout(nmuscle: int, nbody: int, lanes: int, variant: Variant):
                 cax = wp.cw_mul(sly, twice) + wp.cw_mul(hx, knee_sq)
                 cay = -wp.cw_mul(slx, twice) + wp.cw_mul(hy, knee_sq)
             # 4c. the seat's push on the thigh (sim.kernels, step 4c)
-            seat_x, seat_y, seat_q0, seat_q1 = zero, zero, zero, zero
+            seat_x, seat_y, seat_q0, seat_q1, seat_m = zero, zero, zero, zero, zero
             if wp.static(seated):
                 kvx = wp.cw_mul(w0y, pd0) + wp.cw_mul(slx, qd1)
                 kvy = -wp.cw_mul(w0x, pd0) + wp.cw_mul(sly, qd1)
@@ -562,15 +562,13 @@ def _make_rollout(nmuscle: int, nbody: int, lanes: int, variant: Variant):
                     share = share0
                     if p == 1:
                         share = share1
+                    px, py = w0x + w1x * share, vl(model.ankle_height) + w0y + w1y * share
                     fx, fy = seat_lanes(
-                        model,
-                        w0x + w1x * share,
-                        vl(model.ankle_height) + w0y + w1y * share,
-                        kvx + wp.cw_mul(w1y, pd1) * share,
-                        kvy - wp.cw_mul(w1x, pd1) * share,
+                        model, px, py, kvx + wp.cw_mul(w1y, pd1) * share, kvy - wp.cw_mul(w1x, pd1) * share
                     )
                     seat_x += fx
                     seat_y += fy
+                    seat_m += cross_lanes(px, py, fx, fy)
                     along = wp.cw_mul(fx, slx) + wp.cw_mul(fy, sly)
                     seat_q0 += wp.cw_mul(fx, w0y) - wp.cw_mul(fy, w0x) + along
                     seat_q1 += (wp.cw_mul(fx, w1y) - wp.cw_mul(fy, w1x)) * share - along
@@ -727,6 +725,9 @@ def _make_rollout(nmuscle: int, nbody: int, lanes: int, variant: Variant):
                 segment_power += wp.abs(wp.cw_mul(ax, vx) + wp.cw_mul(ay, vy)) * body[1]
             cop = wp.cw_div(moment, grf_y)
             inside = wp.min(cop - vl(model.heel_x), vl(model.toe_x) - cop)
+            if wp.static(seated):  # seated: the COP of feet and seat within rear edge..toe
+                both = wp.cw_div(moment + seat_m, grf_y + seat_y)
+                inside = vwhere(seat_y, wp.min(both - vl(model.seat_box[2]), vl(model.toe_x) - both), inside)
             lost_balance = vwhere(alive, wp.max(lost_balance, vunbalanced(inside, grf_y)), lost_balance)
             margin = vwhere(alive, wp.min(margin, vnan_to(inside, -1.0e30)), margin)
             # 7. cost terms (method.md section 6), each as sum |.| dt

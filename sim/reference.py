@@ -315,6 +315,21 @@ class Dynamics:
     """Centre of pressure x [m] (relative to the ankle), (nbatch,)."""
     seat_force: np.ndarray
     """Force of the seat on the body [N], (nbatch, 2) (zero without a seat or off it)."""
+    seat_moment: np.ndarray | None = None
+    """Moment of the seat's forces about the floor under the ankle [N·m], (nbatch,)."""
+
+    def support_margin(self, model: Model) -> np.ndarray:
+        """How far inside its support the body's COP lies [m], (nbatch,) (negative outside):
+        on the feet alone, the feet's COP within heel..toe; while a seat carries the body, the
+        COP of feet and seat together within the seat's rear edge..toe (sitting on a seat is
+        balanced however the feet's own share of the load is placed)."""
+        inside = np.minimum(self.cop - model.heel_x, model.toe_x - self.cop)
+        if not model.has_seat:
+            return inside
+        with np.errstate(divide="ignore", invalid="ignore"):
+            both = (self.cop * self.grf[:, 1] + self.seat_moment) / (self.grf[:, 1] + self.seat_force[:, 1])
+        rear = model.seat[1] - model.seat[2]
+        return np.where(self.seat_force[:, 1] > 0.0, np.minimum(both - rear, model.toe_x - both), inside)
 
 
 def forward_dynamics(model: Model, q, qd, tau):
@@ -354,7 +369,7 @@ def dynamics(model: Model, q, qd, a) -> Dynamics:
     moment += model.foot_com[0] * foot_force[1] - model.foot_com[1] * foot_force[0]
     with np.errstate(divide="ignore", invalid="ignore"):
         cop = moment / grf[:, 1]
-    return Dynamics(qdd, torque, passive, force, rate, kin.body_pos, vel, body_force, grf, cop, seat.total)
+    return Dynamics(qdd, torque, passive, force, rate, kin.body_pos, vel, body_force, grf, cop, seat.total, seat.moment)
 
 
 def rollout(
@@ -397,7 +412,7 @@ def rollout(
         mus_power = np.abs(dyn.muscle_force * dyn.muscle_rate).sum(1)
         effort = (used**2).sum(1)
         step_works = np.stack([power, seg_power, mus_power, effort]) * dt
-        inside = np.minimum(dyn.cop - model.heel_x, model.toe_x - dyn.cop)
+        inside = dyn.support_margin(model)
         lost = ~(inside >= 0.0) | ~(dyn.grf[:, 1] >= 0.0)
         qd_new = np.where(locked, 0.0, qd + dyn.qdd * dt)
         q_new = q + qd_new * dt

@@ -98,6 +98,17 @@ def rebalance_pose(model: Model, q, free, lo_x: float, hi_x: float) -> np.ndarra
     return full(result.x)
 
 
+SEAT_MAX_SINK = 0.03
+"""[m] Deepest a settled seat (``settle_on_seat``) lets the thighs sink into it."""
+
+
+SEAT_COP_MARGIN = 0.02
+"""[m] How far inside the foot a settled seat keeps the feet's COP at the sitting pose."""
+SEAT_FOOT_SHARE = 0.1
+"""Least share of the body weight a settled seat leaves on the feet (sitting with the feet on the
+floor: measured shares are 15-25 %)."""
+
+
 def seat_under(
     model: Model,
     q,
@@ -111,7 +122,8 @@ def seat_under(
     """``model`` with a seat under its thighs at the sitting pose ``q`` (e.g. a recording's first
     frame): the seat top ``tissue`` below the lower of the thigh's contact points (its axis at
     the hip centre and mid-thigh), its front edge 3 cm behind the knee, ``depth`` deep. At ``q``
-    the body then touches the seat without load; it settles by a few millimetres under its weight."""
+    the body then touches the seat without load; it settles by a few millimetres under its weight
+    (``settle_on_seat`` finds where)."""
     q = np.atleast_2d(np.asarray(q, dtype=np.float64))[:1]
     kin = reference.kinematics(model, q)
     knee, hip = kin.joint_pos[0, 1], kin.joint_pos[0, 2]
@@ -124,3 +136,53 @@ def seat_under(
         )
     seat = np.array([height, knee[0] - 0.03, depth, tissue, stiffness, damping, friction])
     return dataclasses.replace(model, seat=seat)
+
+
+SEAT_TILT = np.radians(6.0)
+"""[rad] Most a settled sitting pose tilts the thighs from the recorded one (``settle_on_seat``)."""
+
+
+def settle_on_seat(model: Model, q, **seat) -> tuple[Model, np.ndarray]:
+    """A seat for sitting at ``q`` and the pose the body rests in on it: ``(model with the seat,
+    q (4,))``. The thighs may tilt about the knee by up to ``SEAT_TILT`` (the trunk keeps its
+    orientation) and sink up to ``SEAT_MAX_SINK`` into a seat placed by ``seat_under``, so that
+    the muscles hold the pose at rest with the least effort (``hold_activations``), with the
+    feet carrying at least ``SEAT_FOOT_SHARE`` of the weight and their COP ``SEAT_COP_MARGIN``
+    inside the foot. (A level thigh loads both contact points alike, so an upright trunk over
+    the hips needs the thighs to tip back a little, as a body settles into a chair.)"""
+    import scipy.optimize
+
+    q = np.asarray(q, dtype=np.float64).reshape(4)
+    lo, hi = model.heel_x + SEAT_COP_MARGIN, model.toe_x - SEAT_COP_MARGIN
+    weight = model.total_mass * model.gravity
+    tilt = np.array([0.0, 1.0, -1.0, 0.0])
+
+    def seated(x):
+        pose = np.clip(q + x[0] * tilt, model.joint_min, model.joint_max)
+        touching = seat_under(model, pose, **seat)
+        return dataclasses.replace(touching, seat=touching.seat + [x[1], 0, 0, 0, 0, 0, 0]), pose
+
+    def cost(x):
+        if abs(x[0]) > SEAT_TILT or not 0.0 <= x[1] <= SEAT_MAX_SINK:
+            return 1e9
+        chair, pose = seated(x)
+        act, residual = hold_activations(chair, pose)
+        dyn = reference.dynamics(chair, pose[None], np.zeros((1, 4)), act[None])
+        outside = max(lo - dyn.cop[0], dyn.cop[0] - hi, 0.0)
+        light = max(SEAT_FOOT_SHARE - dyn.grf[0, 1] / weight, 0.0)  # the feet pressed down, not lifted
+        return float(act @ act + 1e2 * residual @ residual + 1e4 * (outside**2 + light**2) + 0.1 * x[0] ** 2)
+
+    # the cost has several minima: a grid, then a local search from its best point
+    grid = [(t, s) for t in np.linspace(-SEAT_TILT, SEAT_TILT, 7) for s in np.linspace(0.0, SEAT_MAX_SINK, 11)]
+    start = min(grid, key=lambda x: cost(np.array(x)))
+    best = scipy.optimize.minimize(
+        cost,
+        np.array(start),
+        method="Nelder-Mead",
+        options={
+            "xatol": 1e-4,
+            "fatol": 1e-7,
+            "initial_simplex": [start, (start[0] + 0.01, start[1]), (start[0], start[1] + 0.001)],
+        },
+    )
+    return seated(best.x)

@@ -1,0 +1,192 @@
+"""Sit-to-stand: rises found in a recording, a seat under the user's seated pose, balance judged
+with the seat while seated, seat-off as a planner state, and the whole rise planned."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from muscleplan import demo, pipeline, plan, retarget, sim
+from muscleplan.cli.main import main
+from muscleplan.sim import reference
+from muscleplan.sim.statics import SEAT_COP_MARGIN, SEAT_FOOT_SHARE
+
+from tests.test_capture import marker_table, write_csv
+
+
+@pytest.fixture(scope="module")
+def rise():
+    return demo.expert_sit_to_stand()
+
+
+@pytest.fixture(scope="module")
+def sts_csv(tmp_path_factory, rise):
+    t, q, _ = rise
+    path = tmp_path_factory.mktemp("sts") / "sit_to_stand.csv"
+    write_csv(path, t, marker_table(sim.preset("paper"), q, scale=1000.0), header_comment="# units: mm")
+    return path
+
+
+def test_rises_found_and_squats_are_not_seats(paper, rise):
+    """The rise's seated frame is the last one sitting still, seat-off the first with the hip
+    1 cm above its lowest since, standing the first still frame at full height; a squat (even a
+    deep one whose COM passes behind the heel) has no rise; two rises with a sit-down between
+    are two."""
+    t, q, _ = rise
+    ((sit, off, stand),) = retarget.find_rises(t, q, paper)
+    hip = sim.kinematics(paper, q).joint_pos[:, 2, 1]
+    assert t[sit] == pytest.approx(demo.expert_sit_to_stand.__kwdefaults__["sit_s"], abs=0.06)
+    assert hip[off] - hip[sit : off + 1].min() > 0.01 >= hip[off - 1] - hip[sit:off].min()
+    assert np.ptp(q[stand:], axis=0).max() < np.radians(0.5)  # standing still from there on
+    for depth in (demo.SQUAT_DEG, [25.0, 115.0, 110.0, 10.0]):
+        ts, qs, _ = demo.expert_squat(duration=6.0, depth_deg=depth)
+        assert retarget.find_rises(ts, qs, paper) == []
+    twice = np.vstack([q, q[::-1][1:], q[1:]])
+    tt = np.arange(len(twice)) / 100.0
+    rises = retarget.find_rises(tt, twice, paper)
+    assert len(rises) == 2 and rises[0] == (sit, off, stand)
+    names = [k.name for k in retarget.identify_keyframes(tt, twice, paper, rep="all")]
+    assert names == ["seated 1", "seat-off 1", "standing 1", "seated 2", "seat-off 2", "end"]
+    second = retarget.identify_keyframes(tt, twice, paper, rep=2)
+    assert [k.seat for k in second] == ["on", "off", None] and second[1].name == "seat-off (rep 2 of 2)"
+    with pytest.raises(ValueError, match=r"2 rise\(s\) from a seat"):
+        retarget.identify_keyframes(tt, twice, paper, rep=3)
+    plain = retarget.identify_keyframes(t, q, paper, seats=False)
+    assert [k.name for k in plain] == ["start", "deepest", "end"] and all(k.seat is None for k in plain)
+
+
+def test_settled_seat_holds_the_sitting_pose(paper):
+    """settle_on_seat: the body rests on the seat at (nearly) the recorded pose, held by
+    minimum-effort activations for 1 s without moving, the feet pressed down by their share
+    with their COP inside the foot."""
+    q = np.radians(demo.SEATED_DEG)
+    model, pose = sim.settle_on_seat(paper, q)
+    assert np.abs(pose - q).max() <= sim.statics.SEAT_TILT + 1e-9
+    np.testing.assert_allclose(pose[[0, 3]], q[[0, 3]])  # only the thighs tilt
+    start = plan.standing_start(model, pose)
+    dyn = reference.dynamics(model, pose[None], np.zeros((1, 4)), start.a[None])
+    weight = model.total_mass * model.gravity
+    assert dyn.grf[0, 1] >= (SEAT_FOOT_SHARE - 0.01) * weight and dyn.seat_force[0, 1] > 0.5 * weight
+    assert model.heel_x + SEAT_COP_MARGIN - 0.005 <= dyn.cop[0] <= model.toe_x - SEAT_COP_MARGIN
+    out = sim.Simulator(model).rollout(pose[None], np.zeros((1, 4)), start.a[None], start.a[None], 1000)
+    assert out.flags[0] == 0 and np.abs(out.q[0] - pose).max() < np.radians(0.1)
+    # the same pose on the recorded thighs, on a seat that only touches, is not held so cheaply
+    touching = sim.seat_under(paper, q)
+    assert sim.hold_activations(touching, q)[0] @ sim.hold_activations(touching, q)[0] > start.a @ start.a
+
+
+def test_support_while_seated_is_feet_and_seat_together(paper):
+    """Seated, balance is the COP of feet and seat together within the seat's rear edge..toe
+    (closed form from the forces), so a feet COP behind the heel is balanced on a seat; off the
+    seat it is the feet's COP in the foot. The kernels flag the same states."""
+    model, pose = sim.settle_on_seat(paper, np.radians(demo.SEATED_DEG))
+    q = np.repeat(pose[None], 3, 0)
+    q[2, [1, 2]] += [np.radians(-20.0), np.radians(20.0)]  # thighs lifted off the seat
+    a = np.zeros((3, model.nmuscle))
+    a[1, model.muscle_index("tibialis_anterior")] = 0.6  # pulls the feet's COP behind the heel
+    dyn = reference.dynamics(model, q, np.zeros((3, 4)), a)
+    seat = reference.seat_reaction(model, q, np.zeros((3, 4)))
+    both = (dyn.cop * dyn.grf[:, 1] + seat.moment) / (dyn.grf[:, 1] + seat.total[:, 1])
+    rear = model.seat[1] - model.seat[2]
+    margin = dyn.support_margin(model)
+    np.testing.assert_allclose(margin[:2], np.minimum(both - rear, model.toe_x - both)[:2])
+    assert dyn.cop[1] < model.heel_x and margin[1] > 0  # balanced on the seat
+    assert seat.total[2, 1] == 0 and margin[2] == pytest.approx(
+        min(dyn.cop[2] - model.heel_x, model.toe_x - dyn.cop[2])
+    )
+    for lanes in (1, None):
+        got = sim.Simulator(model, lanes=lanes).rollout(q[:2], np.zeros((2, 4)), a[:2], a[:2], 1)
+        ref = reference.rollout(model, q[:2], np.zeros((2, 4)), a[:2], a[:2], 1)
+        np.testing.assert_array_equal(got.flags, ref.flags)
+        np.testing.assert_allclose(got.cop_margin, ref.cop_margin, atol=2e-4)
+    assert ref.flags[1] == 0
+
+
+def test_seated_keyframes_not_rebalanced_and_moving_ones_judged_by_the_extrapolated_com(sts_csv):
+    """adapt: a seated target keeps its pose, its COM behind the heel (the seat carries it);
+    seat-off, passed moving forward with the COM still near the heel, is judged by the COM
+    extrapolated for its speed (x + v / omega_0) and kept; at rest the same pose is moved."""
+    from muscleplan import capture
+
+    kin = capture.read_kinematics(sts_csv)
+    body = pipeline.retarget_kinematics(kin, source=str(sts_csv)).expert_model()  # from the markers
+    found = retarget.identify_keyframes(kin.time, kin.q, body)
+    com_x = sim.whole_body_com(body, np.stack([k.q for k in found]))[:, 0]
+    assert com_x[0] < body.heel_x and com_x[1] < body.heel_x + 0.04  # within the 4 cm margin
+    moved = retarget.adapt(found, body).changes
+    assert {c.target for c in moved} <= {"seat-off"} and all(abs(c.after - c.before) < np.radians(0.5) for c in moved)
+    still = [dataclasses.replace(k, qd=np.zeros(4)) for k in found]
+    at_rest = retarget.adapt(still, body).changes
+    assert {c.target for c in at_rest} == {"seat-off"} and max(abs(c.after - c.before) for c in at_rest) > np.radians(2)
+
+
+def test_targets_carry_the_seat_and_bad_seat_fields_are_refused(sts_csv, tmp_path):
+    from muscleplan import capture
+
+    targets = pipeline.retarget_kinematics(capture.read_kinematics(sts_csv), source=str(sts_csv))
+    assert [k.seat for k in targets.keyframes] == ["on", "off", None]
+    assert targets.seat["sink_m"] > 0 and targets.user_model().has_seat
+    assert any(c.reason.startswith("seated: the thighs settle") for c in targets.changes)
+    path = tmp_path / "targets.json"
+    targets.write(path)
+    back = pipeline.Targets.read(path)
+    assert back.seat == targets.seat and [k.seat for k in back.keyframes] == ["on", "off", None]
+    np.testing.assert_array_equal(back.user_model().seat, targets.user_model().seat)
+    doc = json.loads(path.read_text())
+    for change, message in (
+        (("seat", "height_m"), r"seat.height_m = 3.0: expected a seat height in 0.05..1.5 m"),
+        (("keyframes", 0, "seat"), r"keyframes\[0\].seat = 'maybe'"),
+    ):
+        bad = json.loads(json.dumps(doc))
+        node = bad
+        for key in change[:-1]:
+            node = node[key]
+        node[change[-1]] = 3.0 if change[0] == "seat" else "maybe"
+        with pytest.raises(ValueError, match=message):
+            pipeline.Targets.from_dict(bad, origin="t.json")
+    none = pipeline.retarget_kinematics(capture.read_kinematics(sts_csv), source=str(sts_csv), seat="none")
+    assert none.seat is None and not none.user_model().has_seat
+
+
+def test_seat_off_is_a_state_the_planner_sees(paper):
+    """A keyframe with seat 'off' is not reached at its pose while the seat still carries the
+    body, and is once the thighs are off; 'on' the other way round; a seat keyframe on a model
+    without a seat is refused."""
+    from muscleplan.plan import planner
+
+    model, pose = sim.settle_on_seat(paper, np.radians(demo.SEATED_DEG))
+    start = plan.standing_start(model, pose)
+    for seat, expected in (("off", False), ("on", True), (None, True)):
+        problem = plan.Problem(model=model, start=start, keyframes=(plan.Keyframe(q=pose, seat=seat),))
+        search = planner._Search(problem, plan.SEARCH_PRESETS["default"])
+        goal = planner._resolve(problem)[0]
+        assert search.is_goal(goal, plan.PlanState(pose, np.zeros(4), None)) is expected, seat
+    lifted = dataclasses.replace(model, seat=model.seat - [0.05, 0, 0, 0, 0, 0, 0])
+    problem = plan.Problem(model=lifted, start=start, keyframes=(plan.Keyframe(q=pose, seat="off"),))
+    search = planner._Search(problem, plan.SEARCH_PRESETS["default"])
+    assert search.is_goal(planner._resolve(problem)[0], plan.PlanState(pose, np.zeros(4), None))
+    with pytest.raises(ValueError, match=r"seat = 'off' but model 'paper' has no seat"):
+        plan.Problem(model=paper, start=start, keyframes=(plan.Keyframe(q=pose, seat="off"),))
+
+
+def test_run_plans_a_rise_from_the_seat(sts_csv, tmp_path):
+    """`muscleplan run` on a synthetic sit-to-stand: seated -> seat-off -> standing, complete and
+    balanced; the seat carries the body at the start and nothing after seat-off; the rise runs
+    on the hip and knee extensors; the report lists the seat."""
+    out = tmp_path / "plan"
+    assert main(["run", str(sts_csv), "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "plan.json").read_text())
+    assert summary["complete"] and summary["feasible"]
+    assert [k["name"] for k in summary["keyframes"]] == ["seat-off", "standing"]
+    assert summary["inputs"]["seat"]["height_m"] > 0.3 and "settled" in summary["inputs"]["seat"]["source"]
+    rows = np.genfromtxt(out / "grf.csv", delimiter=",", names=True)
+    seat_off = summary["keyframes"][0]["time_s"]
+    assert rows["seat_y_N"][0] > 0.5 * rows["grf_y_N"][0]
+    assert np.all(rows["seat_y_N"][rows["time_s"] >= seat_off] == 0.0)
+    fid = summary["fidelity"]
+    assert 0 < fid["seat_off_s"] <= seat_off and fid["expert_seat_off_s"] > 0
+    rise = fid["activation_share"]["seat-off->standing"]
+    extensors = rise["vasti"] + rise["gluteus_maximus"] + rise["hamstrings"]
+    assert extensors >= 0.5 and rise["rectus_femoris"] + rise["tibialis_anterior"] <= 0.35
+    assert fid["end_activation_excess"] <= 0.05
+    assert "seat" in (out / "report.html").read_text()
