@@ -87,10 +87,18 @@ def plain_words(summary: dict) -> str:
     parts = []
     if summary.get("complete") and summary.get("feasible"):
         margin = summary.get("min_cop_margin_m")
+        where = "its support" if (summary.get("inputs") or {}).get("seat") else "the foot"
         parts.append(
             f"The plan reaches all {len(keyframes)} keyframes and keeps its balance throughout"
-            + (f" (the centre of pressure stays at least {100 * margin:.1f} cm inside the foot)." if margin else ".")
+            + (f" (the centre of pressure stays at least {100 * margin:.1f} cm inside {where})." if margin else ".")
         )
+    seat = (summary.get("inputs") or {}).get("seat")
+    if seat:
+        off, expert_off = fidelity.get("seat_off_s"), fidelity.get("expert_seat_off_s")
+        text = f"It rises from a seat {100 * seat['height_m']:.0f} cm high"
+        if off is not None:
+            text += f", leaving it at {off:.2f} s" + (f" (the expert at {expert_off:.2f} s)" if expert_off else "")
+        parts.append(text + "; while seated, balance counts the seat with the feet.")
     else:
         parts.append(
             f"The plan is incomplete: {reached} of {len(keyframes)} keyframes reached. "

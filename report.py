@@ -206,6 +206,25 @@ def _expert(record):
     return (record.targets.expert.time, record.targets.expert.q)
 
 
+def support_margin(model: sim.Model, result) -> tuple[np.ndarray, np.ndarray]:
+    """How far inside its support the plan's COP lies at each row [m] (negative outside), as the
+    simulator judges balance (``sim.reference.Dynamics.support_margin``): the feet's COP in the
+    foot, or while a seat carries the body the COP of feet and seat together between the seat's
+    rear edge and the toes; and that joint COP [m] (NaN off the seat)."""
+    inside = np.minimum(result.cop - model.heel_x, model.toe_x - result.cop)
+    both = np.full(len(result.cop), np.nan)
+    if result.seat_force is None:
+        return inside, both
+    on = result.seat_force[:, 1] > 0
+    seat_moment = sim.reference.seat_reaction(model, result.q, result.qd).moment
+    with np.errstate(divide="ignore", invalid="ignore"):
+        joint = (result.cop * result.grf[:, 1] + seat_moment) / (result.grf[:, 1] + result.seat_force[:, 1])
+    both[on] = joint[on]
+    rear = model.seat[1] - model.seat[2]
+    inside = np.where(on, np.minimum(both - rear, model.toe_x - both), inside)
+    return inside, both
+
+
 def plan_summary(record) -> dict:
     """plan.json's content: inputs, versions, keyframe errors, feasibility, costs, search."""
     import warp
@@ -215,7 +234,7 @@ def plan_summary(record) -> dict:
 
     result, problem, search = record.result, record.problem, record.search
     model = problem.model
-    margin = np.minimum(result.cop - model.heel_x, model.toe_x - result.cop).min() if len(result.time) > 1 else None
+    margin = support_margin(model, result)[0].min() if len(result.time) > 1 else None
     summary = {
         "format": PLAN_FORMAT,
         "inputs": {
@@ -429,11 +448,8 @@ def _figures(folder: Path, result, problem, *, expert=None):
     if result.seat_force is not None and np.any(result.seat_force[:, 1] > 0):
         # seated, the feet and the seat together carry the body: their joint COP must lie
         # between the seat's rear edge and the toes (sim.reference.Dynamics.support_margin)
-        on = result.seat_force[:, 1] > 0
-        seat_moment = sim.reference.seat_reaction(model, result.q, result.qd).moment
-        with np.errstate(divide="ignore", invalid="ignore"):
-            both = (result.cop * result.grf[:, 1] + seat_moment) / (result.grf[:, 1] + result.seat_force[:, 1])
-        ax.plot(t, np.where(on, both, np.nan), color="tab:purple", lw=1.5, label="feet and seat, while seated")
+        _, both = support_margin(model, result)
+        ax.plot(t, both, color="tab:purple", lw=1.5, label="feet and seat, while seated")
         ax.axhline(model.seat[1] - model.seat[2], color="tab:purple", ls=":", lw=1, label="seat's rear edge")
         title += " (seated: feet and seat together)"
     ax.set(ylabel="x from the ankle [m]", title=title)

@@ -172,7 +172,7 @@ def test_seat_off_is_a_state_the_planner_sees(paper):
 def test_run_plans_a_rise_from_the_seat(sts_csv, tmp_path):
     """`muscleplan run` on a synthetic sit-to-stand: seated -> seat-off -> standing, complete and
     balanced; the seat carries the body at the start and nothing after seat-off; the rise runs
-    on the hip and knee extensors; the report lists the seat."""
+    on the hip and knee extensors; the report says so."""
     out = tmp_path / "plan"
     assert main(["run", str(sts_csv), "--out", str(out), "--quiet"]) == 0
     summary = json.loads((out / "plan.json").read_text())
@@ -189,4 +189,5 @@ def test_run_plans_a_rise_from_the_seat(sts_csv, tmp_path):
     extensors = rise["vasti"] + rise["gluteus_maximus"] + rise["hamstrings"]
     assert extensors >= 0.5 and rise["rectus_femoris"] + rise["tibialis_anterior"] <= 0.35
     assert fid["end_activation_excess"] <= 0.05
-    assert "seat" in (out / "report.html").read_text()
+    assert summary["min_cop_margin_m"] > 0  # balance as the simulator judged it, with the seat while seated
+    assert "It rises from a seat" in (out / "report.html").read_text()
