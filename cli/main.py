@@ -456,6 +456,17 @@ def _targets(args, kin):
     from muscleplan import pipeline, retarget, sim
 
     preset = _preset_option(args)
+    quality = (kin.video or {}).get("quality")
+    if quality and quality.get("plannable", True) and args.keyframes == "auto":
+        # a video cut mid-movement: say so, as for a view the angles cannot be measured from
+        problem = retarget.movement_in_view(kin.time, kin.q, sim.preset(preset))
+        if problem:
+            quality.update(plannable=False, problem=problem)
+            force = getattr(args, "force", None)  # only 'run' plans at once; 'retarget' records it
+            if force is False:
+                raise InputError(f"{args.input}: {problem} (--force plans anyway)")
+            if not args.quiet:
+                print(f"  NOT PLANNABLE{' (planned anyway, --force)' if force else ''}: {problem}", file=sys.stderr)
     profile = None
     if args.user:
         profile = retarget.load_profile(args.user, muscles=sim.preset(preset).muscle_names)
@@ -884,7 +895,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("input", help="expert recording: video, .csv, .trc, .mot or .sto")
     run.add_argument(
         "--force", action="store_true",
-        help="plan even when the video's capture quality is too low (e.g. filmed from the front)",
+        help="plan even when the video's capture quality is too low (e.g. filmed from the front, or cut "
+        "mid-movement)",
     )  # fmt: skip
     _plan_options(run, "out/run")
     _input_options(run)

@@ -129,6 +129,40 @@ def find_rises(time, q, model: sim.Model) -> list[tuple[int, int, int]]:
     return rises
 
 
+MOVEMENT_EDGE_S = 0.2
+"""[s] A recording whose lowest whole-body COM lies this close to its first or last frame shows
+less than a whole movement (``movement_in_view``)."""
+
+
+def movement_in_view(time, q, model: sim.Model) -> str | None:
+    """None when the recording holds a whole movement, else what is missing, in words. A whole
+    movement: a repetition (``find_repetitions``) or a rise from a seat (``find_rises``) in
+    view, or a motion whose lowest whole-body COM lies inside the recording. A recording that
+    drops by a repetition's depth (``REP_PROMINENCE``) and starts or ends at its lowest point
+    (within ``MOVEMENT_EDGE_S``) was cut mid-movement: its keyframes would be a fragment."""
+    time, q = np.asarray(time, dtype=np.float64), np.asarray(q, dtype=np.float64)
+    height = whole_body_com(model, q)[:, 1]
+    if find_rises(time, q, model) or find_repetitions(time, height):
+        return None
+    if np.ptp(height) < REP_PROMINENCE:
+        return None  # a small movement (a reach, a sway): whatever is in view is planned
+    lowest = int(np.argmin(height))
+    drop = 100 * float(np.ptp(height))
+    if time[lowest] - time[0] <= MOVEMENT_EDGE_S:
+        return (
+            f"less than a whole movement is in view: the recording starts at its lowest point "
+            f"({drop:.0f} cm below its highest) and never comes back down; film the whole movement, "
+            "from standing (or sitting) still to still again"
+        )
+    if time[-1] - time[lowest] <= MOVEMENT_EDGE_S:
+        return (
+            f"less than a whole movement is in view: the recording ends at its lowest point "
+            f"({drop:.0f} cm below its highest, at {time[lowest]:.2f} s); film the whole movement, "
+            "from standing (or sitting) still to still again"
+        )
+    return None
+
+
 def identify_keyframes(
     time, q, model: sim.Model, *, times=None, extrema: bool = False, rep=1, seats: bool = True
 ) -> list[Target]:

@@ -1,12 +1,13 @@
 """Sagittal angles from 3D keypoints (capture.world): any view, side choice, quality, refusal."""
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
-from muscleplan import demo, pipeline, sim
+from muscleplan import demo, pipeline, retarget, sim
 from muscleplan.capture import pose, video
 from muscleplan.cli import main as cli
 
@@ -36,7 +37,7 @@ def _subject_3d(view_deg: float, *, frames_q=None):
     left = np.array([-np.sin(theta), 0.0, np.cos(theta)])
     up = np.array([0.0, -1.0, 0.0])
     names = pose.BLAZEPOSE_NAMES
-    world = np.full((len(t), len(names), 3), np.nan)
+    world = np.full((len(q), len(names), 3), np.nan)
     for stem, xy in sag.items():
         width = {"shoulder": 0.18, "ear": 0.07}.get(stem, 0.10)
         for side, sign in (("left", 1.0), ("right", -1.0)):
@@ -48,7 +49,7 @@ def _subject_3d(view_deg: float, *, frames_q=None):
     nose = names.index("nose")
     world[:, nose] = world[:, names.index("left_ear")] + 0.1 * forward
     image[:, nose] = image[:, names.index("left_ear")]
-    conf = np.ones((1, len(t), len(names)))
+    conf = np.ones((1, len(q), len(names)))
     vk = pose.VideoKeypoints("synthetic.mp4", 100.0, (1280, 720), names, image[None], conf, (0,), {}, world[None])
 
     def tilt(a, b):
@@ -204,3 +205,31 @@ def test_a_cut_to_another_view_splits_the_clip():
     only_front = dataclasses.replace(front, cuts=(cut,))
     quality = video.kinematics_from_keypoints(only_front)[0].video["quality"]
     assert not quality["plannable"] and "filmed from the front" in quality["problem"]
+
+
+def test_video_cut_mid_movement_is_refused_with_advice(monkeypatch, tmp_path, capsys):
+    """A clip that ends at the bottom of the squat holds less than a whole movement: `run` exits 2
+    saying what to film, writes nothing, and plans it with --force; the whole squat passes."""
+    t, q, _ = demo.expert_squat()
+    half = len(t) // 2 + 1  # standing -> the lowest point
+    assert retarget.movement_in_view(t[:half], q[:half], sim.preset("paper")).startswith(
+        "less than a whole movement is in view: the recording ends at its lowest point"
+    )
+    assert "starts at its lowest point" in retarget.movement_in_view(t[half - 1 :], q[half - 1 :], sim.preset("paper"))
+    assert retarget.movement_in_view(t, q, sim.preset("paper")) is None
+    small = np.radians([5.0, 10.0, 10.0, 5.0]) * np.sin(np.linspace(0, np.pi / 2, 100))[:, None]
+    assert retarget.movement_in_view(np.arange(100) / 100.0, small, sim.preset("paper")) is None  # a small sway
+    cut, _ = _subject_3d(0.0, frames_q=q[:half])
+    kin, _ = video.kinematics_from_keypoints(cut)
+    monkeypatch.setattr("muscleplan.capture.read_kinematics", lambda *a, **k: kin)
+    clip = tmp_path / "cut.mp4"
+    clip.write_bytes(b"")
+    out = tmp_path / "never"
+    assert cli.main(["run", str(clip), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "less than a whole movement is in view" in err and "film the whole movement" in err
+    assert "--force plans anyway" in err and not out.exists()
+    forced = tmp_path / "forced"
+    assert cli.main(["run", str(clip), "--out", str(forced), "--force", "--max-expansions", "50"]) in (0, 3)
+    summary = json.loads((forced / "plan.json").read_text())
+    assert "less than a whole movement" in summary["inputs"]["capture_quality"]["problem"]
