@@ -424,7 +424,9 @@ def balanced(model: sim.Model, nominal: Nominal, fixed_times, margin: float, *, 
     """The nominal changed the least that makes the COP its own motion needs stay ``margin``
     inside the foot, with the poses at ``fixed_times`` (the keyframes) kept. Within the
     ``seated`` spans ((begin, end) [s] on the nominal's clock: sitting until seat-off) the seat
-    carries the body and the feet's COP is left as it is.
+    carries the body: the feet's COP is not corrected there and the poses are kept (the COM
+    shift is held at zero, weight ``SEATED_PIN``, so the correction after seat-off starts from
+    the seated motion).
 
     Inverted-pendulum correction: where the COP would leave the band by e(t), the whole-body COM
     is moved by d(t) with d - (y_com / g) d'' = e (least squares; d = d' = 0 at the start and the

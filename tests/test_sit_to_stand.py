@@ -191,3 +191,36 @@ def test_run_plans_a_rise_from_the_seat(sts_csv, tmp_path):
     assert fid["end_activation_excess"] <= 0.05
     assert summary["min_cop_margin_m"] > 0  # balance as the simulator judged it, with the seat while seated
     assert "It rises from a seat" in (out / "report.html").read_text()
+
+
+def test_refinement_leaves_seated_poses_and_keeps_the_feet_pressed(paper):
+    """refine.balanced keeps the nominal's seated stretch as it is (the seat carries it) while
+    correcting it after seat-off; refine._pressed gives the least change of accelerations that
+    presses the feet by their share, and none when they already are."""
+    from muscleplan.plan import refine
+
+    model, pose = sim.settle_on_seat(paper, np.radians(demo.SEATED_DEG))
+    t, q, _ = demo.expert_sit_to_stand()
+    nominal = refine.Nominal("rise", t, q)
+    seated = [(0.0, 1.0)]
+    moved, change = refine.balanced(model, nominal, [1.0], 0.03, seated=seated)
+    free, _ = refine.balanced(model, nominal, [1.0], 0.03)
+    spline, _ = nominal.spline()
+    on = moved.time <= 1.0
+    np.testing.assert_allclose(moved.q[on], spline(moved.time[on]), atol=1e-9)
+    assert change > np.radians(0.1)  # corrected after seat-off
+    assert np.abs(free.q[on] - spline(free.time[on])).max() > np.radians(1.0)  # without the seat it moves there
+    qd = np.zeros((1, 4))
+    weight = model.total_mass * model.gravity
+    g0, g1, _, _ = refine._cop_rows(model, pose[None], qd)
+    lifted = -np.linalg.lstsq(g1[None], [g0 - 0.02 * weight], rcond=None)[0]  # feet at 2% of the weight
+    pressed = refine._pressed(model, pose[None], qd, lifted)
+    assert g0 + g1 @ pressed == pytest.approx(SEAT_FOOT_SHARE * weight, rel=1e-9)
+    mass = reference.mass_matrix(model, pose[None])[0]
+    # the least change in the mass-matrix metric: any other change reaching the share costs more
+    other = pressed + np.linalg.svd(g1[None])[2][1:].T @ np.array([0.3, -0.2, 0.1])
+    step, other_step = pressed - lifted, other - lifted
+    assert step @ mass @ step < other_step @ mass @ other_step
+    np.testing.assert_allclose(refine._pressed(model, pose[None], qd, pressed), pressed, atol=1e-9)
+    already = pressed + 0.5 * (pressed - lifted)  # pressed harder: left alone
+    np.testing.assert_array_equal(refine._pressed(model, pose[None], qd, already), already)
