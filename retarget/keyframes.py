@@ -18,9 +18,15 @@ REP_REST_SPEED = 0.03
 
 SEATED_THIGH_DEG = 30.0
 """[deg] A seated frame has the thigh within this of horizontal..."""
+SEATED_BEHIND = 0.05
+"""[m] ... the whole-body COM this far behind the heel (a pose the feet alone cannot hold;
+sitting puts it 15-25 cm behind, a squat's bottom within a few cm of the heel, and a body
+estimated from keypoints can be off by that much)..."""
+SEATED_STILL_SPEED = 0.06
+"""[m/s] ... and the COM (low-passed as ``lowpass``) slower than this: still (twice
+``REP_REST_SPEED``: keypoint noise of a few millimetres alone moves it by up to 5 cm/s)..."""
 SEATED_MIN_S = 0.2
-"""[s] ... and the whole-body COM behind the heel (a pose the feet alone cannot hold) for at
-least this long: the seat carries the body."""
+"""[s] ... for at least this long: the seat carries the body."""
 SEAT_OFF_RISE = 0.01
 """[m] Seat-off: the first frame after sitting with the hip this far above its lowest since."""
 
@@ -95,14 +101,15 @@ def find_rises(time, q, model: sim.Model) -> list[tuple[int, int, int]]:
     """Rises from a seat (seated, seat-off, standing frame) in a motion (time (T,) [s], q (T, 4)
     [rad]) on ``model``'s body.
 
-    Seated: held still (the COM, low-passed as ``lowpass``, slower than ``REP_REST_SPEED``) for
-    ``SEATED_MIN_S`` or longer with the thigh within ``SEATED_THIGH_DEG`` of horizontal and the
-    whole-body COM behind the heel, which the feet alone cannot do; the seated keyframe is the
-    last such frame before the rise. Seat-off: the first frame after it with the hip
-    ``SEAT_OFF_RISE`` above the lowest it has been since. Standing: the first frame after
-    seat-off within ``REP_STANDING_BAND`` of the highest COM before the next sitting and that
-    slow (the highest frame if none is). Empty when the body never sits, or never stands up
-    after sitting."""
+    Seated: held still (the COM, low-passed as ``lowpass``, slower than ``SEATED_STILL_SPEED``)
+    for ``SEATED_MIN_S`` or longer with the thigh within ``SEATED_THIGH_DEG`` of horizontal and
+    the whole-body COM ``SEATED_BEHIND`` behind the heel, which the feet alone cannot do. The
+    seated keyframe is the last frame there no faster than ``REP_REST_SPEED`` or 1.5 times the
+    stretch's median speed (its noise), whichever is more. Seat-off: the first frame after it
+    with the hip ``SEAT_OFF_RISE`` above the lowest it has been since. Standing: the first frame
+    after seat-off within ``REP_STANDING_BAND`` of the highest COM before the next sitting and
+    that slow (the highest frame if none is). Empty when the body never sits, or never stands
+    up after sitting."""
     time, q = np.asarray(time, dtype=np.float64), np.asarray(q, dtype=np.float64)
     kin = sim.kinematics(model, q)
     knee, hip = kin.joint_pos[:, 1], kin.joint_pos[:, 2]
@@ -110,10 +117,14 @@ def find_rises(time, q, model: sim.Model) -> list[tuple[int, int, int]]:
     com = whole_body_com(model, q)
     speed = np.linalg.norm(np.gradient(lowpass(time, com), time, axis=0), axis=1)
     # held still with the COM behind the heel: only a seat can do that (a squat passes through)
-    seated = (thigh <= SEATED_THIGH_DEG) & (com[:, 0] < model.heel_x) & (speed < REP_REST_SPEED)
+    behind = com[:, 0] < model.heel_x - SEATED_BEHIND
+    seated = (thigh <= SEATED_THIGH_DEG) & behind & (speed < SEATED_STILL_SPEED)
     runs = [(a, b) for a, b in _runs(seated) if time[b] - time[a] >= SEATED_MIN_S]
     rises = []
-    for i, (_, sit) in enumerate(runs):  # the last frame sitting still
+    for i, (first, last) in enumerate(runs):
+        # the last frame sitting still: where the COM is no faster than while sitting (its noise)
+        calm = max(REP_REST_SPEED, 1.5 * float(np.median(speed[first : last + 1])))
+        sit = first + int(np.flatnonzero(speed[first : last + 1] <= calm)[-1])
         stop = runs[i + 1][0] if i + 1 < len(runs) else len(time) - 1
         height = hip[sit : stop + 1, 1]
         up = np.flatnonzero(height > np.minimum.accumulate(height) + SEAT_OFF_RISE)

@@ -27,7 +27,18 @@ def sts_csv(tmp_path_factory, rise):
     return path
 
 
-def test_rises_found_and_squats_are_not_seats(paper, rise):
+@pytest.fixture(scope="module")
+def marker_body(tmp_path_factory):
+    """The body ``retarget`` estimates from markers of the built-in squat (de Leva proportions)."""
+    from muscleplan import capture
+
+    t, q, _ = demo.expert_squat()
+    path = tmp_path_factory.mktemp("squat") / "squat.csv"
+    write_csv(path, t, marker_table(sim.preset("paper"), q, scale=1000.0), header_comment="# units: mm")
+    return pipeline.retarget_kinematics(capture.read_kinematics(path), source=str(path)).expert_model()
+
+
+def test_rises_found_and_squats_are_not_seats(paper, rise, marker_body):
     """The rise's seated frame is the last one sitting still, seat-off the first with the hip
     1 cm above its lowest since, standing the first still frame at full height; a squat (even a
     deep one whose COM passes behind the heel) has no rise; two rises with a sit-down between
@@ -35,12 +46,17 @@ def test_rises_found_and_squats_are_not_seats(paper, rise):
     t, q, _ = rise
     ((sit, off, stand),) = retarget.find_rises(t, q, paper)
     hip = sim.kinematics(paper, q).joint_pos[:, 2, 1]
-    assert t[sit] == pytest.approx(demo.expert_sit_to_stand.__kwdefaults__["sit_s"], abs=0.06)
+    assert t[sit] == pytest.approx(demo.expert_sit_to_stand.__kwdefaults__["sit_s"], abs=0.1)
     assert hip[off] - hip[sit : off + 1].min() > 0.01 >= hip[off - 1] - hip[sit:off].min()
     assert np.ptp(q[stand:], axis=0).max() < np.radians(0.5)  # standing still from there on
     for depth in (demo.SQUAT_DEG, [25.0, 115.0, 110.0, 10.0]):
         ts, qs, _ = demo.expert_squat(duration=6.0, depth_deg=depth)
         assert retarget.find_rises(ts, qs, paper) == []
+    # a body estimated from markers puts the squat's slow bottom 0.7 cm behind the heel: not a seat
+    assert (
+        retarget.find_rises(*demo.expert_squat(duration=10.0, depth_deg=[25.0, 115.0, 110.0, 10.0])[:2], marker_body)
+        == []
+    )
     twice = np.vstack([q, q[::-1][1:], q[1:]])
     tt = np.arange(len(twice)) / 100.0
     rises = retarget.find_rises(tt, twice, paper)
@@ -224,3 +240,18 @@ def test_refinement_leaves_seated_poses_and_keeps_the_feet_pressed(paper):
     np.testing.assert_allclose(refine._pressed(model, pose[None], qd, pressed), pressed, atol=1e-9)
     already = pressed + 0.5 * (pressed - lifted)  # pressed harder: left alone
     np.testing.assert_array_equal(refine._pressed(model, pose[None], qd, already), already)
+
+
+def test_noisy_sit_to_stand_still_plans(tmp_path, rise):
+    """Markers with about 2 px of phone-video noise (4 mm for a body 1000 px tall): the rise is
+    still found (sitting still is judged on the low-passed COM) and planned completely."""
+    t, q, _ = rise
+    points = marker_table(sim.preset("paper"), q, scale=1000.0)
+    rng = np.random.default_rng(7)
+    noisy = {k: v + rng.normal(0.0, 4.0, v.shape) if k not in ("heel", "toe") else v for k, v in points.items()}
+    path = tmp_path / "noisy.csv"
+    write_csv(path, t, noisy, header_comment="# units: mm")
+    out = tmp_path / "plan"
+    assert main(["run", str(path), "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "plan.json").read_text())
+    assert summary["complete"] and [k["name"] for k in summary["keyframes"]] == ["seat-off", "standing"]
