@@ -207,22 +207,13 @@ def _expert(record):
 
 
 def support_margin(model: sim.Model, result) -> tuple[np.ndarray, np.ndarray]:
-    """How far inside its support the plan's COP lies at each row [m] (negative outside), as the
-    simulator judges balance (``sim.reference.Dynamics.support_margin``): the feet's COP in the
-    foot, or while a seat carries the body the COP of feet and seat together between the seat's
-    rear edge and the toes; and that joint COP [m] (NaN off the seat)."""
-    inside = np.minimum(result.cop - model.heel_x, model.toe_x - result.cop)
-    both = np.full(len(result.cop), np.nan)
+    """``sim.reference.support_margin`` of a plan's rows: how far inside its support its COP lies
+    [m], and the COP of feet and seat together while seated [m] (NaN off the seat)."""
     if result.seat_force is None:
-        return inside, both
-    on = result.seat_force[:, 1] > 0
+        zero = np.zeros(len(result.cop))
+        return sim.reference.support_margin(model, result.cop, result.grf[:, 1], zero, zero)
     seat_moment = sim.reference.seat_reaction(model, result.q, result.qd).moment
-    with np.errstate(divide="ignore", invalid="ignore"):
-        joint = (result.cop * result.grf[:, 1] + seat_moment) / (result.grf[:, 1] + result.seat_force[:, 1])
-    both[on] = joint[on]
-    rear = model.seat[1] - model.seat[2]
-    inside = np.where(on, np.minimum(both - rear, model.toe_x - both), inside)
-    return inside, both
+    return sim.reference.support_margin(model, result.cop, result.grf[:, 1], result.seat_force[:, 1], seat_moment)
 
 
 def plan_summary(record) -> dict:

@@ -319,17 +319,26 @@ class Dynamics:
     """Moment of the seat's forces about the floor under the ankle [N·m], (nbatch,)."""
 
     def support_margin(self, model: Model) -> np.ndarray:
-        """How far inside its support the body's COP lies [m], (nbatch,) (negative outside):
-        on the feet alone, the feet's COP within heel..toe; while a seat carries the body, the
-        COP of feet and seat together within the seat's rear edge..toe (sitting on a seat is
-        balanced however the feet's own share of the load is placed)."""
-        inside = np.minimum(self.cop - model.heel_x, model.toe_x - self.cop)
-        if not model.has_seat:
-            return inside
-        with np.errstate(divide="ignore", invalid="ignore"):
-            both = (self.cop * self.grf[:, 1] + self.seat_moment) / (self.grf[:, 1] + self.seat_force[:, 1])
-        rear = model.seat[1] - model.seat[2]
-        return np.where(self.seat_force[:, 1] > 0.0, np.minimum(both - rear, model.toe_x - both), inside)
+        """How far inside its support the body's COP lies [m], (nbatch,) (``support_margin``)."""
+        return support_margin(model, self.cop, self.grf[:, 1], self.seat_force[:, 1], self.seat_moment)[0]
+
+
+def support_margin(model: Model, cop, grf_y, seat_y, seat_moment) -> tuple[np.ndarray, np.ndarray]:
+    """How far inside its support the body's COP lies [m] (negative outside), and the COP of feet
+    and seat together [m] (NaN off the seat), from the feet's COP and vertical force and the
+    seat's vertical force and moment about the floor under the ankle: on the feet alone, the
+    feet's COP within heel..toe; while a seat carries the body, the joint COP within the seat's
+    rear edge..toe (sitting on a seat is balanced however the feet's own share is placed)."""
+    cop, grf_y = np.asarray(cop, dtype=np.float64), np.asarray(grf_y, dtype=np.float64)
+    inside = np.minimum(cop - model.heel_x, model.toe_x - cop)
+    both = np.full(cop.shape, np.nan)
+    if not model.has_seat:
+        return inside, both
+    on = np.asarray(seat_y) > 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        both[on] = ((cop * grf_y + seat_moment) / (grf_y + seat_y))[on]
+    rear = model.seat[1] - model.seat[2]
+    return np.where(on, np.minimum(both - rear, model.toe_x - both), inside), both
 
 
 def forward_dynamics(model: Model, q, qd, tau):

@@ -23,6 +23,16 @@ def marker_table(model, q, *, facing=1.0, scale=1.0):
     return {k: (v * np.array([facing, 1.0]) + np.array([0.37, 0.0])) * scale for k, v in points.items()}
 
 
+def noisy_marker_csv(path, time, q, *, sd_mm: float = 4.0, seed: int = 7):
+    """A marker CSV [mm] of the ``paper`` body at angles q with Gaussian noise of ``sd_mm`` on
+    every marker but heel and toe (4 mm: about 2 px of a phone video of a body 1000 px tall)."""
+    points = marker_table(sim.preset("paper"), q, scale=1000.0)
+    rng = np.random.default_rng(seed)
+    noisy = {k: v + rng.normal(0.0, sd_mm, v.shape) if k not in ("heel", "toe") else v for k, v in points.items()}
+    write_csv(path, time, noisy, header_comment="# units: mm")
+    return path
+
+
 def write_csv(path, time, points, *, header_comment=None, names=None):
     names = names or {}
     cols = ["time"] + [f"{names.get(k, k)}_{a}" for k in points for a in "xy"]

@@ -86,16 +86,21 @@ def test_view_angle_picks_the_method_and_the_2d_method_shrinks_an_oblique_knee()
     assert np.degrees(k_2d.q[:, 1]).max() < knee - 10  # foreshortened in the image
 
 
+def _run_on(kin, monkeypatch, tmp_path, *options) -> int:
+    """`muscleplan run` on a video whose capture gives ``kin`` (the reader is replaced)."""
+    monkeypatch.setattr("muscleplan.capture.read_kinematics", lambda *a, **k: kin)
+    clip = tmp_path / "clip.mp4"
+    clip.write_bytes(b"")
+    return cli.main(["run", str(clip), *options])
+
+
 def test_frontal_view_is_not_plannable_and_run_refuses_it(monkeypatch, tmp_path, capsys):
     frontal, _ = _subject_3d(88.0)
     kin, _ = video.kinematics_from_keypoints(frontal)
     quality = kin.video["quality"]
     assert not quality["plannable"] and "filmed from the front" in quality["problem"]
-    monkeypatch.setattr("muscleplan.capture.read_kinematics", lambda *a, **k: kin)
-    clip = tmp_path / "front.mp4"
-    clip.write_bytes(b"")
     out = tmp_path / "never"
-    assert cli.main(["run", str(clip), "--out", str(out)]) == 2
+    assert _run_on(kin, monkeypatch, tmp_path, "--out", str(out)) == 2
     err = capsys.readouterr().err
     assert "capture quality:" in err and "NOT PLANNABLE" in err and "Film from the side" in err
     assert "--force plans anyway" in err and not out.exists()
@@ -221,15 +226,12 @@ def test_video_cut_mid_movement_is_refused_with_advice(monkeypatch, tmp_path, ca
     assert retarget.movement_in_view(np.arange(100) / 100.0, small, sim.preset("paper")) is None  # a small sway
     cut, _ = _subject_3d(0.0, frames_q=q[:half])
     kin, _ = video.kinematics_from_keypoints(cut)
-    monkeypatch.setattr("muscleplan.capture.read_kinematics", lambda *a, **k: kin)
-    clip = tmp_path / "cut.mp4"
-    clip.write_bytes(b"")
     out = tmp_path / "never"
-    assert cli.main(["run", str(clip), "--out", str(out)]) == 2
+    assert _run_on(kin, monkeypatch, tmp_path, "--out", str(out)) == 2
     err = capsys.readouterr().err
     assert "less than a whole movement is in view" in err and "film the whole movement" in err
     assert "--force plans anyway" in err and not out.exists()
     forced = tmp_path / "forced"
-    assert cli.main(["run", str(clip), "--out", str(forced), "--force", "--max-expansions", "50"]) in (0, 3)
+    assert _run_on(kin, monkeypatch, tmp_path, "--out", str(forced), "--force", "--max-expansions", "50") in (0, 3)
     summary = json.loads((forced / "plan.json").read_text())
     assert "less than a whole movement" in summary["inputs"]["capture_quality"]["problem"]

@@ -7,7 +7,7 @@ import pytest
 from muscleplan import demo, sim
 from muscleplan.cli.main import main
 
-from tests.test_capture import marker_table, write_csv
+from tests.test_capture import marker_table, noisy_marker_csv, write_csv
 
 
 @pytest.fixture(scope="module")
@@ -103,11 +103,7 @@ def test_run_plans_one_repetition_by_default_and_all_on_request(three_squats_csv
 def test_run_with_keypoint_noise_still_plans(tmp_path):
     """Markers with noise of about 2 px of a phone video (4 mm for a body 1000 px tall)."""
     t, q, _ = demo.expert_squat()
-    points = marker_table(sim.preset("paper"), q, scale=1000.0)
-    rng = np.random.default_rng(7)
-    noisy = {k: v + rng.normal(0.0, 4.0, v.shape) if k not in ("heel", "toe") else v for k, v in points.items()}
-    path = tmp_path / "noisy.csv"
-    write_csv(path, t, noisy, header_comment="# units: mm")
+    path = noisy_marker_csv(tmp_path / "noisy.csv", t, q)
     out = tmp_path / "plan"
     assert main(["run", str(path), "--out", str(out), "--quiet"]) == 0
     summary = json.loads((out / "plan.json").read_text())

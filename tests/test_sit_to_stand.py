@@ -11,7 +11,7 @@ from muscleplan.cli.main import main
 from muscleplan.sim import reference
 from muscleplan.sim.statics import SEAT_COP_MARGIN, SEAT_FOOT_SHARE
 
-from tests.test_capture import marker_table, write_csv
+from tests.test_capture import marker_table, noisy_marker_csv, write_csv
 
 
 @pytest.fixture(scope="module")
@@ -246,11 +246,7 @@ def test_noisy_sit_to_stand_still_plans(tmp_path, rise):
     """Markers with about 2 px of phone-video noise (4 mm for a body 1000 px tall): the rise is
     still found (sitting still is judged on the low-passed COM) and planned completely."""
     t, q, _ = rise
-    points = marker_table(sim.preset("paper"), q, scale=1000.0)
-    rng = np.random.default_rng(7)
-    noisy = {k: v + rng.normal(0.0, 4.0, v.shape) if k not in ("heel", "toe") else v for k, v in points.items()}
-    path = tmp_path / "noisy.csv"
-    write_csv(path, t, noisy, header_comment="# units: mm")
+    path = noisy_marker_csv(tmp_path / "noisy.csv", t, q)
     out = tmp_path / "plan"
     assert main(["run", str(path), "--out", str(out), "--quiet"]) == 0
     summary = json.loads((out / "plan.json").read_text())
