@@ -1,12 +1,23 @@
-"""Planning benchmark: squat down + stand up on ``paper``; rising from Moco's squat pose on
-``moco-squat`` (hip 114.6, knee 114.6, dorsiflexion 28.6 deg -> standing), on cpu and cuda.
+"""Planning benchmark, on cpu and cuda, with where each plan's time goes.
 
-    python bench/plan_squat.py --json results.json [--devices cpu,cuda]
+    python bench/plan_squat.py --json results.json [--devices cpu,cuda] [--cases ...]
 
-Writes per case: preset, device, plan_seconds, expansions, successors, keyframe_errors_deg,
-com_errors_m, feasible, cost, effort, plus the settings used. The Moco case turns the balance
-constraint off: Moco's model welds the foot to the ground, and its squat pose has the COM
-behind the heel, which our foot-equilibrium check would call a fall.
+Cases:
+- ``squat``: standing -> squat (dorsiflexion 25, knee 100, hip 90, lumbar 10 deg) -> standing
+  on ``paper`` from the keyframes alone (no expert motion), the production planner
+  (``"default"`` preset: the keyframes joined by minimum jerk at the natural pace, followed with
+  minimum-effort activations; the search only if that fails);
+- ``squat-search``: the same problem by the search alone (refinement off: the seed paper's
+  method), the part #15 moves onto the GPU;
+- ``demo``: the built-in demo (``demo.demo_problem``: the expert's squat followed);
+- ``moco-rise``: rising from Moco's squat pose on ``moco-squat`` (dorsiflexion 28.6, knee 114.6,
+  hip 114.6 deg -> standing), from the two poses alone, as ``squat``.
+
+Writes per case: preset, device, plan_seconds, the profile (seconds copying to the device,
+simulating, copying back, and the host's share: search bookkeeping, heuristics, refinement),
+expansions, successors, keyframe errors, feasible, cost, effort, plus the settings used. The Moco
+case turns the balance constraint off: Moco's model welds the foot to the ground, and its squat
+pose has the COM behind the heel, which our foot-equilibrium check would call a fall.
 """
 
 from __future__ import annotations
@@ -44,6 +55,17 @@ def squat_problem():
     return plan.Problem(model=model, start=plan.standing_start(model), keyframes=(squat, stand)), {}
 
 
+def squat_search_problem():
+    problem, _ = squat_problem()
+    return problem, {"refine": plan.Refine(enabled=False)}
+
+
+def demo_problem():
+    from muscleplan import demo
+
+    return demo.demo_problem(sim.preset("paper"))[0], {}
+
+
 def moco_rise_problem():
     model = sim.preset("moco-squat")
     start = plan.standing_start(model, np.array([0.5, 2.0, 2.0, 0.0]))
@@ -62,11 +84,13 @@ def run_case(name, build, device):
     t0 = time.perf_counter()
     result = plan.plan(problem, settings)
     seconds = time.perf_counter() - t0
+    profile = result.stats["profile"]
     row = {
         "case": name,
         "preset": problem.model.name,
         "device": result.stats["device"],
         "plan_seconds": seconds,
+        "profile": profile,
         "expansions": result.stats["expansions"],
         "successors": result.stats["successors"],
         "keyframe_errors_deg": [np.degrees(k.angle_error).round(3).tolist() for k in result.keyframes],
@@ -81,10 +105,11 @@ def run_case(name, build, device):
         "batch": settings.batch,
         "keep": settings.children_per_expansion,
     }
+    copies = profile["to_device_s"] + profile["to_host_s"]
     print(
-        f"{name:10s} {row['device']:8s} {seconds:8.2f} s  {row['expansions']:6d} exp  "
-        f"{row['successors']:9d} succ  feasible={row['feasible']}  cost={row['cost']:.0f} J  "
-        f"motion={row['motion_seconds']:.2f} s",
+        f"{name:12s} {row['device']:6s} {seconds:7.2f} s | {profile['simulate_s']:6.2f} {copies:6.2f} "
+        f"{profile['host_s']:6.2f} | {profile['calls']:6d} {profile['candidates']:9d} | {row['expansions']:5d} "
+        f"{str(row['feasible']):5s} {row['effort']:6.3f} {row['motion_seconds']:5.2f} s",
         flush=True,
     )
     return row
@@ -94,7 +119,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--json", type=Path)
     parser.add_argument("--devices", default=None, help="comma list (default: cpu, and cuda when present)")
-    parser.add_argument("--cases", default="squat,moco-rise")
+    parser.add_argument("--cases", default="squat,squat-search,demo,moco-rise")
     args = parser.parse_args(argv)
     import warp as wp
 
@@ -102,7 +127,19 @@ def main(argv=None):
     wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
     wp.init()
     devices = args.devices.split(",") if args.devices else ["cpu"] + (["cuda"] if wp.is_cuda_available() else [])
-    builders = {"squat": squat_problem, "moco-rise": moco_rise_problem}
+    builders = {
+        "squat": squat_problem,
+        "squat-search": squat_search_problem,
+        "demo": demo_problem,
+        "moco-rise": moco_rise_problem,
+    }
+    unknown = sorted(set(args.cases.split(",")) - set(builders))
+    if unknown:
+        parser.error(f"--cases: unknown {', '.join(unknown)}; expected some of {', '.join(builders)}")
+    print(
+        f"{'case':12s} {'device':6s} {'plan':>9s} | {'sim':>6s} {'copies':>6s} {'host':>6s} | {'calls':>6s} "
+        f"{'candidates':>9s} | {'exp':>5s} {'feas.':5s} {'effort':>6s} {'motion':>7s}"
+    )
     rows = [run_case(case, builders[case], device) for device in devices for case in args.cases.split(",")]
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -270,12 +270,16 @@ def plan(problem: Problem, search: Search | str = "default", *, progress=None) -
     start = problem.start
     # compile the kernels (first use on this machine) before the budget clock starts
     state.simulator.rollout(start.q[None], start.qd[None], start.a[None], start.a[None], 1)
+    warm = dict(state.simulator.profile)
     t0 = time.perf_counter()
     tried: list = []
-    if settings.refine.enabled and settings.refine.tempo == "expert" and problem.reference is not None:
+    # nothing to follow when the start already meets every keyframe: the search returns at once
+    moving = not all(state.is_goal(goal, start) for goal in _resolve(problem))
+    if settings.refine.enabled and settings.refine.tempo == "expert" and moving:
         followed = _refine(problem, state, None, tried)
         if followed is not None:
             followed.stats["seconds"] = time.perf_counter() - t0
+            followed.stats["profile"] = _profile(state, followed.stats["seconds"], warm)
             followed.stats["budgets"] = {
                 "max_expansions": settings.budgets.max_expansions,
                 "max_seconds": settings.budgets.max_seconds,
@@ -313,10 +317,22 @@ def plan(problem: Problem, search: Search | str = "default", *, progress=None) -
         best.stats.setdefault("refinement", dict(nominal=None, tried=tried))
         best.stats["refinement"]["searched"] = dict(effort=searched_effort, duration_s=searched_duration)
     best.stats["seconds"] = time.perf_counter() - t0
+    best.stats["profile"] = _profile(state, best.stats["seconds"], warm)
     best.stats["successors"] = state.successors_simulated
     best.stats["expansions_all_attempts"] = total
     best.stats["budgets"] = {"max_expansions": budgets.max_expansions, "max_seconds": budgets.max_seconds}
     return best
+
+
+def _profile(search: _Search, seconds: float, before: dict) -> dict:
+    """Where the plan's ``seconds`` went: the simulator's ``profile`` since ``before`` (copies to
+    and from the device, simulation), and the rest, host work (search bookkeeping, heuristics,
+    goal tests, refinement's inverse dynamics and static optimisation)."""
+    now = search.simulator.profile
+    out = {k: now[k] - before[k] for k in sim.PROFILE_FIELDS}
+    out["calls"], out["candidates"] = int(out["calls"]), int(out["candidates"])
+    out["host_s"] = seconds - out["to_device_s"] - out["simulate_s"] - out["to_host_s"]
+    return out
 
 
 def _relax_end(problem: Problem, search: _Search, searched: Plan, tried: list) -> Plan | None:
@@ -363,11 +379,49 @@ def _relax_end(problem: Problem, search: _Search, searched: Plan, tried: list) -
     return result
 
 
+PACE_SPEED = math.radians(90.0)
+"""[rad/s] With no expert timing, each phase between keyframes lasts as long as a minimum-jerk
+move needs for its fastest joint to peak at this speed (a controlled squat or sit-to-stand peaks
+at 90-150 deg/s at the knee), ..."""
+PACE_MIN_SECONDS = 0.6
+"""[s] ... and at least this long."""
+
+
+def paced_times(model, poses) -> list[float]:
+    """Keyframe times [s] from the start for poses (n + 1, 4), start first, at the natural pace
+    (``PACE_SPEED``, ``PACE_MIN_SECONDS``): a minimum-jerk move of amplitude A over T peaks at
+    1.875 A / T."""
+    poses = np.asarray(poses, float)[:, ~model.joint_locked]
+    steps = np.abs(np.diff(poses, axis=0)).max(axis=1) if poses.shape[1] else np.zeros(len(poses) - 1)
+    return np.cumsum(np.maximum(1.875 * steps / PACE_SPEED, PACE_MIN_SECONDS)).tolist()
+
+
+def _minimum_jerk(name, start_q, poses, times) -> refine.Nominal:
+    """The poses (n, 4) joined from ``start_q`` by minimum-jerk moves, reached at ``times``, at
+    rest at each, sampled at 100 Hz."""
+    knots = np.array([0.0, *times])
+    poses = np.vstack([np.asarray(start_q, float)[None], poses])
+    t = np.linspace(0.0, knots[-1], max(int(round(knots[-1] * 100)), 2) + 1)
+    phase = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(knots) - 2)
+    s = (t - knots[phase]) / (knots[phase + 1] - knots[phase])
+    blend = (10 * s**3 - 15 * s**4 + 6 * s**5)[:, None]
+    q = poses[phase] + (poses[phase + 1] - poses[phase]) * blend
+    return refine.Nominal(name, t, q, shape_known=False, noisy=False)
+
+
 def _expert_nominal(problem: Problem):
-    """The expert's motion as a refinement nominal, with its keyframe times (or None)."""
+    """The motion to follow first with ``--tempo expert``, with its keyframe times (from 0).
+
+    The expert's motion (``Problem.reference``) at the expert's keyframe times; a reference of
+    the poses alone, or no reference with every keyframe timed: the poses joined by minimum jerk
+    at those times; no reference and untimed keyframes: the same at the natural pace
+    (``paced_times``). (None, None) when a reference exists but its times cannot be used."""
     ref = problem.reference
-    if ref is None:
-        return None, None
+    poses = np.stack([kf.q for kf in problem.keyframes])
+    if ref is None:  # keyframe times alone have no origin (the start's time is not known)
+        times = paced_times(problem.model, np.vstack([problem.start.q[None], poses]))
+        name = f"keyframes at a natural pace ({math.degrees(PACE_SPEED):.0f} deg/s peak), minimum jerk"
+        return _minimum_jerk(name, problem.start.q, poses, times), times
     t0 = float(ref.time[0])
     times = None
     if all(kf.time is not None for kf in problem.keyframes):
@@ -378,14 +432,7 @@ def _expert_nominal(problem: Problem):
     keep = ref.time <= end + 1e-9
     if times is not None and keep.sum() <= len(times) + 1:
         # a reference of the poses only (no demonstrated shape): minimum jerk between them
-        knots = np.array([0.0, *times])
-        poses = np.vstack([problem.start.q[None], np.stack([kf.q for kf in problem.keyframes])])
-        t = np.linspace(0.0, knots[-1], max(int(round(knots[-1] * 100)), 2) + 1)
-        phase = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(knots) - 2)
-        s = (t - knots[phase]) / (knots[phase + 1] - knots[phase])
-        blend = (10 * s**3 - 15 * s**4 + 6 * s**5)[:, None]
-        q = poses[phase] + (poses[phase + 1] - poses[phase]) * blend
-        return refine.Nominal("expert poses, minimum jerk", t, q, shape_known=False, noisy=False), times
+        return _minimum_jerk("expert poses, minimum jerk", problem.start.q, poses, times), times
     return refine.Nominal("expert", ref.time[keep] - t0, ref.q[keep]), times
 
 
@@ -495,7 +542,8 @@ def _refine(problem: Problem, search: _Search, searched: Plan | None, tried: lis
             result.stats.update(searched.stats, search_status=searched.stats["status"], status="found")
             result.stats["min_cop_margin"] = margin
         else:
-            result.stats["search_status"] = "skipped: the expert's motion was followed"
+            what = "the expert's motion" if problem.reference is not None else "the keyframes' minimum-jerk motion"
+            result.stats["search_status"] = f"skipped: {what} was followed"
         result.stats["refinement"] = dict(nominal=nominal.name, tried=tried)
         return result
     return None

@@ -229,38 +229,61 @@ def _solve(model, q, qd, need, a_prev, settings: Refine, *, smooth=None):
 
 
 def box_least_squares(matrix, rhs, start=None, *, iterations: int = 200) -> np.ndarray:
-    """argmin |matrix x - rhs|^2 over 0 <= x <= 1 for a full-column-rank matrix: primal active
-    set (exact in finitely many steps), warm-started at ``start``; ``scipy.optimize.lsq_linear``
-    if it has not finished in ``iterations`` steps."""
-    hess, lin = matrix.T @ matrix, matrix.T @ rhs
-    n = hess.shape[0]
-    x = np.clip(np.zeros(n) if start is None else np.asarray(start, float), 0.0, 1.0)
-    bound = (x <= 0.0) | (x >= 1.0)  # the working set: variables held at their bound
-    tol = 1e-10 * max(1.0, float(np.abs(lin).max()))
-    for _ in range(iterations):
-        free = ~bound
-        target = x.copy()
-        if free.any():
-            target[free] = np.linalg.solve(hess[np.ix_(free, free)], lin[free] - hess[np.ix_(free, bound)] @ x[bound])
-        step = target - x
-        if np.all((target >= 0.0) & (target <= 1.0)):
-            x = target
-            g = hess @ x - lin
-            # multipliers of the held bounds: at 0 the gradient must be >= 0, at 1 <= 0
-            wrong = np.where(bound & (x <= 0.0), -g, 0.0) + np.where(bound & (x >= 1.0), g, 0.0)
-            if wrong.max(initial=0.0) <= tol:
-                return x
-            bound[int(np.argmax(wrong))] = False
-            continue
-        # move towards the target until the first variable hits a bound; hold it there
-        with np.errstate(divide="ignore", invalid="ignore"):
-            limit = np.where(step < 0, -x / step, np.where(step > 0, (1.0 - x) / step, np.inf))
-        limit[bound] = np.inf
-        hit = int(np.argmin(limit))
-        x = np.clip(x + limit[hit] * step, 0.0, 1.0)
-        x[hit] = 0.0 if step[hit] < 0 else 1.0
-        bound[hit] = True
+    """argmin |matrix x - rhs|^2 over 0 <= x <= 1 for a full-column-rank matrix
+    (``box_quadratic`` on its normal equations), warm-started at ``start``."""
+    start = None if start is None else np.asarray(start, float)[None]
+    x, done = box_quadratic((matrix.T @ matrix)[None], (matrix.T @ rhs)[None], start, iterations=iterations)
+    if done[0]:
+        return x[0]
     return scipy.optimize.lsq_linear(matrix, rhs, bounds=(0.0, 1.0), tol=1e-12).x
+
+
+def box_quadratic(hess, lin, start=None, *, iterations: int = 200):
+    """argmin x.H x / 2 - lin.x over 0 <= x <= 1 for n positive definite problems at once,
+    hess (n, m, m), lin (n, m): primal active set (exact in finitely many steps), each problem
+    warm-started at its row of ``start``. Returns (x (n, m), done (n,)): done is False where a
+    problem had not finished in ``iterations`` steps (its x is then feasible, not optimal)."""
+    n, m = lin.shape
+    x = np.clip(np.zeros((n, m)) if start is None else np.broadcast_to(start, (n, m)).astype(float), 0.0, 1.0)
+    bound = (x <= 0.0) | (x >= 1.0)  # the working set: variables held at their bound
+    tol = 1e-10 * np.maximum(1.0, np.abs(lin).max(axis=1))
+    todo = np.ones(n, dtype=bool)
+    eye = np.eye(m, dtype=bool)
+    for _ in range(iterations):
+        rows = np.flatnonzero(todo)
+        if rows.size == 0:
+            break
+        h, c, xr, held = hess[rows], lin[rows], x[rows], bound[rows]
+        free = ~held
+        # the free variables' equations with the held ones fixed; a held one's row says x = bound
+        both = free[:, :, None] & free[:, None, :]
+        system = np.where(both, h, 0.0) + np.where(held[:, :, None] & eye, 1.0, 0.0)
+        right = np.where(free, c - np.einsum("kij,kj->ki", h, np.where(held, xr, 0.0)), xr)
+        target = np.linalg.solve(system, right[..., None])[..., 0]
+        step = target - xr
+        inside = np.all((target >= 0.0) & (target <= 1.0), axis=1)
+        # inside the box: optimal unless a held bound's multiplier has the wrong sign (at 0 the
+        # gradient must be >= 0, at 1 <= 0); then release the worst of them
+        g = np.einsum("kij,kj->ki", h, target) - c
+        wrong = np.where(held & (target <= 0.0), -g, 0.0) + np.where(held & (target >= 1.0), g, 0.0)
+        worst = np.argmax(wrong, axis=1)
+        finished = inside & (wrong.max(axis=1) <= tol[rows])
+        release = inside & ~finished
+        # outside: move towards the target until the first free variable hits a bound; hold it
+        with np.errstate(divide="ignore", invalid="ignore"):
+            limit = np.where(step < 0, -xr / step, np.where(step > 0, (1.0 - xr) / step, np.inf))
+        limit[held] = np.inf
+        hit = np.argmin(limit, axis=1)
+        k, out = np.arange(rows.size), np.flatnonzero(~inside)
+        new_x = target.copy()
+        new_x[out] = np.clip(xr[out] + limit[out, hit[out]][:, None] * step[out], 0.0, 1.0)
+        new_x[out, hit[out]] = np.where(step[out, hit[out]] < 0, 0.0, 1.0)
+        new_held = held.copy()
+        new_held[k[release], worst[release]] = False
+        new_held[out, hit[out]] = True
+        x[rows], bound[rows] = new_x, new_held
+        todo[rows[finished]] = False
+    return x, ~todo
 
 
 def _torque_needed(model, q, qd, qdd):
@@ -269,11 +292,12 @@ def _torque_needed(model, q, qd, qdd):
     return _torques_needed(model, q, qd, np.asarray(qdd, float)[None])[0]
 
 
-def _cop_rows_batch(model, q, qd):
+def _cop_rows_batch(model, q, qd, kin=None):
     """Vertical ground reaction and moment about the ankle's floor point as affine functions of
     the joint accelerations at n states (q, qd): (g0 (n,), g1 (n, 4), m0 (n,), m1 (n, 4)), so
-    that the COP is (m0 + m1 . qdd) / (g0 + g1 . qdd) (``sim.reference.dynamics``)."""
-    kin = reference.kinematics(model, q, qd)
+    that the COP is (m0 + m1 . qdd) / (g0 + g1 . qdd) (``sim.reference.dynamics``; ``kin`` as in
+    ``_torques_needed``)."""
+    kin = reference.kinematics(model, q, qd) if kin is None else kin
     jac, bias, pos = kin.jacobian, kin.bias_accel, kin.body_pos  # (n, nb, 2, 4), (n, nb, 2), (n, nb, 2)
     mass, g = model.body_mass, model.gravity
     foot = model.foot_mass * g
@@ -415,8 +439,12 @@ def _failed(nominal, schedule, reached_at, effort, interval, what, *, at_time=Tr
 def nominal_cop(model: sim.Model, nominal: Nominal, times) -> np.ndarray:
     """COP [m] the nominal motion itself needs at ``times`` (inverse dynamics of its spline)."""
     spline, _ = nominal.spline()
-    q, qd, qdd = spline(times), spline(times, 1), spline(times, 2)
-    g0, g1, m0, m1 = _cop_rows_batch(model, q, qd)
+    return _cop(model, spline(times), spline(times, 1), spline(times, 2))
+
+
+def _cop(model, q, qd, qdd, kin=None) -> np.ndarray:
+    """COP [m] at n states (q, qd) accelerating at qdd (``_cop_rows_batch``)."""
+    g0, g1, m0, m1 = _cop_rows_batch(model, q, qd, kin)
     return (m0 + np.einsum("nj,nj->n", m1, qdd)) / (g0 + np.einsum("nj,nj->n", g1, qdd))
 
 
@@ -484,9 +512,10 @@ def balanced(model: sim.Model, nominal: Nominal, fixed_times, margin: float, *, 
     return dataclasses.replace(nominal, time=t, q=q), float(np.abs(q - q0).max())
 
 
-def _torques_needed(model, q, qd, qdd):
-    """Muscle joint torques that give accelerations qdd at each of n states [N·m], (n, 4)."""
-    kin = reference.kinematics(model, q, qd)
+def _torques_needed(model, q, qd, qdd, kin=None):
+    """Muscle joint torques that give accelerations qdd at each of n states [N·m], (n, 4);
+    ``kin``: ``reference.kinematics(model, q, qd)`` when the caller has it."""
+    kin = reference.kinematics(model, q, qd) if kin is None else kin
     force = model.body_mass[None, :, None] * (np.array([0.0, -model.gravity]) - kin.bias_accel)
     generalised = np.einsum("nbc,nbcj->nj", force, kin.jacobian)
     passive = reference.limit_torque(model, q, qd) + reference.seat_reaction(model, q, qd).generalised
@@ -498,10 +527,11 @@ def _muscle_maps(model, q, qd, a_guess: float = 0.2):
     exact for DeGroote-Fregly, the secant over 0..2 a_guess for Hill-Stroeve."""
     n, nm = len(q), model.nmuscle
     top = 1.0 if model.muscle_model == "degroote-fregly" else 2 * a_guess
-    lo = reference.muscle_force(model, q, qd, np.zeros((n, nm)))
-    hi = reference.muscle_force(model, q, qd, np.full((n, nm), top))
+    geometry = reference.muscle_geometry(model, q)
+    lo = reference.muscle_force(model, q, qd, np.zeros((n, nm)), geometry)
+    hi = reference.muscle_force(model, q, qd, np.full((n, nm), top), geometry)
     gain = (hi - lo) / top
-    _, arm = reference.muscle_geometry(model, q)
+    arm = geometry[1]
     return np.einsum("nm,nmj->nj", lo, arm), np.einsum("nm,nmj->njm", gain, arm)
 
 
@@ -510,26 +540,35 @@ def static_effort(model, nominal: Nominal, settings: Refine, *, rate: float = 25
     (inverse dynamics and static optimisation at ``rate`` Hz), plus penalties: a torque the
     muscles cannot give (w^2 per N·m^2, as in tracking) and, with ``balance``, the COP outside
     the foot (1e4 per m^2 per sample)."""
+    return _static_effort(model, nominal, settings, rate, balance)[0]
+
+
+def _static_effort(model, nominal: Nominal, settings: Refine, rate, balance, start=None):
+    """``static_effort`` and the activations (samples, nmuscle) that give it; ``start``: a guess
+    of them (the solution is unique; a close guess saves active-set steps)."""
     spline, duration = nominal.spline()
     t = np.linspace(0.0, duration, max(int(round(duration * rate)), 2) + 1)
     q, qd, qdd = spline(t), spline(t, 1), spline(t, 2)
-    need = _torques_needed(model, q, qd, qdd)
+    kin = reference.kinematics(model, q, qd)
+    need = _torques_needed(model, q, qd, qdd, kin)
     tau0, gain = _muscle_maps(model, q, qd)
     free = ~model.joint_locked
     w, nm = settings.torque_weight, model.nmuscle
-    total = 0.0
-    a = np.zeros(nm)
-    for i in range(len(t)):
-        matrix = np.vstack([w * gain[i][free], np.eye(nm)])
-        rhs = np.concatenate([w * (need[i] - tau0[i])[free], np.zeros(nm)])
-        a = box_least_squares(matrix, rhs, a)
-        total += float(np.sum((matrix @ a - rhs) ** 2))  # sum a^2 + w^2 |shortfall|^2
+    # every sample's least squares |w (G a - (need - tau0))|^2 + |a|^2 over 0 <= a <= 1 at once
+    g, r = w * gain[:, free], w * (need - tau0)[:, free]
+    hess = np.einsum("nji,njk->nik", g, g) + np.eye(nm)
+    lin = np.einsum("nji,nj->ni", g, r)
+    a, done = box_quadratic(hess, lin, start if start is not None and len(start) == len(t) else None)
+    for i in np.flatnonzero(~done):  # (not seen) a sample the active set did not finish
+        a[i] = box_least_squares(np.vstack([g[i], np.eye(nm)]), np.concatenate([r[i], np.zeros(nm)]))
+    residual = np.einsum("njm,nm->nj", g, a) - r
+    total = float(np.sum(residual**2) + np.sum(a**2))  # sum a^2 + w^2 |shortfall|^2
     total *= duration / (len(t) - 1)
     if balance:
-        cop = nominal_cop(model, Nominal(nominal.name, t, q), t)
+        cop = _cop(model, q, qd, qdd, kin)
         lo, hi = model.heel_x + settings.cop_margin, model.toe_x - settings.cop_margin
         total += 1e4 * float(np.sum(np.maximum(lo - cop, 0) ** 2 + np.maximum(cop - hi, 0) ** 2))
-    return total
+    return total, a
 
 
 def optimise_shape(model, nominal: Nominal, fixed_times, settings: Refine, *, balance: bool = True, evaluations=400):
@@ -556,8 +595,11 @@ def optimise_shape(model, nominal: Nominal, fixed_times, settings: Refine, *, ba
         q[:, free] += basis.T @ x.reshape(len(basis), len(free))
         return Nominal(nominal.name, t, np.clip(q, model.joint_min, model.joint_max))
 
+    last = [None]  # the previous evaluation's activations: Powell's next one is close to it
+
     def cost(x):
-        return static_effort(model, shaped(x), settings, balance=balance)
+        total, last[0] = _static_effort(model, shaped(x), settings, 25.0, balance, last[0])
+        return total
 
     x0 = np.zeros(len(basis) * len(free))
     before = cost(x0)

@@ -95,26 +95,22 @@ def square(layout) -> np.ndarray:
 
 def evaluate(joints, layout, order, q):
     """Length L [m] (nbatch, nmuscle) and moment arms r = -dL/dq [m] (nbatch, nmuscle, 4) of
-    every muscle at angles q (nbatch, 4), summing the monomials term by term (float64; the
-    kernels evaluate the same polynomials by Horner's rule)."""
+    every muscle at angles q (nbatch, 4): the sum of c x0^p0 x1^p1 over the square layout as
+    power tables (float64; the kernels evaluate the same polynomials by Horner's rule). Slots
+    above a muscle's ``order`` are zero by construction of the layout."""
     q = np.atleast_2d(np.asarray(q, dtype=np.float64))
     joints = np.asarray(joints)
     nb, nm = q.shape[0], joints.shape[0]
-    length = np.zeros((nb, nm))
+    n = MAX_ORDER + 1
+    coef = square(layout).reshape(nm, n, n)  # [muscle, p0, p1]
+    powers = np.arange(n)
+    x0 = q[:, joints[:, 0]][..., None] ** powers  # (nb, nm, n): x0^p
+    x1 = q[:, joints[:, 1]][..., None] ** powers
+    length = np.einsum("bip,ipq,biq->bi", x0, coef, x1)
+    d0 = np.einsum("bip,ipq,biq->bi", x0[..., :-1], coef[:, 1:, :] * powers[1:, None], x1)
+    d1 = np.einsum("bip,ipq,biq->bi", x0, coef[:, :, 1:] * powers[1:], x1[..., :-1])
     arm = np.zeros((nb, nm, 4))
-    for i in range(nm):
-        x0, x1 = q[:, joints[i, 0]], q[:, joints[i, 1]]
-        d0, d1 = np.zeros(nb), np.zeros(nb)
-        for p0 in range(int(order[i]) + 1):
-            for p1 in range(int(order[i]) + 1 - p0):
-                c = layout[i, slot(p0, p1)]
-                if c == 0.0:
-                    continue
-                length[:, i] += c * x0**p0 * x1**p1
-                if p0:
-                    d0 += c * p0 * x0 ** (p0 - 1) * x1**p1
-                if p1:
-                    d1 += c * p1 * x0**p0 * x1 ** (p1 - 1)
-        arm[:, i, joints[i, 0]] -= d0
-        arm[:, i, joints[i, 1]] -= d1
+    muscle = np.arange(nm)
+    arm[:, muscle, joints[:, 0]] -= d0
+    arm[:, muscle, joints[:, 1]] -= d1  # a one-joint path: x0 and x1 are the same joint
     return length, arm

@@ -89,18 +89,19 @@ def muscle_geometry(model: Model, q):
     return paths.evaluate(model.path_joints, model.path_coef, model.path_order, q)
 
 
-def muscle_state(model: Model, q, qd):
-    """Muscle-tendon length l [m] and lengthening rate dl [m/s], shapes (nbatch, nmuscle)."""
-    length, arm = muscle_geometry(model, q)
+def muscle_state(model: Model, q, qd, geometry=None):
+    """Muscle-tendon length l [m] and lengthening rate dl [m/s], shapes (nbatch, nmuscle);
+    ``geometry``: ``muscle_geometry(model, q)`` when the caller has it already."""
+    length, arm = muscle_geometry(model, q) if geometry is None else geometry
     rate = -np.einsum("bmj,bj->bm", arm, np.atleast_2d(qd))
     return length, rate
 
 
-def fibre_state(model: Model, q, qd):
+def fibre_state(model: Model, q, qd, geometry=None):
     """Rigid tendon: fibre length l_m [m], its lengthening rate [m/s] and cos(pennation)
     (nbatch, nmuscle). The fibre keeps its width l_opt sin(alpha_0); its projection along the
     tendon is L - l_tendon."""
-    length, rate = muscle_state(model, q, qd)
+    length, rate = muscle_state(model, q, qd, geometry)
     along = length - model.l_tendon
     width = model.l_opt * np.sin(model.pennation)
     fibre = np.sqrt(along**2 + width**2)
@@ -109,10 +110,11 @@ def fibre_state(model: Model, q, qd):
     return fibre, rate * cos_alpha, cos_alpha
 
 
-def muscle_force(model: Model, q, qd, a):
+def muscle_force(model: Model, q, qd, a, geometry=None):
     """Tendon force of each muscle [N], shape (nbatch, nmuscle): F_max (a f_L f_V + f_PE
-    [+ beta v / v_max]) cos(alpha), by the model's ``muscle_model``."""
-    l_m, v_m, cos_alpha = fibre_state(model, q, qd)
+    [+ beta v / v_max]) cos(alpha), by the model's ``muscle_model`` (``geometry`` as in
+    ``muscle_state``)."""
+    l_m, v_m, cos_alpha = fibre_state(model, q, qd, geometry)
     passive = passive_force(l_m, model.l_opt, model.pe_shape, model.pe_strain) if model.passive_fibres else 0.0
     if model.muscle_model == "degroote-fregly":
         v_norm = v_m / model.v_vm
@@ -199,11 +201,10 @@ def kinematics(model: Model, q, qd=None) -> Kinematics:
     # d p / d phi_l: perpendicular of the link vector for links below the body's own link,
     # perpendicular of the COM offset for its own link; chain rule through S to q.
     perp = lambda v: np.stack([v[..., 1], -v[..., 0]], -1)  # noqa: E731  d R(phi) v / d phi
-    dphi = np.zeros((nbatch, model.nbody, 2, NJOINT))
-    for b, k in enumerate(link):
-        for lk in range(k):
-            dphi[:, b, :, lk] = perp(seg[:, lk])
-        dphi[:, b, :, k] = perp(com[:, b])
+    below = (np.arange(NJOINT)[None, :] < link[:, None]).astype(np.float64)  # (nbody, 4): links below
+    own = (np.arange(NJOINT)[None, :] == link[:, None]).astype(np.float64)
+    dphi = below[None, :, None, :] * perp(seg).transpose(0, 2, 1)[:, None]
+    dphi = dphi + own[None, :, None, :] * perp(com)[..., None]
     jacobian = dphi @ _S
     slide = _rotate(phi[:, 0], dshift)  # D = d(knee centre) / d q_knee in the world, (b, 2)
     above = (link >= 1)[None, :, None]
@@ -216,10 +217,7 @@ def kinematics(model: Model, q, qd=None) -> Kinematics:
     if qd is not None:
         qd = np.asarray(qd, dtype=np.float64)
         phid = qd @ _S.T
-        for b, k in enumerate(link):
-            for lk in range(k):
-                bias[:, b] -= seg[:, lk] * phid[:, lk, None] ** 2
-            bias[:, b] -= com[:, b] * phid[:, k, None] ** 2
+        bias -= np.einsum("bl,nlc->nbc", below, seg * phid[..., None] ** 2) + com * phid[:, link, None] ** 2
         knee_rate = qd[:, 1, None]
         centre = 2.0 * perp(slide) * phid[:, 0, None] * knee_rate + _rotate(phi[:, 0], ddshift) * knee_rate**2
         bias += above * centre[:, None]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -15,6 +16,7 @@ _MIN_CHUNK = 512  # candidates
 
 
 _INITIALISED = False
+PROFILE_FIELDS = ("to_device_s", "simulate_s", "to_host_s", "calls", "candidates")
 
 
 def _warp(device: str = "cpu"):
@@ -158,6 +160,12 @@ class Simulator:
         self._buffers: dict[tuple, dict] = {}
         self._commands: dict[tuple, object] = {}
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+        self.profile = dict.fromkeys(PROFILE_FIELDS, 0.0)
+        """Where ``rollout`` spent its time since construction (``PROFILE_FIELDS``): seconds
+        copying inputs to the device, simulating (launch to finish: on CUDA the device is
+        synchronised before the copy back) and copying results to the host, with the number of
+        calls and of candidates simulated. ``launch`` on arrays already on the device is not
+        counted."""
 
     def _put_model(self, model: Model):
         wp, kernels = self._wp, self._kernels
@@ -321,9 +329,16 @@ class Simulator:
         nbatch, nseg = ctrl.shape[0], ctrl.shape[1]
         nrecord = steps // record_every if record_every else 0
         buf = self.buffers(nbatch, nseg, nrecord)
+        clock = time.perf_counter()
         for name, value in (("q_start", q), ("qd_start", qd), ("act_start", act), ("control", ctrl)):
             buf[name].assign(value)
+        if self._device.is_cuda:
+            self._wp.synchronize_device(self._device)
+        copied = time.perf_counter()
         self.launch(buf, steps, record_every)
+        if self._device.is_cuda:
+            self._wp.synchronize_device(self._device)
+        simulated = time.perf_counter()
         work = buf["work_out"].numpy().astype(np.float64)
         trajectory = None
         if nrecord:
@@ -333,7 +348,7 @@ class Simulator:
                 qd=buf["traj_qd"].numpy().astype(np.float64),
                 activation=buf["traj_act"].numpy().astype(np.float64),
             )
-        return RolloutResult(
+        result = RolloutResult(
             q=buf["q_out"].numpy().astype(np.float64),
             qd=buf["qd_out"].numpy().astype(np.float64),
             activation=buf["act_out"].numpy().astype(np.float64),
@@ -346,6 +361,14 @@ class Simulator:
             trajectory=trajectory,
             seat_force=buf["seat_out"].numpy().astype(np.float64),
         )
+        done = time.perf_counter()
+        profile = self.profile
+        profile["to_device_s"] += copied - clock
+        profile["simulate_s"] += simulated - copied
+        profile["to_host_s"] += done - simulated
+        profile["calls"] += 1
+        profile["candidates"] += nbatch
+        return result
 
     def _check(self, q, qd, activation, control, steps, record_every):
         nm = self.model.nmuscle

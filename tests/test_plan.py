@@ -19,8 +19,10 @@ def squat_problem(model, **changes):
 
 
 def squat_search(**changes):
-    """The production preset (its budgets: what `muscleplan demo` uses)."""
-    return plan.search_preset("default", **changes)
+    """The production preset (its budgets: what `muscleplan demo` uses) with the free tempo, so
+    that the search plans: with the expert tempo, keyframes alone are followed at the natural
+    pace instead (``tests/test_refine.py``)."""
+    return plan.search_preset("default", **{"refine": plan.Refine(tempo="free"), **changes})
 
 
 @pytest.fixture(scope="module")

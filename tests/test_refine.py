@@ -121,20 +121,53 @@ def test_demo_squat_is_believable(demo_plan):
 
 
 def test_refinement_lowers_the_effort_of_a_searched_plan(paper):
-    """Without an expert motion the search plans; refinement keeps its motion and keyframes
-    but replaces the co-contraction with least-effort activations (the end relaxed too)."""
+    """With a free tempo the search plans; refinement keeps its motion and keyframes but
+    replaces the co-contraction with least-effort activations (the end relaxed too)."""
     problem = plan.Problem(
         model=paper, start=plan.standing_start(paper), keyframes=demo.squat_keyframes(*demo.expert_squat())
     )
     search = plan.search_preset("default")
     searched = plan.plan(problem, dataclasses.replace(search, refine=plan.Refine(enabled=False)))
-    refined = plan.plan(problem, search)
+    refined = plan.plan(problem, dataclasses.replace(search, refine=plan.Refine(tempo="free")))
     assert searched.complete and refined.complete and refined.feasible
     assert refined.stats["refinement"]["nominal"].startswith("search")
     assert refined.cost_terms["effort"] < 0.7 * searched.cost_terms["effort"]
     hold = plan.minimum_effort_hold(paper, refined.q[-1])
     assert np.max(refined.activation[-1] - hold) <= 0.05
     assert (refined.cop >= paper.heel_x).all() and (refined.cop <= paper.toe_x).all()
+
+
+def test_paced_times_give_the_natural_peak_speed(paper):
+    """A minimum-jerk move of amplitude A over T peaks at 1.875 A / T: the natural pace makes the
+    fastest joint of each phase peak at PACE_SPEED, and no phase shorter than PACE_MIN_SECONDS."""
+    poses = np.radians([[0, 0, 0, 0], [20, 90, 80, 10], [20, 92, 80, 10], [0, 0, 0, 0]])
+    times = planner.paced_times(paper, poses)
+    np.testing.assert_allclose(times[0], 1.875 * np.radians(90) / planner.PACE_SPEED)
+    np.testing.assert_allclose(np.diff(times)[0], planner.PACE_MIN_SECONDS)  # a 2 deg step
+    np.testing.assert_allclose(times[2] - times[1], times[0] * 92 / 90)  # back from 92 deg
+    nominal = planner._minimum_jerk("m", poses[0], poses[1:], times)
+    speed = np.abs(np.gradient(nominal.q[:, 1], nominal.time))
+    assert abs(speed[nominal.time <= times[0]].max() - planner.PACE_SPEED) < 0.01
+
+
+def test_keyframes_alone_are_followed_at_the_natural_pace(paper):
+    """With no expert motion and the expert tempo (the default), the keyframes joined by minimum
+    jerk at the natural pace are followed; the search is not needed, and the plan takes far
+    less effort than the searched one (``--tempo free``) and reaches each keyframe near its
+    paced time."""
+    keyframes = demo.squat_keyframes(*demo.expert_squat())
+    problem = plan.Problem(model=paper, start=plan.standing_start(paper), keyframes=keyframes)
+    result = plan.plan(problem, "default")
+    assert result.complete and result.feasible, result.diagnosis
+    assert result.stats["expansions"] == 0 and result.stats["search_status"].startswith("skipped")
+    assert "natural pace" in result.stats["refinement"]["nominal"]
+    poses = np.vstack([problem.start.q[None], [kf.q for kf in keyframes]])
+    paced = planner.paced_times(paper, poses)
+    for k, t in zip(result.keyframes[:-1], paced[:-1]):
+        assert abs(k.time - t) <= 0.25 * t
+    searched = plan.plan(problem, plan.search_preset("default", refine=plan.Refine(enabled=False)))
+    assert result.cost_terms["effort"] < 0.7 * searched.cost_terms["effort"]
+    assert np.max(result.activation[-1] - plan.minimum_effort_hold(paper, result.q[-1])) <= 0.05
 
 
 MOCO_EFFORT = 0.314564

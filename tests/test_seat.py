@@ -21,10 +21,12 @@ def _seated(name="paper"):
 
 
 def _relaxed_sitting(model):
-    """The pose where gravity, the passive tissues and the seat balance with every muscle off."""
+    """The pose where gravity, the passive tissues and the seat balance with every muscle off
+    (Levenberg-Marquardt: Powell's hybrid method wanders off on the seat's kinks, depending on
+    the last bit of rounding)."""
     off = np.zeros((1, model.nmuscle))
     solution = scipy.optimize.root(
-        lambda x: reference.dynamics(model, x[None], np.zeros((1, 4)), off).qdd[0], SITTING, tol=1e-12
+        lambda x: reference.dynamics(model, x[None], np.zeros((1, 4)), off).qdd[0], SITTING, method="lm", tol=1e-12
     )
     assert solution.success
     return solution.x[None]
