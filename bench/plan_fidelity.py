@@ -260,6 +260,7 @@ def main(argv=None) -> int:
         ("seat_off_s", "{:.2f}"),
         ("expert_seat_off_s", "{:.2f}"),
         ("grf_roughness_N_per_s", "{:.0f}"),
+        ("activation_reversals_per_s", "{:.1f}"),
         ("plan_seconds", "{:.1f}"),
     ]
     print(" | ".join(c for c, _ in columns))

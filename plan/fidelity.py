@@ -6,7 +6,8 @@ aligned through the keyframes before the last, then at the expert's own pace, so
 slower shows it; ``angle_rms_shape_deg``: aligned through every keyframe, the shape alone), each keyframe's
 time against the expert's, each muscle's share of the effort in each phase (between
 consecutive keyframes), how far the end activations lie above the minimum-effort hold of the
-end pose, the roughness of the ground reaction (RMS of its rate of change) and, with a seat,
+end pose, the roughness of the ground reaction (RMS of its rate of change), how often the
+activations reverse (``activation_reversals_per_s``: flicker shows there) and, with a seat,
 when the plan leaves it (``seat_off_s``) against the expert's seat-off keyframe.
 """
 
@@ -101,6 +102,9 @@ def metrics(problem: Problem, result: Plan) -> dict:
     out["end_activation_excess"] = float(np.max(result.activation[-1] - hold))
     rate = np.diff(result.grf, axis=0) / dt
     out["grf_roughness_N_per_s"] = float(np.sqrt(np.mean(np.sum(rate**2, 1)))) if len(rate) else 0.0
+    out["activation_reversals_per_s"] = activation_reversals(result.activation[:: problem.control_steps]) / max(
+        duration, 1e-9
+    )
     if result.seat_force is not None:
         # seat-off: the first time the seat carries nothing after it carried the body
         on = result.seat_force[:, 1] > 0.0
@@ -116,6 +120,24 @@ EXTENSORS = ("vasti", "gluteus_maximus", "hamstrings")
 """Muscles that carry a rise (Moco's optimum: 74% of the effort)."""
 ANTERIOR = ("rectus_femoris", "tibialis_anterior")
 """Muscles that should not (Moco's optimum: 25%)."""
+
+
+REVERSAL_STEP = 0.01
+"""[-] Smallest change of an activation from one control interval to the next that counts as a
+direction (``activation_reversals``)."""
+
+
+def activation_reversals(activation) -> int:
+    """How many times the activations (samples, nmuscle), one sample per control interval,
+    change direction, summed over the muscles; only changes of at least ``REVERSAL_STEP`` count.
+    A muscle that rises and falls once reverses once; one that flickers from interval to
+    interval reverses at every sample."""
+    steps = np.diff(np.asarray(activation, float), axis=0)
+    total = 0
+    for column in steps.T:
+        signs = np.sign(column[np.abs(column) >= REVERSAL_STEP])
+        total += int(np.count_nonzero(signs[1:] != signs[:-1]))
+    return total
 
 
 def group_share(shares: dict, names) -> float:

@@ -120,6 +120,21 @@ def test_demo_squat_is_believable(demo_plan):
     assert (result.cop >= problem.model.heel_x).all() and (result.cop <= problem.model.toe_x).all()
 
 
+def test_activation_reversals_count_changes_of_direction():
+    """Rise then fall: one reversal; flicker every interval: one per sample; a plateau or
+    changes below REVERSAL_STEP do not count; muscles add up."""
+    t = np.linspace(0.0, 1.0, 51)
+    rise_fall = np.sin(np.pi * t) * 0.5
+    flicker = 0.2 + 0.05 * (-1.0) ** np.arange(51)
+    tiny = 0.2 + 0.004 * (-1.0) ** np.arange(51)
+    assert fidelity.activation_reversals(rise_fall[:, None]) == 1
+    assert fidelity.activation_reversals(flicker[:, None]) == 49
+    assert fidelity.activation_reversals(tiny[:, None]) == 0
+    plateau = np.concatenate([np.linspace(0, 0.5, 10), np.full(10, 0.5), np.linspace(0.5, 0.8, 10)])
+    assert fidelity.activation_reversals(plateau[:, None]) == 0
+    assert fidelity.activation_reversals(np.column_stack([rise_fall, flicker])) == 50
+
+
 def test_refinement_lowers_the_effort_of_a_searched_plan(paper):
     """With a free tempo the search plans; refinement keeps its motion and keyframes but
     replaces the co-contraction with least-effort activations (the end relaxed too)."""
