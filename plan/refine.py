@@ -448,6 +448,11 @@ def _cop(model, q, qd, qdd, kin=None) -> np.ndarray:
     return (m0 + np.einsum("nj,nj->n", m1, qdd)) / (g0 + np.einsum("nj,nj->n", g1, qdd))
 
 
+BALANCE_SMOOTHING_HZ = 5.0
+"""[Hz] Low-pass cutoff of the pose change ``balanced`` makes (measured on the real squat
+repetition: activation reversals 76/s unfiltered, 21-26/s with 4-8 Hz, 29/s with 2.5 Hz)."""
+
+
 def balanced(model: sim.Model, nominal: Nominal, fixed_times, margin: float, *, seated=(), rate=50.0, iterations=6):
     """The nominal changed the least that makes the COP its own motion needs stay ``margin``
     inside the foot, with the poses at ``fixed_times`` (the keyframes) kept. Within the
@@ -459,8 +464,9 @@ def balanced(model: sim.Model, nominal: Nominal, fixed_times, margin: float, *, 
     Inverted-pendulum correction: where the COP would leave the band by e(t), the whole-body COM
     is moved by d(t) with d - (y_com / g) d'' = e (least squares; d = d' = 0 at the start and the
     end, and weakly at the fixed times between),
-    each pose by the least joint change that moves its COM so (linearised); repeated on the new
-    motion. Returns the new nominal (sampled at ``rate`` Hz) and the largest change [rad]."""
+    each pose by the least joint change that moves its COM so (linearised), that change
+    low-passed at ``BALANCE_SMOOTHING_HZ``; repeated on the new motion. Returns the new nominal
+    (sampled at ``rate`` Hz) and the largest change [rad]."""
     spline, duration = nominal.spline()
     t = np.linspace(0.0, duration, max(int(round(duration * rate)), 2) + 1)
     q0 = spline(t)
@@ -508,7 +514,12 @@ def balanced(model: sim.Model, nominal: Nominal, fixed_times, margin: float, *, 
         )
         jac[:, ~free] = 0.0
         q = q + jac * (shift / np.maximum((jac**2).sum(1), 1e-12))[:, None]
-        q = np.clip(q, model.joint_min, model.joint_max)
+        # the change, low-passed: a correction made sample by sample is rough at the scale of
+        # the samples, and the tracked accelerations (the spline's second derivative) amplify
+        # that roughness into ankle torques that flip from one control interval to the next
+        change = Nominal("change", t, q - q0).smoothed(BALANCE_SMOOTHING_HZ, rate).q
+        change[on_seat] = 0.0  # the filter spreads the change after seat-off back onto the seat
+        q = np.clip(q0 + change, model.joint_min, model.joint_max)
     return dataclasses.replace(nominal, time=t, q=q), float(np.abs(q - q0).max())
 
 

@@ -1,6 +1,7 @@
 """`muscleplan batch`: manifests, the summary, resuming, SIGKILL, and the same trials on Ray."""
 
 import json
+import math
 import os
 import shutil
 import signal
@@ -257,6 +258,19 @@ COMPARED = ("status", "exit_code", "feasible", "complete", "effort_s", "duration
             "worst_keyframe_angle_error_deg", "capture_quality")  # fmt: skip
 
 
+def _same_cell(a: str, b: str) -> bool:
+    """Summary cells agree: equal text, or numbers equal to 1e-5 relative. The cells carry 6
+    significant digits, and two processes (a Ray worker and a local one, with their own BLAS
+    thread counts) may round the last bit of a float differently: 0.8383795 then prints as
+    0.83838 in one and 0.838379 in the other."""
+    if a == b:
+        return True
+    try:
+        return math.isclose(float(a), float(b), rel_tol=1e-5)
+    except ValueError:
+        return False
+
+
 def test_ray_batch_gives_the_local_summary(ray_head, local_batch, trials_dir, tmp_path):
     out = tmp_path / "ray"
     code = main(["batch", str(trials_dir / "manifest.csv"), "--out", str(out), "--ray", ray_head, "--quiet"])
@@ -265,7 +279,8 @@ def test_ray_batch_gives_the_local_summary(ray_head, local_batch, trials_dir, tm
     local_rows = {r["id"]: r for r in batch.read_summary(local_batch[0] / "summary.csv")}
     assert set(ray_rows) == set(EXPECTED)
     for key in ("squat", "squat-paper", "slow", "missing", "weak"):  # garbage.csv was edited by an earlier test
-        assert {c: ray_rows[key][c] for c in COMPARED} == {c: local_rows[key][c] for c in COMPARED}, key
+        ray, local = ({c: rows[key][c] for c in COMPARED} for rows in (ray_rows, local_rows))
+        assert all(_same_cell(ray[c], local[c]) for c in COMPARED), (key, ray, local)
     # the inputs travelled with the tasks, but the folder names the driver's files
     plan = json.loads((out / "squat" / "plan.json").read_text())
     assert plan["inputs"]["source"] == str(trials_dir / "squat.csv")

@@ -11,8 +11,10 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 import scipy.optimize
 from muscleplan import demo, plan, sim
@@ -133,6 +135,27 @@ def test_activation_reversals_count_changes_of_direction():
     plateau = np.concatenate([np.linspace(0, 0.5, 10), np.full(10, 0.5), np.linspace(0.5, 0.8, 10)])
     assert fidelity.activation_reversals(plateau[:, None]) == 0
     assert fidelity.activation_reversals(np.column_stack([rise_fall, flicker])) == 50
+
+
+def test_real_squat_activations_do_not_flicker(paper):
+    """The OpenCap mocap squat (its first repetition, auto keyframes): the balance correction of
+    the expert's motion is smooth, so the activations rise and fall instead of flipping between
+    antagonists every 20 ms (measured: 22 reversals/s; 76/s with the correction unfiltered; a
+    smooth plan has 3-5)."""
+    from muscleplan import capture, pipeline
+
+    table = pd.read_csv(Path(__file__).parent / "data" / "opencap-squat" / "mocap_angles.csv")
+    q = np.radians(
+        table[["ankle_dorsiflexion_r_deg", "knee_flexion_r_deg", "hip_flexion_r_deg", "lumbar_flexion_deg"]]
+    ).to_numpy() * [1.0, 1.0, 1.0, -1.0]
+    kin = capture.kinematics_from_angles(table["time_s"].to_numpy(), q, paper, source="mocap_angles.csv")
+    problem = pipeline.retarget_kinematics(kin, source="mocap_angles.csv", keyframes="auto").problem()
+    result = plan.plan(problem, "default")
+    assert result.complete and result.feasible, result.diagnosis
+    m = fidelity.metrics(problem, result)
+    assert m["activation_reversals_per_s"] <= 35.0, m["activation_reversals_per_s"]
+    rise = list(m["activation_share"].values())[-1]
+    assert fidelity.group_share(rise, fidelity.EXTENSORS) >= 0.5, rise
 
 
 def test_refinement_lowers_the_effort_of_a_searched_plan(paper):
