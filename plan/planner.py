@@ -476,9 +476,11 @@ def _refine(problem: Problem, search: _Search, searched: Plan | None, tried: lis
                 return
             knots = np.array([0.0, *expert.slowed(fixed, factors)[1]])
             phase = int(np.clip(np.searchsorted(knots, failed, side="right") - 1, 0, len(fixed) - 1))
-            slow = [phase] + ([phase - 1] if phase > 0 and failed - knots[phase] < 0.2 else [])
-            if max(factors[slow]) * settings.slow_step > settings.max_slowdown + 1e-9:
+            room = factors * settings.slow_step <= settings.max_slowdown + 1e-9
+            if not room[phase]:
                 return
+            # the phase before too, when the failure came just after it ended and it has room left
+            slow = [phase] + ([phase - 1] if phase > 0 and failed - knots[phase] < 0.2 and room[phase - 1] else [])
             factors[slow] *= settings.slow_step
 
     def with_reshaping(nominal, fixed):

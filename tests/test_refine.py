@@ -137,19 +137,45 @@ def test_activation_reversals_count_changes_of_direction():
     assert fidelity.activation_reversals(np.column_stack([rise_fall, flicker])) == 50
 
 
-def test_real_squat_activations_do_not_flicker(paper):
+def _real_squat(tmp_path, rep=None):
+    """The OpenCap marker-mocap squat (5 repetitions) as `muscleplan run squat.mot` plans it:
+    written as an OpenSim .mot, read back, auto keyframes, the first repetition (or ``rep``)."""
+    from muscleplan import capture, pipeline
+
+    table = pd.read_csv(Path(__file__).parent / "data" / "opencap-squat" / "mocap_angles.csv")
+    columns = ["time_s", "ankle_dorsiflexion_r_deg", "knee_flexion_r_deg", "hip_flexion_r_deg", "lumbar_flexion_deg"]
+    values = table[columns].to_numpy() * [1.0, 1.0, 1.0, 1.0, -1.0]  # lumbar flexion -> OpenSim's extension
+    mot = tmp_path / "squat.mot"
+    mot.write_text(
+        "opencap squat (mocap, right side)\nversion=1\ninDegrees=yes\nendheader\n"
+        "time\tankle_angle_r\tknee_angle_r\thip_flexion_r\tlumbar_extension\n"
+        + "".join("\t".join(f"{v:.4f}" for v in row) + "\n" for row in values)
+    )
+    extra = {} if rep is None else {"rep": rep}
+    kin = capture.read_kinematics(mot)
+    return pipeline.retarget_kinematics(kin, source=str(mot), keyframes="auto", **extra).problem()
+
+
+def test_all_five_real_repetitions_are_followed(tmp_path):
+    """``--rep all`` on the real squat: the expert's motion is followed through all five
+    repetitions, slowing only the phases that need it. (The last descent needs the most: once
+    it was at the largest slowdown, a failure early in the rise after it used to end the
+    slowing; now the rise itself is slowed.)"""
+    problem = _real_squat(tmp_path, rep="all")
+    result = plan.plan(problem, "default")
+    assert result.complete and result.feasible, result.diagnosis
+    assert result.stats["refinement"]["nominal"].startswith("expert")
+    m = fidelity.metrics(problem, result)
+    assert m["duration_s"] <= 1.6 * m["expert_duration_s"]
+    assert m["end_activation_excess"] <= 0.05
+
+
+def test_real_squat_activations_do_not_flicker(tmp_path):
     """The OpenCap mocap squat (its first repetition, auto keyframes): the balance correction of
     the expert's motion is smooth, so the activations rise and fall instead of flipping between
     antagonists every 20 ms (measured: 22 reversals/s; 76/s with the correction unfiltered; a
     smooth plan has 3-5)."""
-    from muscleplan import capture, pipeline
-
-    table = pd.read_csv(Path(__file__).parent / "data" / "opencap-squat" / "mocap_angles.csv")
-    q = np.radians(
-        table[["ankle_dorsiflexion_r_deg", "knee_flexion_r_deg", "hip_flexion_r_deg", "lumbar_flexion_deg"]]
-    ).to_numpy() * [1.0, 1.0, 1.0, -1.0]
-    kin = capture.kinematics_from_angles(table["time_s"].to_numpy(), q, paper, source="mocap_angles.csv")
-    problem = pipeline.retarget_kinematics(kin, source="mocap_angles.csv", keyframes="auto").problem()
+    problem = _real_squat(tmp_path)
     result = plan.plan(problem, "default")
     assert result.complete and result.feasible, result.diagnosis
     m = fidelity.metrics(problem, result)
