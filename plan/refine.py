@@ -65,8 +65,9 @@ class Refine:
     """Low-pass cutoff of the motion tracked [Hz] (its accelerations set the torques)."""
     slow_step: float = 1.15
     """When following the expert fails, the phase (between keyframes) where it failed, and the
-    one before it if that ended within 0.2 s, is slowed by this factor and the motion tried again
-    (1.15: the edge of the +-15% tempo window); only the phases that need it slow down."""
+    one before it if that ended within 0.2 s and is below ``max_slowdown``, is slowed by this
+    factor and the motion tried again (1.15: the edge of the +-15% tempo window); only the phases
+    that need it slow down."""
     max_slowdown: float = 1.6
     """No phase is slowed more than this."""
     settle_seconds: float = 0.8
