@@ -241,8 +241,8 @@ def box_least_squares(matrix, rhs, start=None, *, iterations: int = 200) -> np.n
 
 def box_quadratic(hess, lin, start=None, *, iterations: int = 200):
     """argmin x.H x / 2 - lin.x over 0 <= x <= 1 for n positive definite problems at once,
-    hess (n, m, m), lin (n, m): primal active set (exact in finitely many steps), each problem
-    warm-started at its row of ``start``. Returns (x (n, m), done (n,)): done is False where a
+    hess (n, m, m), lin (n, m): primal active set, each problem warm-started at its row of
+    ``start``. Returns (x (n, m), done (n,)): done is False where a
     problem had not finished in ``iterations`` steps (its x is then feasible, not optimal)."""
     n, m = lin.shape
     x = np.clip(np.zeros((n, m)) if start is None else np.broadcast_to(start, (n, m)).astype(float), 0.0, 1.0)
@@ -264,10 +264,10 @@ def box_quadratic(hess, lin, start=None, *, iterations: int = 200):
         step = target - xr
         inside = np.all((target >= 0.0) & (target <= 1.0), axis=1)
         # inside the box: optimal unless a held bound's multiplier has the wrong sign (at 0 the
-        # gradient must be >= 0, at 1 <= 0); then release the worst of them
+        # gradient must be >= 0, at 1 <= 0); then release all of them (fewer steps than one at a
+        # time on static optimisation; a problem that does not finish is reported, not wrong)
         g = np.einsum("kij,kj->ki", h, target) - c
         wrong = np.where(held & (target <= 0.0), -g, 0.0) + np.where(held & (target >= 1.0), g, 0.0)
-        worst = np.argmax(wrong, axis=1)
         finished = inside & (wrong.max(axis=1) <= tol[rows])
         release = inside & ~finished
         # outside: move towards the target until the first free variable hits a bound; hold it
@@ -275,12 +275,12 @@ def box_quadratic(hess, lin, start=None, *, iterations: int = 200):
             limit = np.where(step < 0, -xr / step, np.where(step > 0, (1.0 - xr) / step, np.inf))
         limit[held] = np.inf
         hit = np.argmin(limit, axis=1)
-        k, out = np.arange(rows.size), np.flatnonzero(~inside)
+        out = np.flatnonzero(~inside)
         new_x = target.copy()
         new_x[out] = np.clip(xr[out] + limit[out, hit[out]][:, None] * step[out], 0.0, 1.0)
         new_x[out, hit[out]] = np.where(step[out, hit[out]] < 0, 0.0, 1.0)
         new_held = held.copy()
-        new_held[k[release], worst[release]] = False
+        new_held[release] &= ~(wrong[release] > tol[rows][release, None])
         new_held[out, hit[out]] = True
         x[rows], bound[rows] = new_x, new_held
         todo[rows[finished]] = False

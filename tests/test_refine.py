@@ -36,6 +36,26 @@ def test_box_least_squares_matches_scipy():
         assert ours_cost <= their_cost * (1 + 1e-9) + 1e-12
 
 
+def test_box_quadratic_solves_many_problems_at_once():
+    """The batched active set finishes every problem by itself (no scipy fallback), cold and
+    warm-started, and each answer is as good as scipy's lsq_linear for that problem alone."""
+    rng = np.random.default_rng(11)
+    n, m = 200, 11
+    gain = rng.normal(size=(n, 4, m)) * rng.uniform(1, 300, (n, 1, 1))
+    need = rng.normal(size=(n, 4)) * 100
+    hess = np.einsum("nji,njk->nik", gain, gain) + np.eye(m)
+    lin = np.einsum("nji,nj->ni", gain, need)
+    for start in (None, rng.uniform(0, 1, (n, m))):
+        x, done = refine.box_quadratic(hess, lin, start)
+        assert done.all() and np.all((x >= 0) & (x <= 1))
+        for i in range(0, n, 7):
+            matrix = np.vstack([gain[i], np.eye(m)])
+            rhs = np.concatenate([need[i], np.zeros(m)])
+            theirs = scipy.optimize.lsq_linear(matrix, rhs, bounds=(0, 1), tol=1e-12).x
+            ours_cost, their_cost = (np.sum((matrix @ v - rhs) ** 2) for v in (x[i], theirs))
+            assert ours_cost <= their_cost * (1 + 1e-9) + 1e-12
+
+
 @pytest.mark.parametrize("preset", ["paper", "moco-squat"])
 def test_cop_rows_match_dynamics(preset, rng):
     model = sim.preset(preset)
