@@ -11,7 +11,8 @@ Cases:
 - moco-rise: rising from Moco's squat pose to standing on ``moco-squat`` with Moco's optimal 1 s
   rise as the expert motion (balance off: Moco's model welds the foot to the floor);
 - moco-rise-poses: the same task with only the start and end poses and the 1 s duration given
-  (no expert motion): the search finds the motion, refinement re-times it to 1 s;
+  (no expert motion): the two poses joined by minimum jerk over 1 s, reshaped for least effort
+  and followed;
 - sit-to-stand: the built-in synthetic rise from a chair (``demo.expert_sit_to_stand``) as
   joint angles on ``paper``: seated -> seat-off -> standing from a seat under the seated pose
   (``seat_off_s`` against ``expert_seat_off_s``).

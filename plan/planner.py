@@ -330,7 +330,6 @@ def _profile(search: _Search, seconds: float, before: dict) -> dict:
     goal tests, refinement's inverse dynamics and static optimisation)."""
     now = search.simulator.profile
     out = {k: now[k] - before[k] for k in sim.PROFILE_FIELDS}
-    out["calls"], out["candidates"] = int(out["calls"]), int(out["candidates"])
     out["host_s"] = seconds - out["to_device_s"] - out["simulate_s"] - out["to_host_s"]
     return out
 
@@ -412,10 +411,9 @@ def _minimum_jerk(name, start_q, poses, times) -> refine.Nominal:
 def _expert_nominal(problem: Problem):
     """The motion to follow first with ``--tempo expert``, with its keyframe times (from 0).
 
-    The expert's motion (``Problem.reference``) at the expert's keyframe times; a reference of
-    the poses alone, or no reference with every keyframe timed: the poses joined by minimum jerk
-    at those times; no reference and untimed keyframes: the same at the natural pace
-    (``paced_times``). (None, None) when a reference exists but its times cannot be used."""
+    The expert's motion (``Problem.reference``) at the expert's keyframe times (None when they
+    cannot be used); a reference of the poses alone: the poses joined by minimum jerk at those
+    times; no reference: the same at the natural pace (``paced_times``)."""
     ref = problem.reference
     poses = np.stack([kf.q for kf in problem.keyframes])
     if ref is None:  # keyframe times alone have no origin (the start's time is not known)

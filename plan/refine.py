@@ -42,6 +42,7 @@ import scipy.optimize
 from muscleplan import sim
 from muscleplan.errors import InputError
 from muscleplan.sim import reference
+from muscleplan.sim.statics import SEAT_FOOT_SHARE
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,17 +155,23 @@ class Nominal:
     def smoothed(self, cutoff_hz: float, rate: float = 100.0) -> Nominal:
         """Resampled at ``rate`` Hz and low-passed (4th-order Butterworth, forward and back,
         ends padded at rest): accelerations of recorded angles are otherwise mostly noise."""
-        import scipy.signal
-
         spline, duration = self.spline()
         t = np.linspace(0.0, duration, max(int(round(duration * rate)), 1) + 1)
-        q = spline(t)
-        if cutoff_hz >= 0.5 * rate or len(t) < 4:
-            return dataclasses.replace(self, time=t, q=q)
-        pad = int(rate / cutoff_hz)
-        padded = np.concatenate([np.repeat(q[:1], pad, 0), q, np.repeat(q[-1:], pad, 0)])
-        sos = scipy.signal.butter(4, cutoff_hz, fs=rate, output="sos")
-        return dataclasses.replace(self, time=t, q=scipy.signal.sosfiltfilt(sos, padded, axis=0)[pad:-pad])
+        return dataclasses.replace(self, time=t, q=_lowpass_at_rest(spline(t), cutoff_hz, rate))
+
+
+def _lowpass_at_rest(q, cutoff_hz: float, rate: float) -> np.ndarray:
+    """Samples q (T, ...) at ``rate`` Hz low-passed at ``cutoff_hz`` (4th-order Butterworth,
+    forward and back), both ends padded with their own value (at rest); as they are when too
+    short or too coarse to filter."""
+    import scipy.signal
+
+    if cutoff_hz >= 0.5 * rate or len(q) < 4:
+        return q
+    pad = int(rate / cutoff_hz)
+    padded = np.concatenate([np.repeat(q[:1], pad, 0), q, np.repeat(q[-1:], pad, 0)])
+    sos = scipy.signal.butter(4, cutoff_hz, fs=rate, output="sos")
+    return scipy.signal.sosfiltfilt(sos, padded, axis=0)[pad:-pad]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -242,8 +249,8 @@ def box_least_squares(matrix, rhs, start=None, *, iterations: int = 200) -> np.n
 def box_quadratic(hess, lin, start=None, *, iterations: int = 200):
     """argmin x.H x / 2 - lin.x over 0 <= x <= 1 for n positive definite problems at once,
     hess (n, m, m), lin (n, m): primal active set, each problem warm-started at its row of
-    ``start``. Returns (x (n, m), done (n,)): done is False where a
-    problem had not finished in ``iterations`` steps (its x is then feasible, not optimal)."""
+    ``start``. Returns (x (n, m), done (n,)): done is False where a problem had not finished in
+    ``iterations`` steps (its x is then feasible, not optimal)."""
     n, m = lin.shape
     x = np.clip(np.zeros((n, m)) if start is None else np.broadcast_to(start, (n, m)).astype(float), 0.0, 1.0)
     bound = (x <= 0.0) | (x >= 1.0)  # the working set: variables held at their bound
@@ -323,8 +330,18 @@ def _cop_rows(model, q, qd):
 
 SEATED_PIN = 1e3
 """Weight of holding a seated nominal's COM where it is (``balanced``; a COP excess weighs 1)."""
-SEATED_FOOT_SHARE = 0.1
-"""Least share of the body weight the feet carry while tracking a seated motion (``_pressed``)."""
+
+
+def _least_change(mass, row, value, qdd, free) -> np.ndarray:
+    """qdd changed the least in the metric of ``mass`` (the free joints' mass matrix) that
+    brings ``value + row . dqdd`` (a constraint on the free joints' accelerations) up to zero;
+    qdd itself when the constraint holds (value >= 0)."""
+    if value >= 0:
+        return qdd
+    out = qdd.copy()
+    step = np.linalg.solve(mass, row)
+    out[free] += step * (-value / (row @ step))
+    return out
 
 
 def _balanced(model, q, qd, qdd, margin):
@@ -333,18 +350,15 @@ def _balanced(model, q, qd, qdd, margin):
     free = ~model.joint_locked
     g0, g1, m0, m1 = _cop_rows(model, q, qd)
     mass = reference.mass_matrix(model, q)[0][np.ix_(free, free)]
-    out = qdd.copy()
+    out = qdd
     # moment - x grf_y >= 0 keeps the COP in front of x, <= 0 behind it
     for edge, sign in ((model.heel_x + margin, 1.0), (model.toe_x - margin, -1.0)):
         row = sign * (m1 - edge * g1)[free]
-        value = sign * (m0 - edge * g0) + row @ out[free]
-        if value < 0:
-            step = np.linalg.solve(mass, row)
-            out[free] += step * (-value / (row @ step))
+        out = _least_change(mass, row, sign * (m0 - edge * g0) + row @ out[free], out, free)
     return out
 
 
-def _pressed(model, q, qd, qdd, share: float = SEATED_FOOT_SHARE):
+def _pressed(model, q, qd, qdd, share: float = SEAT_FOOT_SHARE):
     """While seated: the joint accelerations nearest qdd (mass-matrix metric) with the feet
     pressed on the floor by at least ``share`` of the body weight (the seat carries the rest;
     a thigh sunk a fraction of a millimetre deeper would otherwise take the feet's load)."""
@@ -352,17 +366,14 @@ def _pressed(model, q, qd, qdd, share: float = SEATED_FOOT_SHARE):
     g0, g1, _, _ = _cop_rows(model, q, qd)
     row = g1[free]
     value = g0 + row @ qdd[free] - share * model.total_mass * model.gravity
-    out = qdd.copy()
-    if value < 0:
-        step = np.linalg.solve(reference.mass_matrix(model, q)[0][np.ix_(free, free)], row)
-        out[free] += step * (-value / (row @ step))
-    return out
+    return _least_change(reference.mass_matrix(model, q)[0][np.ix_(free, free)], row, value, qdd, free)
 
 
 def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_goal, balance_tol) -> Tracked:
     """Follow ``nominal`` from ``problem.start`` with least-effort activations (module text).
     While a seat carries the body, the desired accelerations also keep the feet pressed on the
-    floor by ``SEATED_FOOT_SHARE`` of the weight (``_pressed``)."""
+    floor by ``sim.statics.SEAT_FOOT_SHARE`` of the weight, as the settled seat leaves them
+    (``_pressed``)."""
     model, steps = problem.model, problem.control_steps
     interval = steps * problem.dt
     spline, duration = nominal.spline()
@@ -518,7 +529,7 @@ def balanced(model: sim.Model, nominal: Nominal, fixed_times, margin: float, *, 
         # the change, low-passed: a correction made sample by sample is rough at the scale of
         # the samples, and the tracked accelerations (the spline's second derivative) amplify
         # that roughness into ankle torques that flip from one control interval to the next
-        change = Nominal("change", t, q - q0).smoothed(BALANCE_SMOOTHING_HZ, rate).q
+        change = _lowpass_at_rest(q - q0, BALANCE_SMOOTHING_HZ, rate)
         change[on_seat] = 0.0  # the filter spreads the change after seat-off back onto the seat
         q = np.clip(q0 + change, model.joint_min, model.joint_max)
     return dataclasses.replace(nominal, time=t, q=q), float(np.abs(q - q0).max())
@@ -547,7 +558,11 @@ def _muscle_maps(model, q, qd, a_guess: float = 0.2):
     return np.einsum("nm,nmj->nj", lo, arm), np.einsum("nm,nmj->njm", gain, arm)
 
 
-def static_effort(model, nominal: Nominal, settings: Refine, *, rate: float = 25.0, balance: bool = True):
+STATIC_RATE = 25.0
+"""[Hz] Sampling rate of ``static_effort``."""
+
+
+def static_effort(model, nominal: Nominal, settings: Refine, *, rate: float = STATIC_RATE, balance: bool = True):
     """Effort sum a^2 dt [s] of following ``nominal`` exactly with least-effort activations
     (inverse dynamics and static optimisation at ``rate`` Hz), plus penalties: a torque the
     muscles cannot give (w^2 per N·m^2, as in tracking) and, with ``balance``, the COP outside
@@ -610,7 +625,7 @@ def optimise_shape(model, nominal: Nominal, fixed_times, settings: Refine, *, ba
     last = [None]  # the previous evaluation's activations: Powell's next one is close to it
 
     def cost(x):
-        total, last[0] = _static_effort(model, shaped(x), settings, 25.0, balance, last[0])
+        total, last[0] = _static_effort(model, shaped(x), settings, STATIC_RATE, balance, last[0])
         return total
 
     x0 = np.zeros(len(basis) * len(free))

@@ -434,7 +434,7 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
                     "arms), not both"
                 )
             joints, layout, order, source = _read_path(origin, mname, table["path"], spanned)
-            length, arm = paths.evaluate(joints[None], layout[None], [order], np.zeros((1, NJOINT)))
+            length, arm = paths.evaluate(joints[None], layout[None], np.zeros((1, NJOINT)))
             r, rest, l_rest = arm[0, 0], np.zeros(NJOINT), float(length[0, 0])
             sources[f"muscle.{mname}.path"] = source
         else:
@@ -597,7 +597,7 @@ def validate(model: Model, *, origin: str = "<model>") -> Model:
             f"{origin}: joint ranges {np.degrees(model.joint_min)}..."
             f"{np.degrees(model.joint_max)} deg: expected min < max"
         )
-    length, _ = paths.evaluate(model.path_joints, model.path_coef, model.path_order, np.zeros((1, NJOINT)))
+    length, _ = paths.evaluate(model.path_joints, model.path_coef, np.zeros((1, NJOINT)))
     fibre = length[0] - model.l_tendon
     if np.any(fibre <= 0):
         i = int(np.argmin(fibre))

@@ -93,11 +93,11 @@ def square(layout) -> np.ndarray:
     return out
 
 
-def evaluate(joints, layout, order, q):
+def evaluate(joints, layout, q):
     """Length L [m] (nbatch, nmuscle) and moment arms r = -dL/dq [m] (nbatch, nmuscle, 4) of
     every muscle at angles q (nbatch, 4): the sum of c x0^p0 x1^p1 over the square layout as
     power tables (float64; the kernels evaluate the same polynomials by Horner's rule). Slots
-    above a muscle's ``order`` are zero by construction of the layout."""
+    above a muscle's order are zero by construction of the layout, so the order is not needed."""
     q = np.atleast_2d(np.asarray(q, dtype=np.float64))
     joints = np.asarray(joints)
     nb, nm = q.shape[0], joints.shape[0]

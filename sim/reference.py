@@ -86,7 +86,7 @@ def muscle_geometry(model: Model, q):
     (nbatch, nmuscle, 4) from each muscle's path polynomial (``sim.paths``)."""
     from muscleplan.sim import paths
 
-    return paths.evaluate(model.path_joints, model.path_coef, model.path_order, q)
+    return paths.evaluate(model.path_joints, model.path_coef, q)
 
 
 def muscle_state(model: Model, q, qd, geometry=None):

@@ -160,7 +160,7 @@ class Simulator:
         self._buffers: dict[tuple, dict] = {}
         self._commands: dict[tuple, object] = {}
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
-        self.profile = dict.fromkeys(PROFILE_FIELDS, 0.0)
+        self.profile = {"to_device_s": 0.0, "simulate_s": 0.0, "to_host_s": 0.0, "calls": 0, "candidates": 0}
         """Where ``rollout`` spent its time since construction (``PROFILE_FIELDS``): seconds
         copying inputs to the device, simulating (launch to finish: on CUDA the device is
         synchronised before the copy back) and copying results to the host, with the number of
