@@ -639,6 +639,7 @@ RAJAGOPAL_MUSCLES = {
     "tibialis_anterior": ("tibant",),
     "iliopsoas": ("iliacus", "psoas"),
     "gluteus_maximus": ("glmax1", "glmax2", "glmax3"),
+    "adductor_magnus": ("addmagDist", "addmagIsch", "addmagMid", "addmagProx"),
     "hamstrings": ("bflh", "semimem", "semiten"),
     "vasti": ("vasint", "vaslat", "vasmed"),
     "gastrocnemius": ("gasmed", "gaslat"),

@@ -214,6 +214,9 @@ def run_case(name: str, moco_python, cache: dict) -> dict:
         "plan_seconds": seconds,
         **metrics,
         "rise_extensor_share": fidelity.group_share(rise, fidelity.EXTENSORS),
+        "rise_extensor_share_with_adductor": fidelity.group_share(
+            rise, fidelity.EXTENSORS + fidelity.HIP_ADDUCTOR_EXTENSORS
+        ),
         "rise_anterior_share": fidelity.group_share(rise, fidelity.ANTERIOR),
         "keyframe_errors_deg": [float(np.degrees(k.angle_error).max()) for k in result.keyframes],
         "keyframe_com_errors_m": [float(k.com_error.max()) for k in result.keyframes],
@@ -256,6 +259,7 @@ def main(argv=None) -> int:
         ("angle_rms_deg", "{:.2f}"),
         ("angle_rms_shape_deg", "{:.2f}"),
         ("rise_extensor_share", "{:.2f}"),
+        ("rise_extensor_share_with_adductor", "{:.2f}"),
         ("rise_anterior_share", "{:.2f}"),
         ("end_activation_excess", "{:.3f}"),
         ("seat_off_s", "{:.2f}"),

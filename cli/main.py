@@ -755,7 +755,7 @@ def _plan_options(parser, default_out: str, *, user: bool = True, verbose: bool 
     parser.add_argument(
         "--max-expansions",
         type=int,
-        help=f"search expansion budget [{EXPANSIONS_PER_SECOND} per second of the expert's motion, at least 10000]",
+        help=f"search expansion budget [{EXPANSIONS_PER_SECOND} per second of the expert's motion, at least 16000]",
     )
     parser.add_argument(
         "--cost",

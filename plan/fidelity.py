@@ -118,6 +118,9 @@ def metrics(problem: Problem, result: Plan) -> dict:
 
 EXTENSORS = ("vasti", "gluteus_maximus", "hamstrings")
 """Muscles that carry a rise (Moco's optimum: 74% of the effort)."""
+HIP_ADDUCTOR_EXTENSORS = ("adductor_magnus",)
+"""Extensors in deep hip flexion that Moco's nine muscles lack (the ``paper`` preset has one):
+bench/plan_fidelity.py's ``rise_extensor_share_with_adductor`` counts them with ``EXTENSORS``."""
 ANTERIOR = ("rectus_femoris", "tibialis_anterior")
 """Muscles that should not (Moco's optimum: 25%)."""
 

@@ -16,14 +16,17 @@ SEARCH_PRESETS: dict[str, Search] = {
     # What `muscleplan run`/`demo` use: ±0.02 and ±0.05 per muscle (the paper's ±0.02 alone
     # cannot brake at the bottom of a deep squat), 256 sampled combinations per expansion,
     # weighted A* (w = 10) expanding 4 nodes per simulator call and keeping each node's 32
-    # best children, via-goals every 0.44 rad, up to 5 attempts.
+    # best children, via-goals every 0.44 rad, up to 8 attempts in 16,000 expansions (an attempt
+    # that samples its actions badly gets trapped: on the squat of tests/test_plan.py with
+    # `paper`'s 12 muscles, 2 of 3 other action seeds complete in 5 attempts, the default seed
+    # in its 7th).
     "default": Search(
         actions=ActionSet(steps=(0.02, 0.05), sample=256),
         heuristic_weight=10.0,
         batch=4,
         children_per_expansion=32,
-        attempts=5,
-        budgets=Budgets(max_expansions=10_000, max_seconds=120.0),
+        attempts=8,
+        budgets=Budgets(max_expansions=16_000, max_seconds=120.0),
     ),
     # Plain A* (w = 1, every child kept, one node per call, no via-goals, one attempt): the
     # reference the fast settings are compared against on small problems.

@@ -62,8 +62,11 @@ class Refine:
     """w: weight of a joint-torque shortfall [per N·m] against sum a^2."""
     smooth_weight: float = 0.5
     """s: weight of a change of activation from one interval to the next."""
-    smoothing_hz: float = 2.5
-    """Low-pass cutoff of the motion tracked [Hz] (its accelerations set the torques)."""
+    smoothing_hz: float = 3.5
+    """Low-pass cutoff of the motion tracked [Hz] (its accelerations set the torques): a 2 Hz
+    part of the motion keeps 99% of its amplitude (the filter runs both ways), what a squat or a
+    rise of 1-2 s is made of; at 2.5 Hz it kept 86%, and the real squat's angles lagged by up
+    to 7 deg (angle RMS 6.2 deg against 5.0)."""
     slow_step: float = 1.15
     """When following the expert fails, the phase (between keyframes) where it failed, and the
     one before it if that ended within 0.2 s and is below ``max_slowdown``, is slowed by this
@@ -130,26 +133,32 @@ class Nominal:
         name = f"{self.name}, phases x{'/'.join(f'{f:.3g}' for f in factors)} slower"
         return dataclasses.replace(self, name=name, time=np.interp(self.time, knots, new)), list(new[1:])
 
-    def eased(self, seconds: float = 0.3, *, speed: float = 0.05) -> tuple[Nominal, float, float]:
+    def eased(self, seconds: float = 0.3, *, speed: float = 0.05, accel: float = 2.0) -> tuple[Nominal, float, float]:
         """The motion starting (ending) from rest: where its joints move faster than ``speed``
-        [rad/s] at an end, time runs slower there, from 0 to full pace over ``seconds`` (the
-        motion is delayed by seconds/2 at that end). Returns (nominal, delay at the start, at the
-        end) [s]; a motion already at rest at both ends comes back unchanged."""
+        [rad/s] at an end, time runs slower there, from 0 to full pace over a ramp of
+        v / ``accel`` (v: the fastest joint's speed there, ``_end_speed`` [rad/s]), at most
+        ``seconds``; the
+        motion is delayed by half the ramp at that end (a recording cut nearly at rest loses
+        a few hundredths of a second, one cut mid-movement 0.15 s). Returns (nominal, delay at
+        the start, at the end) [s]; a motion already at rest at both ends comes back unchanged."""
         spline, duration = self.spline("free")
-        moving = [np.abs(spline(0.0, 1)).max() > speed, np.abs(spline(duration, 1)).max() > speed]
-        if not any(moving) or duration < 2 * seconds:
+        ends = [
+            _end_speed(spline, 0.0, min(0.1, 0.25 * duration)),
+            _end_speed(spline, duration, -min(0.1, 0.25 * duration)),
+        ]
+        ramps = [min(seconds, v / accel) if v > speed else 0.0 for v in ends]
+        if not any(ramps) or duration < 2 * seconds:
             return self, 0.0, 0.0
-        lead = 0.5 * seconds if moving[0] else 0.0
-        tail = 0.5 * seconds if moving[1] else 0.0
+        lead, tail = 0.5 * ramps[0], 0.5 * ramps[1]
         tau = np.linspace(0.0, duration + lead + tail, max(int(round((duration + lead + tail) * 100)), 2) + 1)
         t = tau - lead
-        if moving[0]:  # t = tau^2 / 2T over the first T: the speed ramps up from 0
-            head = tau < seconds
-            t[head] = tau[head] ** 2 / (2 * seconds)
-        if moving[1]:
+        if ramps[0]:  # t = tau^2 / 2T over the first T: the speed ramps up from 0
+            head = tau < ramps[0]
+            t[head] = tau[head] ** 2 / (2 * ramps[0])
+        if ramps[1]:
             end = tau[-1]
-            back = end - tau < seconds
-            t[back] = duration - (end - tau[back]) ** 2 / (2 * seconds)
+            back = end - tau < ramps[1]
+            t[back] = duration - (end - tau[back]) ** 2 / (2 * ramps[1])
         return dataclasses.replace(self, time=tau, q=spline(np.clip(t, 0.0, duration))), lead, tail
 
     def smoothed(self, cutoff_hz: float, rate: float = 100.0) -> Nominal:
@@ -158,6 +167,16 @@ class Nominal:
         spline, duration = self.spline()
         t = np.linspace(0.0, duration, max(int(round(duration * rate)), 1) + 1)
         return dataclasses.replace(self, time=t, q=_lowpass_at_rest(spline(t), cutoff_hz, rate))
+
+
+def _end_speed(spline, at: float, window: float) -> float:
+    """The fastest joint's speed [rad/s] at ``at``, from a quadratic fitted (least squares) to
+    the motion over ``window`` [s] from there (negative: before it): a recording's own end
+    derivative is mostly its noise, and a motion that starts at rest but accelerates hard is
+    still at rest there."""
+    s = np.linspace(0.0, window, 11)
+    coefficients = np.polynomial.polynomial.polyfit(s, spline(at + s), 2)  # (3, 4)
+    return float(np.abs(coefficients[1]).max())
 
 
 def _lowpass_at_rest(q, cutoff_hz: float, rate: float) -> np.ndarray:

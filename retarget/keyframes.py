@@ -14,7 +14,13 @@ of the recording's whole range of COM height)."""
 REP_STANDING_BAND = 0.02
 """[m] A repetition starts and ends where the COM is within this of its standing height..."""
 REP_REST_SPEED = 0.03
-"""[m/s] ... and moving up or down slower than this (standing nearly still)."""
+"""[m/s] ... and moving up or down slower than this (standing nearly still)..."""
+REP_REST_JOINT_SPEED = 0.1
+"""[rad/s] ... with every joint (low-passed as ``smoothed_velocity``) slower than this: near
+standing the COM hardly moves up or down while the knees already bend at 60 deg/s (the COM
+height changes with the cosine of the angles), so the COM alone would cut a repetition that
+begins and ends in motion. Where no frame is that still (repetitions done without a pause), the
+one with the slowest joints."""
 
 SEATED_THIGH_DEG = 30.0
 """[deg] A seated frame has the thigh within this of horizontal..."""
@@ -32,7 +38,8 @@ SEAT_OFF_RISE = 0.01
 
 
 VELOCITY_CUTOFF_HZ = 2.5
-"""[Hz] Keyframe velocities come from the motion low-passed here (as refinement tracks it)."""
+"""[Hz] Keyframe velocities, and the stillness that cuts repetitions, come from the motion
+low-passed here (refinement tracks it low-passed at ``plan.Refine.smoothing_hz``)."""
 VELOCITY_TOL = 0.3
 """[rad/s] Least velocity tolerance of a keyframe passed through."""
 
@@ -63,16 +70,22 @@ def smoothed_velocity(time, q, cutoff_hz: float = VELOCITY_CUTOFF_HZ):
     return smooth, float(np.sqrt(np.mean((raw - smooth) ** 2, axis=0)).max())
 
 
-def find_repetitions(time, height) -> list[tuple[int, int, int]]:
-    """Repetitions (start, lowest, end frame) of a motion from its whole-body COM height [m]:
-    each prominent minimum (``REP_PROMINENCE``) is one, from the last frame standing nearly
-    still before it to the first after it (``REP_STANDING_BAND``, ``REP_REST_SPEED``; the
-    highest frame if none is) -- standing stretches between repetitions belong to neither.
-    Empty when the COM never drops that much."""
+def find_repetitions(time, height, qd=None) -> list[tuple[int, int, int]]:
+    """Repetitions (start, lowest, end frame) of a motion from its whole-body COM height [m]
+    and, when given, its low-passed joint velocities ``qd`` (T, 4) [rad/s]: each prominent
+    minimum (``REP_PROMINENCE``) is one, from the last frame standing still before it to the
+    first after it -- within ``REP_STANDING_BAND`` of the standing height, the COM slower than
+    ``REP_REST_SPEED`` and the joints slower than ``REP_REST_JOINT_SPEED``; where none is, the
+    band's frame with the slowest joints (the highest frame without ``qd``). Standing stretches
+    between repetitions belong to neither. Empty when the COM never drops that much."""
     import scipy.signal
 
     height = np.asarray(height, dtype=np.float64)
     speed = np.abs(np.gradient(height, np.asarray(time, dtype=np.float64)))
+    joints = None if qd is None else np.abs(np.asarray(qd, dtype=np.float64)).max(axis=1)
+    still = speed < REP_REST_SPEED
+    if joints is not None:
+        still &= joints < REP_REST_JOINT_SPEED
     prominence = max(REP_PROMINENCE, 0.25 * float(np.ptp(height)))
     bottoms, _ = scipy.signal.find_peaks(-height, prominence=prominence)
     reps = []
@@ -81,14 +94,26 @@ def find_repetitions(time, height) -> list[tuple[int, int, int]]:
         hi = bottoms[i + 1] if i + 1 < len(bottoms) else len(height) - 1
         left = lo + int(np.argmax(height[lo : b + 1]))
         right = b + int(np.argmax(height[b : hi + 1]))
-        still = speed < REP_REST_SPEED
-        near_left = np.flatnonzero((height[left : b + 1] >= height[left] - REP_STANDING_BAND) & still[left : b + 1])
-        near_right = np.flatnonzero((height[b : right + 1] >= height[right] - REP_STANDING_BAND) & still[b : right + 1])
-        start = left + int(near_left[-1]) if near_left.size else left
-        end = b + int(near_right[0]) if near_right.size else right
+        start = _standing_frame(height, still, joints, lo, b, left, last=True)
+        end = _standing_frame(height, still, joints, b, hi, right, last=False)
         if start < b < end:
             reps.append((start, int(b), end))
     return reps
+
+
+def _standing_frame(height, still, joints, first, end, top, *, last: bool) -> int:
+    """The frame in [first, end] where standing begins or ends: within ``REP_STANDING_BAND``
+    of ``height[top]`` and ``still``, the last such frame (``last``) or the first; where none is
+    still, the band's frame with the slowest ``joints`` (``top`` itself without them)."""
+    window = slice(first, end + 1)
+    band = height[window] >= height[top] - REP_STANDING_BAND
+    near = np.flatnonzero(band & still[window])
+    if near.size:
+        return first + int(near[-1] if last else near[0])
+    if joints is None or not band.any():
+        return top
+    calm = np.flatnonzero(band)
+    return first + int(calm[np.argmin(joints[window][calm])])
 
 
 def _runs(mask) -> list[tuple[int, int]]:
@@ -107,8 +132,9 @@ def find_rises(time, q, model: sim.Model) -> list[tuple[int, int, int]]:
     seated keyframe is the last frame there no faster than ``REP_REST_SPEED`` or 1.5 times the
     stretch's median speed (its noise), whichever is more. Seat-off: the first frame after it
     with the hip ``SEAT_OFF_RISE`` above the lowest it has been since. Standing: the first frame
-    after seat-off within ``REP_STANDING_BAND`` of the highest COM before the next sitting and
-    that slow (the highest frame if none is). Empty when the body never sits, or never stands
+    after seat-off within ``REP_STANDING_BAND`` of the highest COM before the next sitting, that
+    slow and with the joints slower than ``REP_REST_JOINT_SPEED`` (the band's frame with the
+    slowest joints if none is). Empty when the body never sits, or never stands
     up after sitting."""
     time, q = np.asarray(time, dtype=np.float64), np.asarray(q, dtype=np.float64)
     kin = sim.kinematics(model, q)
@@ -116,6 +142,8 @@ def find_rises(time, q, model: sim.Model) -> list[tuple[int, int, int]]:
     thigh = np.degrees(np.arctan2(np.abs(hip[:, 1] - knee[:, 1]), np.abs(hip[:, 0] - knee[:, 0])))
     com = whole_body_com(model, q)
     speed = np.linalg.norm(np.gradient(lowpass(time, com), time, axis=0), axis=1)
+    joints = np.abs(smoothed_velocity(time, q)[0]).max(axis=1)
+    standing_still = (speed < REP_REST_SPEED) & (joints < REP_REST_JOINT_SPEED)
     # held still with the COM behind the heel: only a seat can do that (a squat passes through)
     behind = com[:, 0] < model.heel_x - SEATED_BEHIND
     seated = (thigh <= SEATED_THIGH_DEG) & behind & (speed < SEATED_STILL_SPEED)
@@ -132,9 +160,7 @@ def find_rises(time, q, model: sim.Model) -> list[tuple[int, int, int]]:
             continue
         off = sit + int(up[0])
         top = off + int(np.argmax(com[off : stop + 1, 1]))
-        still = speed[off : top + 1] < REP_REST_SPEED
-        near = np.flatnonzero((com[off : top + 1, 1] >= com[top, 1] - REP_STANDING_BAND) & still)
-        stand = off + int(near[0]) if near.size else top
+        stand = _standing_frame(com[:, 1], standing_still, joints, off, stop, top, last=False)
         if sit < off < stand and com[stand, 1] - com[sit, 1] > REP_PROMINENCE:
             rises.append((sit, off, stand))
     return rises
@@ -153,7 +179,7 @@ def movement_in_view(time, q, model: sim.Model) -> str | None:
     (within ``MOVEMENT_EDGE_S``) was cut mid-movement: its keyframes would be a fragment."""
     time, q = np.asarray(time, dtype=np.float64), np.asarray(q, dtype=np.float64)
     height = whole_body_com(model, q)[:, 1]
-    if find_rises(time, q, model) or find_repetitions(time, height):
+    if find_rises(time, q, model) or find_repetitions(time, height, smoothed_velocity(time, q)[0]):
         return None
     if np.ptp(height) < REP_PROMINENCE:
         return None  # a small movement (a reach, a sway): whatever is in view is planned
@@ -209,7 +235,7 @@ def identify_keyframes(
         names = [f"t={time[f]:.2f}s" for f in frames]
     else:
         rises = find_rises(time, q, model) if rep is not None and seats else []
-        reps = rises or (find_repetitions(time, height) if rep is not None else [])
+        reps = rises or (find_repetitions(time, height, qd) if rep is not None else [])
         kinds = ("seated", "seat-off", "standing") if rises else ("start", "deepest", "end")
         what = "rise(s) from a seat" if rises else "repetition(s)"
         if reps and rep != "all":

@@ -28,7 +28,7 @@ from muscleplan.errors import InputError
 MUSCLE_GROUPS = {
     "quadriceps": ("vasti", "rectus_femoris"),
     "hip_flexors": ("iliopsoas", "rectus_femoris"),
-    "hip_extensors": ("gluteus_maximus", "hamstrings"),
+    "hip_extensors": ("gluteus_maximus", "adductor_magnus", "hamstrings"),
     "knee_flexors": ("hamstrings", "biceps_femoris_short", "gastrocnemius"),
     "plantarflexors": ("soleus", "gastrocnemius"),
     "dorsiflexors": ("tibialis_anterior",),

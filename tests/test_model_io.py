@@ -14,7 +14,7 @@ PAPER = tomllib.loads((PRESET_DIR / "paper.toml").read_text())
 
 def test_presets_load_with_sources():
     paper, moco = sim.preset("paper"), sim.preset("moco-squat")
-    assert paper.nmuscle == 11 and "gluteus_maximus" in paper.muscle_names
+    assert paper.nmuscle == 12 and {"gluteus_maximus", "adductor_magnus"} <= set(paper.muscle_names)
     assert moco.nmuscle == 9 and moco.joint_locked.tolist() == [False, False, False, True]
     assert paper.total_mass == pytest.approx(3 + 35 + 13 + 10 + 5)  # the paper's table
     assert moco.total_mass == pytest.approx(53.2653, abs=1e-3)  # model-reference.md B
@@ -25,6 +25,35 @@ def test_presets_load_with_sources():
             assert model.sources[f"segment.{name}"]
     # shapes give inertia: head sphere 2/5 m r^2
     assert paper.body_inertia[paper.body_names.index("head")] == pytest.approx(0.4 * 3 * 0.1**2)
+
+
+def test_paper_adductor_magnus_against_opensims_rajagopal_paths():
+    """The lumped adductor magnus of ``paper`` (tools/adductor_magnus.py) against OpenSim's own
+    lengths and moment arms of Rajagopal 2016's four compartments (tests/data, sampled with
+    OpenSim): their mean, scaled to the paper's thigh, at every sampled degree of hip flexion;
+    an extensor from 15 deg of flexion on, with 30-40 mm at 60-100 deg."""
+    import json
+    from pathlib import Path
+
+    from muscleplan.sim import reference
+
+    data = json.loads((Path(__file__).parent / "data" / "rajagopal_adductor_magnus.json").read_text())
+    paper = sim.preset("paper")
+    i = paper.muscle_names.index("adductor_magnus")
+    hip = np.radians(data["hip_flexion_deg"])
+    q = np.zeros((len(hip), 4))
+    q[:, 2] = hip
+    length, arm = reference.muscle_geometry(paper, q)
+    scale = 0.40 / 0.40796  # the paper's thigh / Rajagopal's (Moco's) hip-knee distance
+    theirs_length = scale * np.mean(list(data["length_m"].values()), axis=0)
+    theirs_arm = scale * np.mean(list(data["moment_arm_m"].values()), axis=0)
+    assert np.abs(length[:, i] - theirs_length).max() < 1e-5  # 0.01 mm
+    assert np.abs(arm[:, i, 2] - theirs_arm).max() < 2e-4  # 0.2 mm (OpenSim's own moment arms)
+    assert np.all(arm[:, i, :2] == 0.0) and np.all(arm[:, i, 3] == 0.0)  # the hip alone
+    deg = np.asarray(data["hip_flexion_deg"])
+    assert np.all(arm[deg >= 15, i, 2] < 0)
+    assert np.all((-0.040 < arm[(deg >= 60) & (deg <= 100), i, 2]) & (arm[(deg >= 60) & (deg <= 100), i, 2] < -0.030))
+    assert paper.f_max[i] == pytest.approx(2 * sum(p["f_max_N"] for p in data["params"].values()), abs=0.1)
 
 
 def _load(mutate):

@@ -21,6 +21,10 @@ from muscleplan import demo, plan, sim
 from muscleplan.plan import fidelity, heuristics, planner, refine
 from muscleplan.sim import reference
 
+EXTENSORS_PAPER = fidelity.EXTENSORS + fidelity.HIP_ADDUCTOR_EXTENSORS
+"""The rise's extensors on ``paper``, whose adductor magnus extends the flexed hip (Moco's
+nine muscles have none)."""
+
 
 def test_box_least_squares_matches_scipy():
     rng = np.random.default_rng(5)
@@ -95,12 +99,18 @@ def test_nominal_easing_starts_from_rest():
     t = np.linspace(0, 2, 201)
     q = np.stack([np.sin(t), 0.5 * t, np.zeros_like(t), np.zeros_like(t)], 1)  # moving at t = 0
     eased, lead, tail = refine.Nominal("x", t, q).eased(0.3)
-    assert lead == pytest.approx(0.15) and tail == pytest.approx(0.15)
+    # ramps of v / 2 rad/s^2, at most 0.3 s, delay the motion by half of theirs: 1 rad/s at the
+    # start (capped, 0.15 s), 0.5 rad/s at the end (0.125 s)
+    assert lead == pytest.approx(0.15) and tail == pytest.approx(0.125, abs=0.002)
     spline, duration = eased.spline("free")
     assert np.abs(spline(0.0, 1)).max() < 0.02 and np.abs(spline(duration, 1)).max() < 0.02
     np.testing.assert_allclose(eased.q[0], q[0]) and np.testing.assert_allclose(eased.q[-1], q[-1])
     still = refine.Nominal("still", t, np.zeros_like(q))
     assert still.eased()[0] is still
+    # a recording cut nearly at rest (0.1 rad/s) is delayed by 0.025 s, not 0.15 s
+    slow = refine.Nominal("slow", t, np.stack([0.1 * t, *np.zeros((3, len(t)))], 1))
+    _, lead, tail = slow.eased(0.3)
+    assert lead == pytest.approx(0.025, abs=1e-3) and tail == pytest.approx(0.025, abs=1e-3)
 
 
 def test_balanced_nominal_keeps_its_cop_inside(paper):
@@ -131,7 +141,7 @@ def test_demo_squat_is_believable(demo_plan):
     assert result.complete and result.feasible, result.diagnosis
     m = fidelity.metrics(problem, result)
     rise = m["activation_share"]["squat->stand"]
-    assert fidelity.group_share(rise, fidelity.EXTENSORS) >= 0.5, rise
+    assert fidelity.group_share(rise, EXTENSORS_PAPER) >= 0.5, rise
     assert fidelity.group_share(rise, fidelity.ANTERIOR) <= 0.35, rise
     assert m["end_activation_excess"] <= 0.05
     assert abs(m["duration_s"] - m["expert_duration_s"]) <= 0.2 * m["expert_duration_s"]
@@ -201,7 +211,7 @@ def test_real_squat_activations_do_not_flicker(tmp_path):
     m = fidelity.metrics(problem, result)
     assert m["activation_reversals_per_s"] <= 35.0, m["activation_reversals_per_s"]
     rise = list(m["activation_share"].values())[-1]
-    assert fidelity.group_share(rise, fidelity.EXTENSORS) >= 0.5, rise
+    assert fidelity.group_share(rise, EXTENSORS_PAPER) >= 0.5, rise
 
 
 def test_refinement_lowers_the_effort_of_a_searched_plan(paper):

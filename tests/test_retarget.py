@@ -92,6 +92,34 @@ def test_identification_finds_deepest_frame(paper):
         retarget.identify_keyframes(t, q, paper, times=[9.0])
 
 
+def test_repetitions_start_and_end_where_the_joints_are_still(paper):
+    """Near standing the COM height hardly changes while the knees already bend fast (it goes
+    with the cosine of the angles): a repetition is cut where the joints, not only the COM, are
+    still -- standing 0.5 s, a 2 s squat, standing 0.5 s -- and, done without a pause, at the
+    slowest frame between repetitions."""
+    rate = 100.0
+    t = np.arange(0.0, 3.0 + 1e-9, 1.0 / rate)
+    s = np.clip((t - 0.5) / 2.0, 0.0, 1.0)
+    depth = 0.5 * (1.0 - np.cos(2 * np.pi * s))  # 0 -> 1 -> 0 over 0.5..2.5 s, at rest at both ends
+    q = np.outer(depth, np.radians([25.0, 100.0, 95.0, 10.0]))
+    height = retarget.whole_body_com(paper, q)[:, 1]
+    qd, _ = retarget.keyframes.smoothed_velocity(t, q)
+    (start, bottom, end), *_ = retarget.find_repetitions(t, height, qd)
+    assert t[bottom] == pytest.approx(1.5, abs=0.02)
+    # still: the joints under REP_REST_JOINT_SPEED (0.1 rad/s) -- within 0.1 s of 0.5 s and 2.5 s
+    assert 0.45 <= t[start] <= 0.6 and 2.4 <= t[end] <= 2.55, (t[start], t[end])
+    (start_com, _, end_com), *_ = retarget.find_repetitions(t, height)  # the COM alone cuts later
+    assert t[start_com] > t[start] + 0.1 and t[end_com] < t[end] - 0.1
+    # three squats without a pause: cut at the top between them (the slowest joints)
+    q3 = np.concatenate([q[50:250], q[50:250], q[50:251]])
+    t3 = np.arange(len(q3)) / rate
+    reps = retarget.find_repetitions(
+        t3, retarget.whole_body_com(paper, q3)[:, 1], retarget.keyframes.smoothed_velocity(t3, q3)[0]
+    )
+    assert len(reps) == 3
+    assert [round(t3[e], 1) for _, _, e in reps[:2]] == [2.0, 4.0]
+
+
 def test_segment_lengths_from_points_robust(paper, rng):
     t, q, _ = demo.expert_squat()
     kin = sim.kinematics(paper, q)

@@ -20,15 +20,20 @@ def _seated(name="paper"):
     return sim.seat_under(sim.preset(name), SITTING)
 
 
+SLUMPED = np.radians([0.0, 90.0, 70.0, 30.0])
+"""Where the search for the relaxed sitting pose starts: the trunk slumped forward."""
+
+
 def _relaxed_sitting(model):
-    """The pose where gravity, the passive tissues and the seat balance with every muscle off
-    (Levenberg-Marquardt: Powell's hybrid method wanders off on the seat's kinks, depending on
-    the last bit of rounding)."""
+    """The pose where gravity, the passive tissues and the seat balance with every muscle off,
+    the trunk slumped forward (Levenberg-Marquardt from ``SLUMPED``: Powell's hybrid method
+    wanders off on the seat's kinks, depending on the last bit of rounding; from an upright
+    trunk the search may instead find the body lying back past the seat, hip near 0)."""
     off = np.zeros((1, model.nmuscle))
     solution = scipy.optimize.root(
-        lambda x: reference.dynamics(model, x[None], np.zeros((1, 4)), off).qdd[0], SITTING, method="lm", tol=1e-12
+        lambda x: reference.dynamics(model, x[None], np.zeros((1, 4)), off).qdd[0], SLUMPED, method="lm", tol=1e-12
     )
-    assert solution.success
+    assert solution.success and np.degrees(solution.x[2]) > 30.0  # sitting, trunk over the thighs
     return solution.x[None]
 
 

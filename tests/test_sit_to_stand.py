@@ -202,7 +202,7 @@ def test_run_plans_a_rise_from_the_seat(sts_csv, tmp_path):
     fid = summary["fidelity"]
     assert 0 < fid["seat_off_s"] <= seat_off and fid["expert_seat_off_s"] > 0
     rise = fid["activation_share"]["seat-off->standing"]
-    extensors = rise["vasti"] + rise["gluteus_maximus"] + rise["hamstrings"]
+    extensors = rise["vasti"] + rise["gluteus_maximus"] + rise["adductor_magnus"] + rise["hamstrings"]
     assert extensors >= 0.5 and rise["rectus_femoris"] + rise["tibialis_anterior"] <= 0.35
     assert fid["end_activation_excess"] <= 0.05
     assert summary["min_cop_margin_m"] > 0  # balance as the simulator judged it, with the seat while seated

@@ -2,13 +2,14 @@
 
     python tools/paper_paths.py --shared ../shared
 
-The paper's nine leg muscles are those of Moco's ``squatToStand_3dof9musc`` (their F_max, fibre
+Nine of the paper's leg muscles are those of Moco's ``squatToStand_3dof9musc`` (their F_max, fibre
 and tendon numbers were already taken from it). This rewrites each of their [[muscle]] tables
 in ``sim/presets/paper.toml`` with the polynomial path Moco used
 (``reference/moco/squatToStand_FunctionBasedPathSet.xml``, converted to our angles), scaled to
 the paper's segment lengths (lengths and moment arms scale with the spanned segments, and so
 do l_opt and the tendon slack length), and its pennation angle, replacing the constant moment
-arms. The trunk muscles keep theirs.
+arms. The trunk muscles keep theirs; the adductor magnus keeps the path
+``tools/adductor_magnus.py`` wrote.
 
 Then, with the paper's Hill-Stroeve passive fibre curve, the passive strain at F_max (eps_0) of
 each leg muscle is raised (the curve softened) just enough that the passive joint moments at
@@ -48,6 +49,10 @@ SPANS = {  # segments whose length scales each muscle's path
     "tibialis_anterior": ("shank",),
 }
 
+
+CALIBRATED_ONLY = ("adductor_magnus",)
+"""Leg muscles whose paths come from elsewhere (``tools/adductor_magnus.py``) and whose passive
+curve is calibrated here with the others."""
 
 OLD_STRAIN_COMMENTS = ("passive curve", "take all the stretch", "example turns the soleus")
 """Phrases of the comments on pe_strain lines (the tool's own and the hand-written ones)."""
@@ -90,6 +95,9 @@ def rewrite(text: str, softer: dict, fitted: dict, params: dict) -> str:
         out.append(text[last:start])
         last = end
         block = text[start:end]
+        if name in CALIBRATED_ONLY:
+            out.append(_with_strain(block, softer.get(name, 1.0)))
+            continue
         if name not in moco_preset.OURS:
             out.append(block)
             continue
@@ -115,8 +123,7 @@ def rewrite(text: str, softer: dict, fitted: dict, params: dict) -> str:
         base = BASE_STRAIN.get(name, DEFAULT_STRAIN)
         strain = ""
         if factor != 1.0:
-            note = f"passive curve x{factor:.3g} softer: Riener & Edrich band"
-            strain = f"\npe_strain = {base * factor:.4g}                       # {note}"
+            strain = "\n" + _strain_line(base, factor)
         elif base != DEFAULT_STRAIN:
             note = "short fibres on a long rigid tendon take all the stretch"
             strain = f"\npe_strain = {base:.4g}                         # {note}"
@@ -135,6 +142,20 @@ def rewrite(text: str, softer: dict, fitted: dict, params: dict) -> str:
     return "".join(out)
 
 
+def _strain_line(base: float, factor: float) -> str:
+    note = f"passive curve x{factor:.3g} softer: Riener & Edrich band"
+    return f"pe_strain = {base * factor:.4g}                       # {note}"
+
+
+def _with_strain(block: str, factor: float) -> str:
+    """A [[muscle]] table with its pe_strain line for eps_0 x ``factor`` (none at 1)."""
+    lines = [line for line in block.split("\n") if not line.startswith("pe_strain")]
+    if factor != 1.0:
+        at = next(i for i, line in enumerate(lines) if line.startswith("source ="))
+        lines.insert(at, _strain_line(DEFAULT_STRAIN, factor))
+    return "\n".join(lines)
+
+
 def calibrate(text: str, fitted, params, *, step=1.1, rounds=400) -> tuple[dict, int]:
     """eps_0 factor per leg muscle, x``step`` at a time for the muscle whose passive torque adds
     most to the moments outside the band, until none is (or softening cannot help: the model's
@@ -143,7 +164,7 @@ def calibrate(text: str, fitted, params, *, step=1.1, rounds=400) -> tuple[dict,
     from muscleplan import sim
     from muscleplan.sim import passive
 
-    softer = {name: 1.0 for name in moco_preset.OURS}
+    softer = {name: 1.0 for name in (*moco_preset.OURS, *CALIBRATED_ONLY)}
     outside_count = 0
     for _ in range(rounds):
         model = sim.model_from_dict(_toml(rewrite(text, softer, fitted, params)), origin="paper (calibrating)")
