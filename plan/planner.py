@@ -163,7 +163,10 @@ class _Search:
     def __init__(self, problem: Problem, settings: Search):
         self.model = problem.model
         self.problem = problem
-        self.simulator = sim.Simulator(problem.model, device=settings.device, dt=problem.dt)
+        # the model decides whether the controls are excitations (activation dynamics) or activations
+        self.simulator = sim.Simulator(
+            problem.model, device=settings.device, dt=problem.dt, activation_dynamics=problem.model.activation_dynamics
+        )
         self.successors_simulated = 0
         self.reset(settings)
 
@@ -643,7 +646,8 @@ def _assemble(problem, search, goals, schedule, reached_at, status, expansions, 
         )
         q = np.vstack([start.q[None], out.trajectory.q[0]])
         qd = np.vstack([start.qd[None], out.trajectory.qd[0]])
-        act = np.vstack([schedule[0, 0][None], out.trajectory.activation[0]])
+        first = start.a if search.simulator.activation_dynamics else schedule[0, 0]
+        act = np.vstack([np.asarray(first)[None], out.trajectory.activation[0]])
         flags, margin = int(out.flags[0]), float(out.cop_margin[0])
         terms = dict(
             torque_work=float(out.torque_work[0]),

@@ -14,11 +14,13 @@ for every control interval, from the simulated state at its start,
    foot (the COP is affine in qdd: ``_cop_rows``) and every joint inside its range;
 2. the joint torques that give qdd* at the interval's midpoint (inverse dynamics of the chain,
    float64 ``sim.reference``), less the joint-limit and damping torques;
-3. static optimisation: activations a in [0, 1] minimising
+3. static optimisation: activations a in [floor, 1] minimising
    ``sum a^2 + s^2 |a - a_prev|^2 + w^2 |tau(a) - tau*|^2`` with the muscles' own force-length and
    force-velocity curves at that state, linearised in a (exactly linear for DeGroote-Fregly,
-   about the previous activations for Hill-Stroeve);
-4. the interval simulated with those activations by the same Warp simulator the search used
+   about the previous activations for Hill-Stroeve); floor: ``activation_floor``;
+4. where the model has activation dynamics (``Model.activation_dynamics``), the
+   excitations that bring the activations there by the interval's end (``excitation_for``);
+5. the interval simulated with those controls by the same Warp simulator the search used
    (so the replayed plan is bit for bit what was checked).
 
 The keyframes are then checked in order on the simulated states, with their own tolerances;
@@ -211,12 +213,20 @@ class Tracked:
     """When it failed [s from the start] (None when ok)."""
 
 
+def activation_floor(model: sim.Model) -> float:
+    """The least activation a plan's muscles can have: the model's minimum activation where
+    activation dynamics are on (``Model.activation_dynamics``: they never fall below it), else 0."""
+    return float(model.activation_min) if model.activation_dynamics else 0.0
+
+
 def minimum_effort_hold(model: sim.Model, q) -> np.ndarray:
-    """Activations of least sum a^2 that hold pose q at rest (static optimisation; a torque
-    shortfall costs ``Refine().torque_weight`` per N·m), shape (nmuscle,)."""
+    """Activations of least sum a^2, none below ``activation_floor``, that hold pose q at rest
+    (static optimisation; a torque shortfall costs ``Refine().torque_weight`` per N·m), shape
+    (nmuscle,)."""
     q = np.asarray(q, float)[None]
     need = sim.gravity_torque(model, q)[0]
-    return _solve(model, q, np.zeros((1, 4)), need, np.zeros(model.nmuscle), Refine(), smooth=0.0)
+    zero = np.zeros(model.nmuscle)
+    return _solve(model, q, np.zeros((1, 4)), need, zero, Refine(), smooth=0.0, floor=activation_floor(model))
 
 
 def _muscle_map(model, q, qd, a):
@@ -237,21 +247,25 @@ def _muscle_map(model, q, qd, a):
     return base @ arm[0], (arm[0] * gain[:, None]).T
 
 
-def _solve(model, q, qd, need, a_prev, settings: Refine, *, smooth=None):
-    """Least-effort activations for joint torques ``need`` at (q, qd) (see the module text)."""
+def _solve(model, q, qd, need, a_prev, settings: Refine, *, smooth=None, floor: float = 0.0):
+    """Least-effort activations for joint torques ``need`` at (q, qd) (see the module text), each
+    at least ``floor`` (the model's minimum activation where activation dynamics keep them there)."""
     free = ~model.joint_locked
     nm = model.nmuscle
-    a_lin = a_prev
+    a_lin = np.maximum(a_prev, floor)
     smooth = settings.smooth_weight if smooth is None else smooth
     for _ in range(1 if model.muscle_model == "degroote-fregly" else 2):
         tau0, gain = _muscle_map(model, q, qd, a_lin)
         w = settings.torque_weight
-        rows = [w * gain[free], np.eye(nm)]
-        rhs = [w * (need - tau0)[free], np.zeros(nm)]
+        # a = floor + b with b in [0, 1 - floor], scaled to [0, 1]
+        span = 1.0 - floor
+        rows = [w * gain[free] * span, np.eye(nm) * span]
+        rhs = [w * (need - tau0 - gain @ np.full(nm, floor))[free], np.full(nm, -floor)]
         if smooth > 0:
-            rows.append(smooth * np.eye(nm))
-            rhs.append(smooth * a_prev)
-        a_lin = box_least_squares(np.vstack(rows), np.concatenate(rhs), a_lin)
+            rows.append(smooth * span * np.eye(nm))
+            rhs.append(smooth * (a_prev - floor))
+        b = box_least_squares(np.vstack(rows), np.concatenate(rhs), (a_lin - floor) / span)
+        a_lin = floor + span * b
     return a_lin
 
 
@@ -402,6 +416,7 @@ def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_g
     free = ~model.joint_locked
     hold = minimum_effort_hold(model, goals[-1].q)
     q, qd, a = problem.start.q.copy(), problem.start.qd.copy(), problem.start.a.copy()
+    floor = activation_floor(model) if simulator.activation_dynamics else 0.0
     schedule, reached_at, index = [], [], 0
     limit = int(math.ceil((duration + settings.settle_seconds) / interval))
     effort = 0.0
@@ -432,9 +447,10 @@ def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_g
         q_mid = q + 0.5 * interval * qd + 0.125 * interval**2 * qdd
         qd_mid = qd + 0.5 * interval * qdd
         need = _torque_needed(model, q_mid[None], qd_mid[None], qdd)
-        a_new = _solve(model, q_mid[None], qd_mid[None], need, a, settings)
-        out = simulator.rollout(q[None], qd[None], a[None], a_new[None], steps)
-        schedule.append(a_new)
+        a_new = _solve(model, q_mid[None], qd_mid[None], need, a, settings, floor=floor)
+        u = excitation_for(model, a, a_new, steps, problem.dt) if simulator.activation_dynamics else a_new
+        out = simulator.rollout(q[None], qd[None], a[None], u[None], steps)
+        schedule.append(u)
         effort += float(out.effort[0])
         flags = int(out.flags[0])
         if problem.balance and (flags & sim.FLAG_BALANCE or out.cop_margin[0] < balance_tol):
@@ -458,6 +474,19 @@ def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_g
     missed = "the last keyframe at rest and relaxed" if index == len(goals) - 1 else f"keyframe {index + 1}"
     reason = f"did not reach {missed} within {settings.settle_seconds:g} s of its end"
     return _failed(nominal, schedule, reached_at, effort, interval, reason, at_time=False)
+
+
+def excitation_for(model: sim.Model, a, target, steps: int, dt: float) -> np.ndarray:
+    """Excitations that bring activations ``a`` to ``target`` at the end of the next ``steps``
+    steps of ``dt`` under the simulator's first-order activation dynamics (explicit Euler, time
+    constant ``model.tau_activation`` rising, ``tau_deactivation`` falling), within [0, 1]:
+    a_n = u + (a_0 - u) rho^n with rho = 1 - dt / tau. (Matching the interval's mean instead
+    asks for 1.8x / 4.9x the change in excitation over 20 ms, and the tracking then flickers
+    between bounds.)"""
+    a, target = np.asarray(a, float), np.asarray(target, float)
+    tau = np.where(target > a, model.tau_activation, model.tau_deactivation)
+    m = (1.0 - dt / tau) ** steps
+    return np.clip((target - a * m) / (1.0 - m), 0.0, 1.0)
 
 
 def _failed(nominal, schedule, reached_at, effort, interval, what, *, at_time=True) -> Tracked:

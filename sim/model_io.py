@@ -29,7 +29,7 @@ _KEYS = {
     "foot": {"ankle_height", "heel_x", "toe_x", "mass", "com", "source"},
     "joint": {"name", "range_deg", "locked", "damping", "centre_shift_forward", "centre_shift_along", "source"},
     "limits": {"stiffness", "angle_scale", "damping", "source"},
-    "activation": {"tau_activation", "tau_deactivation", "activation_min", "source"},
+    "activation": {"tau_activation", "tau_deactivation", "activation_min", "dynamics", "source"},
     "segment": {
         "name",
         "joint",
@@ -515,6 +515,7 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
         tau_activation=act.number("tau_activation", positive=True),
         tau_deactivation=act.number("tau_deactivation", positive=True),
         activation_min=act.number("activation_min", nonnegative=True),
+        activation_dynamics=act.boolean("dynamics", False),
         muscle_model=muscle_model,
         passive_fibres=passive_fibres,
         legs=int(legs),

@@ -149,6 +149,11 @@ class Model:
     """Deactivation time constant [s]."""
     activation_min: float
     """Lowest activation under activation dynamics [-]."""
+    activation_dynamics: bool = False
+    """Whether plans drive the muscles through the first-order activation dynamics above (the
+    planner's simulator integrates them; the controls are then excitations) or set the
+    activations directly (Moco's squat example: activation = control). Off in both presets for
+    now (README: the search does not yet complete the squat through them)."""
 
     muscle_model: str = "hill-stroeve"
     """'hill-stroeve' (the paper's) or 'degroote-fregly' (DeGroote et al. 2016, as OpenSim's

@@ -152,6 +152,44 @@ def test_demo_squat_is_believable(demo_plan):
     assert (result.cop >= problem.model.heel_x).all() and (result.cop <= problem.model.toe_x).all()
 
 
+def test_excitation_for_reaches_the_target_activation():
+    """First-order activation dynamics, stepped as the kernels do (explicit Euler, 10 ms rising,
+    40 ms falling): the excitation ``excitation_for`` gives lands each activation on its target
+    at the interval's end, and is clipped to [0, 1] where the target is out of reach."""
+    model = sim.preset("paper")
+    a0 = np.array([0.01, 0.2, 0.5, 0.9, 0.3, 0.05])
+    target = np.array([0.1, 0.15, 0.7, 0.6, 0.3, 0.95])
+    steps, dt = 20, 1e-3
+    u = refine.excitation_for(model, a0, target, steps, dt)
+    a = a0.copy()
+    for _ in range(steps):
+        tau = np.where(u > a, model.tau_activation, model.tau_deactivation)
+        a = np.clip(a + dt * (u - a) / tau, model.activation_min, 1.0)
+    reachable = (u > 0.0) & (u < 1.0)
+    np.testing.assert_allclose(a[reachable], target[reachable], atol=1e-12)
+    assert reachable[:5].all() and u[5] == 1.0 and a[5] < target[5]  # 0.05 -> 0.95 needs u > 1
+
+
+def test_plan_with_activation_dynamics_drives_excitations(paper):
+    """A model with activation dynamics (``[activation] dynamics = true``): the demo squat is
+    followed through them at the expert's pace, no activation below the model's minimum, and the
+    ground reaction is smoother than with activations set directly (bench/plan_fidelity.py's
+    demo: 465 against 4,003 N/s)."""
+    problem, _, _ = demo.demo_problem(paper)
+    dynamic = dataclasses.replace(problem, model=dataclasses.replace(paper, activation_dynamics=True))
+    dynamic = dataclasses.replace(dynamic, start=plan.standing_start(dynamic.model, problem.start.q))
+    assert dynamic.start.a.min() >= paper.activation_min - 1e-12
+    with_dynamics = plan.plan(dynamic, "default")
+    without = plan.plan(problem, "default")
+    assert with_dynamics.complete and with_dynamics.feasible, with_dynamics.diagnosis
+    assert with_dynamics.stats["search_status"].startswith("skipped")  # followed, not searched
+    assert with_dynamics.activation.min() >= paper.activation_min - 1e-6
+    m_dyn, m_direct = fidelity.metrics(dynamic, with_dynamics), fidelity.metrics(problem, without)
+    assert m_dyn["grf_roughness_N_per_s"] < 0.33 * m_direct["grf_roughness_N_per_s"]
+    assert abs(m_dyn["duration_s"] - m_dyn["expert_duration_s"]) <= 0.2 * m_dyn["expert_duration_s"]
+    assert m_dyn["end_activation_excess"] <= 0.05
+
+
 def test_activation_reversals_count_changes_of_direction():
     """Rise then fall: one reversal; flicker every interval: one per sample; a plateau or
     changes below REVERSAL_STEP do not count; muscles add up."""
