@@ -96,6 +96,14 @@ def check_frames(origin, time) -> None:
         )
 
 
+def plausible_frames(q) -> np.ndarray:
+    """Per frame: every angle finite and within its plausible band (``PLAUSIBLE_DEG``), (T,)."""
+    deg = np.degrees(np.asarray(q, dtype=np.float64))
+    lo = np.array([PLAUSIBLE_DEG[n][0] for n in ("ankle", "knee", "hip", "lumbar")])
+    hi = np.array([PLAUSIBLE_DEG[n][1] for n in ("ankle", "knee", "hip", "lumbar")])
+    return np.all(np.isfinite(deg) & (deg >= lo) & (deg <= hi), axis=1)
+
+
 def check_angles(origin, time, q) -> None:
     """Every angle finite and within its plausible band (``InputError`` naming joint, time and value)."""
     names = ("ankle", "knee", "hip", "lumbar")
@@ -121,8 +129,11 @@ def kinematics_from_points(
     ankle_height: float | None = None,
     source: str = "",
     notes=(),
+    check: bool = True,
 ) -> Kinematics:
-    """Joint angles and COMs from sagittal points [m] (y up), any facing direction."""
+    """Joint angles and COMs from sagittal points [m] (y up), any facing direction; with
+    ``check`` False, angles outside their plausible bands are left for the caller
+    (``plausible_frames``) instead of raising."""
     time = np.asarray(time, dtype=np.float64)
     origin_name = source or "markers"
     check_frames(origin_name, time)
@@ -183,7 +194,8 @@ def kinematics_from_points(
         pitch = np.unwrap(np.arctan2(pts["toe"][:, 1] - pts["heel"][:, 1], pts["toe"][:, 0] - pts["heel"][:, 0]))
         ankle = shank + (pitch - pitch[0])  # toes up (foot pitch above the first frame's) dorsiflexes
     q = np.column_stack([ankle, shank - thigh, pelvis - thigh, chest - pelvis])
-    check_angles(origin_name, time, q)
+    if check:
+        check_angles(origin_name, time, q)
     coms, masses = {}, []
     for name, (proximal, distal, frac, mass) in _COM.items():
         coms[name] = pts[proximal] + frac * (pts[distal] - pts[proximal])

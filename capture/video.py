@@ -21,7 +21,7 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
-from muscleplan.capture.kinematics import kinematics_from_points
+from muscleplan.capture.kinematics import check_angles, kinematics_from_points, plausible_frames
 from muscleplan.capture.pose import SIDE_VIEW_RATIO
 from muscleplan.capture.types import Kinematics
 from muscleplan.errors import InputError
@@ -231,11 +231,44 @@ def kinematics_from_keypoints(
     """Kinematics of the subject of ``vk`` (``capture.pose.VideoKeypoints``), and the mapping
     back onto the video.
 
+    Frames whose angles leave their anatomical bands (``capture.kinematics.PLAUSIBLE_DEG``: a
+    keypoint model that lost the leg, a view that swapped) split the clip like frames out of
+    view: the longest stretch in good view is used, and the quality block gives the times of the
+    implausible frames (``implausible_s``); a clip with no plausible stretch long enough is an
+    ``InputError`` naming joint, time and value.
+
     ``method``: '2d' (the image keypoints: a side view), '3d' (the model's 3D points in the
     subject's own sagittal plane, ``capture.world``), or 'auto': 3D when the model gives 3D
     points and the median view angle is more than ``SIDE_VIEW_DEG`` from the side. The
     kinematics' ``video`` dict carries ``quality``: view angle, method, side and why, frames used,
     confidence, the scale and where it came from."""
+    excluded = np.zeros(vk.xy.shape[1], bool)
+    last = None
+    for _ in range(3):
+        try:
+            kin, frame, q_bad = _kinematics_from_keypoints(
+                vk, excluded, height_m=height_m, metres_per_pixel=metres_per_pixel, side=side,
+                min_confidence=min_confidence, cutoff_hz=cutoff_hz, max_gap_s=max_gap_s, method=method,
+            )  # fmt: skip
+        except InputError:
+            if last is None:
+                raise
+            break  # too little is left without the implausible frames
+        if not q_bad.any():
+            return kin, frame
+        last = (kin, frame)
+        excluded[frame.first_frame + np.flatnonzero(q_bad)] = True
+    kin, frame = last
+    check_angles(vk.path, kin.time + frame.first_frame / vk.fps, kin.q)  # implausible: say where
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _kinematics_from_keypoints(
+    vk, excluded, *, height_m, metres_per_pixel, side, min_confidence, cutoff_hz, max_gap_s, method
+) -> tuple[Kinematics, VideoFrame, np.ndarray]:
+    """One pass of ``kinematics_from_keypoints`` with the frames ``excluded`` (implausible angles
+    found by an earlier pass) out of view; also returns, per frame used, whether its angles are
+    implausible."""
     origin = vk.path
     notes = []
     person = vk.subject()
@@ -314,6 +347,16 @@ def kinematics_from_keypoints(
     else:
         jumps = _length_jumps(points)
     valid &= ~jumps
+    implausible = excluded & np.all([~np.isnan(points[k]).any(axis=1) for k in _REQUIRED], axis=0)
+    valid &= ~excluded
+    if implausible.any():
+        spans = _stretches(np.flatnonzero(implausible))
+        quality["implausible_s"] = [[round(a / vk.fps, 3), round((b + 1) / vk.fps, 3)] for a, b in spans]
+        notes.append(
+            "angles outside what a body does (e.g. knee under -30 or over 170 deg) at "
+            + ", ".join(f"{a / vk.fps:.2f}..{(b + 1) / vk.fps:.2f} s" for a, b in spans)
+            + ": those frames are not used"
+        )
     if not valid.any():
         raise InputError(
             f"{origin}: the subject's {side} ankle, knee, hip and shoulder are never all seen with confidence "
@@ -327,7 +370,9 @@ def kinematics_from_keypoints(
             float(np.median(angles)) > FRONTAL_DEG if angles is not None else part.side_view(person) >= SIDE_VIEW_RATIO
         )
 
-    start, stop = _best_stretch(_runs(valid, int(round(max_gap_s * vk.fps)), breaks=vk.cuts), frontal_stretch)
+    # implausible frames split the clip (a gap of them is not bridged like keypoints missed)
+    splits = sorted({*vk.cuts, *(int(f) for f in np.flatnonzero(excluded))})
+    start, stop = _best_stretch(_runs(valid, int(round(max_gap_s * vk.fps)), breaks=splits), frontal_stretch)
     if stop - start < max(8, int(0.5 * vk.fps)):
         raise InputError(
             f"{origin}: the subject is seen continuously for only {stop - start} frame(s) "
@@ -356,6 +401,7 @@ def kinematics_from_keypoints(
         dropped = _stretches(np.r_[np.arange(0, start), np.arange(stop, len(valid))])
         spans = ", ".join(f"{a / vk.fps:.2f}..{(b + 1) / vk.fps:.2f} s" for a, b in dropped)
         why = "outside the longest stretch with the subject in good view (keypoints seen, segment lengths steady, "
+        why += "angles plausible, " if implausible.any() else ""
         why += "not frontal, no scene cut)" if vk.cuts else "not frontal)"
         notes.append(f"used frames {start}..{stop - 1} of {len(valid)}; not used: {spans} ({why})")
         quality["frames"]["dropped_why"] = why
@@ -410,7 +456,7 @@ def kinematics_from_keypoints(
         quality["expert_height_m"] = {"value": height_used, "from": "given" if height_m is not None else "assumed",
                                       "segments": "3D landmark lengths (not foreshortened)"}  # fmt: skip
         kin = kinematics_from_points(time - time[0], metric, cutoff_hz=None, max_gap_s=max_gap_s, source=origin,
-                                     notes=notes)  # fmt: skip
+                                     notes=notes, check=False)  # fmt: skip
         # drawing: the sagittal figure stands where the subject's ankle is in the image
         facing = 1.0 if np.nanmedian(points.get("toe", points["ankle"])[:, 0] - points["ankle"][:, 0]) >= 0 else -1.0
         feet = [points[k][:, 1] for k in ("heel", "toe") if k in points] or [points["ankle"][:, 1]]
@@ -424,7 +470,7 @@ def kinematics_from_keypoints(
         quality["expert_height_m"] = {"value": height_used, "from": "given" if height_m is not None else "assumed",
                                       "segments": "2D image lengths where each segment is longest"}  # fmt: skip
         kin = kinematics_from_points(
-            time - time[0], metric, cutoff_hz=cutoff_hz, max_gap_s=max_gap_s, source=origin, notes=notes
+            time - time[0], metric, cutoff_hz=cutoff_hz, max_gap_s=max_gap_s, source=origin, notes=notes, check=False
         )
         mapping_origin, kin_facing = kin.origin, kin.facing
     kin = dataclasses.replace(kin, confidence=np.minimum(kin.confidence, conf))
@@ -432,7 +478,7 @@ def kinematics_from_keypoints(
         str(Path(origin).resolve()), vk.fps, vk.size, start, metres_per_pixel, kin_facing, mapping_origin
     )
     kin = dataclasses.replace(kin, video={**frame.to_dict(), "quality": quality})
-    return kin, frame
+    return kin, frame, ~plausible_frames(kin.q)
 
 
 def read_video(

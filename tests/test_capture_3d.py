@@ -106,6 +106,30 @@ def test_frontal_view_is_not_plannable_and_run_refuses_it(monkeypatch, tmp_path,
     assert "--force plans anyway" in err and not out.exists()
 
 
+def test_implausible_angles_split_the_clip():
+    """A stretch where the keypoints bend the knee 60 deg backwards (lengths intact, so no length
+    jump gives it away) is not used: the clip is split there, the longer plausible part is
+    planned, and the quality block gives the implausible times. (2D keypoints of a side view:
+    they give the knee's sign; the 3D method's knee is the unsigned angle of a hinge.)"""
+    t, q, _ = demo.expert_squat()
+    bad = q.copy()
+    bad[20:40, 1] = np.radians(-60.0)  # knee hyperextended by 60 deg: no body does that
+    vk, _ = _subject_3d(0.0, frames_q=bad)
+    kin, frame = video.kinematics_from_keypoints(vk, method="2d", height_m=1.70)
+    assert np.all(np.degrees(kin.q[:, 1]) >= -30.0)
+    spans = kin.video["quality"]["implausible_s"]
+    assert spans and spans[0][0] <= t[20] + 0.05 and spans[-1][1] >= t[39]
+    assert frame.first_frame >= 40 and len(kin.time) > 0.6 * len(t)  # the part after the bad stretch
+    assert "angles plausible" in kin.video["quality"]["frames"]["dropped_why"]
+    assert any("angles outside what a body does" in n for n in kin.notes)
+    # everywhere implausible: an error naming the joint
+    worse = q.copy()
+    worse[:, 1] = np.radians(-60.0)
+    vk, _ = _subject_3d(0.0, frames_q=worse)
+    with pytest.raises(ValueError, match="knee angle"):
+        video.kinematics_from_keypoints(vk, method="2d", height_m=1.70)
+
+
 def test_expert_height_sets_the_experts_stature():
     vk, _ = _subject_3d(45.0)
     for height in (1.55, 1.85):
