@@ -82,7 +82,7 @@ def find_repetitions(time, height, qd=None) -> list[tuple[int, int, int]]:
 
     height = np.asarray(height, dtype=np.float64)
     speed = np.abs(np.gradient(height, np.asarray(time, dtype=np.float64)))
-    joints = None if qd is None else np.abs(np.asarray(qd, dtype=np.float64)).max(axis=1)
+    joints = None if qd is None else _joint_speed(qd)
     still = speed < REP_REST_SPEED
     if joints is not None:
         still &= joints < REP_REST_JOINT_SPEED
@@ -99,6 +99,11 @@ def find_repetitions(time, height, qd=None) -> list[tuple[int, int, int]]:
         if start < b < end:
             reps.append((start, int(b), end))
     return reps
+
+
+def _joint_speed(qd) -> np.ndarray:
+    """The fastest joint's speed per frame [rad/s], (T,)."""
+    return np.abs(np.asarray(qd, dtype=np.float64)).max(axis=1)
 
 
 def _standing_frame(height, still, joints, first, end, top, *, last: bool) -> int:
@@ -122,9 +127,10 @@ def _runs(mask) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1, strict=True))
 
 
-def find_rises(time, q, model: sim.Model) -> list[tuple[int, int, int]]:
+def find_rises(time, q, model: sim.Model, qd=None) -> list[tuple[int, int, int]]:
     """Rises from a seat (seated, seat-off, standing frame) in a motion (time (T,) [s], q (T, 4)
-    [rad]) on ``model``'s body.
+    [rad]) on ``model``'s body; ``qd``: its low-passed joint velocities (``smoothed_velocity``,
+    computed here when not given).
 
     Seated: held still (the COM, low-passed as ``lowpass``, slower than ``SEATED_STILL_SPEED``)
     for ``SEATED_MIN_S`` or longer with the thigh within ``SEATED_THIGH_DEG`` of horizontal and
@@ -142,7 +148,7 @@ def find_rises(time, q, model: sim.Model) -> list[tuple[int, int, int]]:
     thigh = np.degrees(np.arctan2(np.abs(hip[:, 1] - knee[:, 1]), np.abs(hip[:, 0] - knee[:, 0])))
     com = whole_body_com(model, q)
     speed = np.linalg.norm(np.gradient(lowpass(time, com), time, axis=0), axis=1)
-    joints = np.abs(smoothed_velocity(time, q)[0]).max(axis=1)
+    joints = _joint_speed(smoothed_velocity(time, q)[0] if qd is None else qd)
     standing_still = (speed < REP_REST_SPEED) & (joints < REP_REST_JOINT_SPEED)
     # held still with the COM behind the heel: only a seat can do that (a squat passes through)
     behind = com[:, 0] < model.heel_x - SEATED_BEHIND
@@ -179,7 +185,8 @@ def movement_in_view(time, q, model: sim.Model) -> str | None:
     (within ``MOVEMENT_EDGE_S``) was cut mid-movement: its keyframes would be a fragment."""
     time, q = np.asarray(time, dtype=np.float64), np.asarray(q, dtype=np.float64)
     height = whole_body_com(model, q)[:, 1]
-    if find_rises(time, q, model) or find_repetitions(time, height, smoothed_velocity(time, q)[0]):
+    qd = smoothed_velocity(time, q)[0]
+    if find_rises(time, q, model, qd) or find_repetitions(time, height, qd):
         return None
     if np.ptp(height) < REP_PROMINENCE:
         return None  # a small movement (a reach, a sway): whatever is in view is planned
@@ -234,7 +241,7 @@ def identify_keyframes(
             frames.append(int(np.argmin(np.abs(time - t))))
         names = [f"t={time[f]:.2f}s" for f in frames]
     else:
-        rises = find_rises(time, q, model) if rep is not None and seats else []
+        rises = find_rises(time, q, model, qd) if rep is not None and seats else []
         reps = rises or (find_repetitions(time, height, qd) if rep is not None else [])
         kinds = ("seated", "seat-off", "standing") if rises else ("start", "deepest", "end")
         what = "rise(s) from a seat" if rises else "repetition(s)"
