@@ -40,6 +40,8 @@ PLAN_FILES = frozenset(
         "grf.csv",
         "plan.mot",
         "activations.sto",
+        "excitations.csv",
+        "excitations.sto",
         "activations.png",
         "angles.png",
         "filmstrip.png",

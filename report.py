@@ -42,7 +42,8 @@ def _storage(path: Path, name: str, header, table, *, degrees: bool):
 
 def write_tables(folder: Path, result) -> None:
     """motion.csv, activations.csv, muscle_forces.csv, torques.csv, grf.csv, plan.mot and
-    activations.sto of a plan into ``folder``."""
+    activations.sto of a plan into ``folder``; excitations.csv and excitations.sto too where the
+    model has activation dynamics (``Plan.excitation``)."""
     t = result.time
     deg = np.degrees(result.q)
     joints = [JOINT_COLUMNS[j] for j in sim.JOINT_NAMES]
@@ -93,6 +94,19 @@ def write_tables(folder: Path, result) -> None:
         np.column_stack([t, result.activation]),
         degrees=False,
     )
+    if result.excitation is not None:  # activation dynamics: the controls that drive them
+        _write_csv(
+            folder / "excitations.csv",
+            ["time_s", *result.muscle_names],
+            [[f"{t[i]:.4f}", *np.round(result.excitation[i], 5)] for i in range(len(t))],
+        )
+        _storage(
+            folder / "excitations.sto",
+            "muscleplan excitations (controls)",
+            ["time", *result.muscle_names],
+            np.column_stack([t, result.excitation]),
+            degrees=False,
+        )
 
 
 def read_tables(folder: Path, summary: dict, problem):
@@ -181,6 +195,7 @@ def read_tables(folder: Path, summary: dict, problem):
         muscle_names=tuple(muscles),
         body_names=tuple(bodies),
         seat_force=table("grf.csv", ["seat_x_N", "seat_y_N"]) if model.has_seat else None,
+        excitation=table("excitations.csv", muscles) if (folder / "excitations.csv").exists() else None,
     )
 
 
@@ -231,6 +246,7 @@ def plan_summary(record) -> dict:
         "inputs": {
             **record.inputs,
             "model": model.name,
+            "activation_dynamics": bool(model.activation_dynamics),
             "keyframes": [
                 {
                     "name": kf.name,

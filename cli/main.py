@@ -233,13 +233,18 @@ def _search(args, problem=None):
     )
 
 
-def _with_cost(args, problem):
-    """The problem with the command line's cost preset."""
+def _with_options(args, problem):
+    """The problem with the command line's cost preset and, with --activation-dynamics, the
+    model's activation dynamics on (the start's holding activations then none below its minimum)."""
     import dataclasses
 
     from muscleplan import plan
 
-    return dataclasses.replace(problem, weights=plan.COST_PRESETS[args.cost].weights)
+    problem = dataclasses.replace(problem, weights=plan.COST_PRESETS[args.cost].weights)
+    if getattr(args, "activation_dynamics", False) and not problem.model.activation_dynamics:
+        model = dataclasses.replace(problem.model, activation_dynamics=True)
+        problem = dataclasses.replace(problem, model=model, start=plan.standing_start(model, problem.start.q))
+    return problem
 
 
 def cmd_demo(args) -> int:
@@ -264,7 +269,7 @@ def cmd_demo(args) -> int:
     else:
         model, changes = expert_body, ()
         problem, expert, _ = demo.demo_problem(model)
-    problem = _with_cost(args, problem)
+    problem = _with_options(args, problem)
     settings = _search(args, problem)
     source = "built-in expert squat (muscleplan.demo.expert_squat)"
     targets = pipeline.targets_from_problem(
@@ -485,7 +490,7 @@ def _targets(args, kin):
 
 
 def _plan_targets(args, targets, input_files) -> int:
-    problem = _with_cost(args, targets.problem())
+    problem = _with_options(args, targets.problem())
     settings = _search(args, problem)
     if not args.quiet:
         print(
@@ -764,6 +769,13 @@ def _plan_options(parser, default_out: str, *, user: bool = True, verbose: bool 
         help="'effort': least muscle effort (sum of activation^2 over time, as OpenSim Moco): the expert's "
         "motion, or the searched one, followed with minimum-effort activations; 'paper': the seed paper's "
         "torque, segment and muscle work, the search alone [effort]",
+    )
+    parser.add_argument(
+        "--activation-dynamics",
+        action="store_true",
+        help="plan through first-order activation dynamics (the model's time constants, 10 / 40 ms): the plan "
+        "drives excitations (written as excitations.csv and .sto) and the activations follow them [off: the "
+        "activations are the controls, as both presets have it]",
     )
     parser.add_argument(
         "--tempo",

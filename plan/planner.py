@@ -512,8 +512,7 @@ def _refine(problem: Problem, search: _Search, searched: Plan | None, tried: lis
                 yield from with_reshaping(nominal, fixed)
 
     for nominal, fixed in candidates():
-        nominal, lead, _ = nominal.eased()  # from rest, as the problem starts
-        fixed = [f + lead for f in fixed]
+        nominal = nominal.eased()  # from rest, as the problem starts
         moved, change = (nominal.smoothed(settings.smoothing_hz) if nominal.noisy else nominal), 0.0
         seated = _seated_spans(problem.keyframes, fixed)
         if problem.balance:
@@ -532,7 +531,7 @@ def _refine(problem: Problem, search: _Search, searched: Plan | None, tried: lis
         )
         tried.append(entry)
         if not tracked.ok:
-            feedback["time"] = tracked.fail_time - lead  # on the nominal's own clock
+            feedback["time"] = tracked.fail_time  # on the nominal's own clock (easing keeps it)
             continue
         expansions = 0 if searched is None else searched.stats["expansions"]
         result = _assemble(problem, search, goals, tracked.schedule, tracked.reached_at, "found", expansions, 0.0)
@@ -648,6 +647,10 @@ def _assemble(problem, search, goals, schedule, reached_at, status, expansions, 
         qd = np.vstack([start.qd[None], out.trajectory.qd[0]])
         first = start.a if search.simulator.activation_dynamics else schedule[0, 0]
         act = np.vstack([np.asarray(first)[None], out.trajectory.activation[0]])
+        excitation = None
+        if search.simulator.activation_dynamics:  # each interval's control, per step
+            held = np.repeat(schedule[0], steps, axis=0)
+            excitation = np.vstack([held, held[-1:]])
         flags, margin = int(out.flags[0]), float(out.cop_margin[0])
         terms = dict(
             torque_work=float(out.torque_work[0]),
@@ -657,6 +660,7 @@ def _assemble(problem, search, goals, schedule, reached_at, status, expansions, 
         )
     else:
         q, qd, act = start.q[None], start.qd[None], start.a[None]
+        excitation = start.a[None] if search.simulator.activation_dynamics else None
         flags, margin = 0, None  # no motion: no COP margin was measured
         terms = dict(torque_work=0.0, segment_work=0.0, muscle_work=0.0, effort=0.0)
     dyn = sim.evaluate(model, q, qd, act)
@@ -719,6 +723,7 @@ def _assemble(problem, search, goals, schedule, reached_at, status, expansions, 
         muscle_names=model.muscle_names,
         body_names=model.body_names,
         seat_force=dyn.seat_force if model.has_seat else None,
+        excitation=excitation,
     )
 
 

@@ -135,33 +135,29 @@ class Nominal:
         name = f"{self.name}, phases x{'/'.join(f'{f:.3g}' for f in factors)} slower"
         return dataclasses.replace(self, name=name, time=np.interp(self.time, knots, new)), list(new[1:])
 
-    def eased(self, seconds: float = 0.3, *, speed: float = 0.05, accel: float = 2.0) -> tuple[Nominal, float, float]:
-        """The motion starting (ending) from rest: where its joints move faster than ``speed``
-        [rad/s] at an end, time runs slower there, from 0 to full pace over a ramp of
-        v / ``accel`` (v: the fastest joint's speed there, ``_end_speed`` [rad/s]), at most
-        ``seconds``; the
-        motion is delayed by half the ramp at that end (a recording cut nearly at rest loses
-        a few hundredths of a second, one cut mid-movement 0.15 s). Returns (nominal, delay at
-        the start, at the end) [s]; a motion already at rest at both ends comes back unchanged."""
+    def eased(self, seconds: float = 0.4, *, speed: float = 0.05, accel: float = 2.0) -> Nominal:
+        """The motion starting (ending) from rest on its own clock: where its joints move faster
+        than ``speed`` [rad/s] at an end (a recording cut while moving, or nearly still), time
+        runs from 0 to full pace over a ramp of T = 4 v / ``accel`` (v: the fastest joint's
+        speed there, ``_end_speed`` [rad/s]; at most ``seconds``) and catches up inside it:
+        t = tau^2 (2T - tau) / T^2, at most 4/3 of the pace, the joints' acceleration at the
+        end 4 v / T (``accel`` unless the ramp is capped). After the ramp the motion is the recording's at its own time,
+        so a plan keeps the expert's timing (a ramp that only slowed down delayed everything
+        after it by T/2: on the real squat repetition 0.04 s, 4 deg of knee at 100 deg/s).
+        A motion at rest at both ends, or too short for its ramps, comes back unchanged."""
         spline, duration = self.spline("free")
-        ends = [
-            _end_speed(spline, 0.0, min(0.1, 0.25 * duration)),
-            _end_speed(spline, duration, -min(0.1, 0.25 * duration)),
-        ]
-        ramps = [min(seconds, v / accel) if v > speed else 0.0 for v in ends]
-        if not any(ramps) or duration < 2 * seconds:
-            return self, 0.0, 0.0
-        lead, tail = 0.5 * ramps[0], 0.5 * ramps[1]
-        tau = np.linspace(0.0, duration + lead + tail, max(int(round((duration + lead + tail) * 100)), 2) + 1)
-        t = tau - lead
-        if ramps[0]:  # t = tau^2 / 2T over the first T: the speed ramps up from 0
-            head = tau < ramps[0]
-            t[head] = tau[head] ** 2 / (2 * ramps[0])
-        if ramps[1]:
-            end = tau[-1]
-            back = end - tau < ramps[1]
-            t[back] = duration - (end - tau[back]) ** 2 / (2 * ramps[1])
-        return dataclasses.replace(self, time=tau, q=spline(np.clip(t, 0.0, duration))), lead, tail
+        window = min(0.1, 0.25 * duration)
+        ends = [_end_speed(spline, 0.0, window), _end_speed(spline, duration, -window)]
+        ramps = [min(seconds, 4.0 * v / accel) if v > speed else 0.0 for v in ends]
+        if not any(ramps) or sum(ramps) > 0.5 * duration:
+            return self
+        tau = np.linspace(0.0, duration, max(int(round(duration * 100)), 2) + 1)
+        t = tau.copy()
+        for ramp, sign, origin in ((ramps[0], 1.0, 0.0), (ramps[1], -1.0, duration)):
+            s = sign * (tau - origin)  # time from that end
+            inside = s < ramp
+            t[inside] = origin + sign * s[inside] ** 2 * (2 * ramp - s[inside]) / ramp**2
+        return dataclasses.replace(self, time=tau, q=spline(t))
 
     def smoothed(self, cutoff_hz: float, rate: float = 100.0) -> Nominal:
         """Resampled at ``rate`` Hz and low-passed (4th-order Butterworth, forward and back,
@@ -409,7 +405,10 @@ def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_g
     (``_pressed``)."""
     model, steps = problem.model, problem.control_steps
     interval = steps * problem.dt
-    spline, duration = nominal.spline()
+    # the motion's own end velocities ("free"): a clamped spline through samples that are not
+    # quite at rest (a low-pass overshoots a hard stop by a few deg/s) pins a zero velocity on
+    # the last knot, and its last 0.02 s asked for 11 rad/s^2 at the hip (real squat repetition)
+    spline, duration = nominal.spline("free")
     velocity, accel = spline.derivative(1), spline.derivative(2)
     omega = 2 * math.pi * settings.bandwidth_hz
     kp, kd = omega**2, 2 * settings.damping_ratio * omega

@@ -351,3 +351,8 @@ class Plan:
     seat_force: np.ndarray | None = None
     """Force of the seat on the body [N], shape (T, 2); None for a model without a seat. Seat-off
     is where its vertical part reaches zero."""
+    excitation: np.ndarray | None = None
+    """[-], shape (T, nmuscle): the controls where the model has activation dynamics
+    (``Model.activation_dynamics``): row i is the excitation over step i -> i + 1 (the last row
+    repeats the one before it); the activations follow them with the model's time constants.
+    None where the activations are the controls."""

@@ -136,3 +136,29 @@ def test_demo_with_user_profile(tmp_path):
     motion = _rows(out / "motion.csv")
     # the head of a 1.80 m person standing: its COM about 1.6-1.7 m above the floor
     assert 1.55 < float(motion[0]["head_com_y_m"]) < 1.8
+
+
+def test_demo_with_activation_dynamics_writes_the_excitations(tmp_path, demo_out):
+    """--activation-dynamics: the plan drives excitations, written beside the activations they
+    lead (each interval's held over its steps); without it neither file is written."""
+    from muscleplan import pipeline
+
+    _, plain = demo_out
+    assert not (plain / "excitations.csv").exists() and not (plain / "excitations.sto").exists()
+    assert json.loads((plain / "plan.json").read_text())["inputs"]["activation_dynamics"] is False
+    out = tmp_path / "dynamics"
+    assert main(["demo", "--out", str(out), "--quiet", "--activation-dynamics"]) == 0
+    summary = json.loads((out / "plan.json").read_text())
+    assert summary["feasible"] and summary["inputs"]["activation_dynamics"] is True
+    excitations, activations = _rows(out / "excitations.csv"), _rows(out / "activations.csv")
+    assert len(excitations) == len(activations) and excitations[0].keys() == activations[0].keys()
+    muscles = [k for k in activations[0] if k != "time_s"]
+    u = np.array([[float(r[m]) for m in muscles] for r in excitations])
+    a = np.array([[float(r[m]) for m in muscles] for r in activations])
+    steps = round(summary["inputs"]["control_interval_s"] / 0.001)
+    np.testing.assert_array_equal(u[:-1], np.repeat(u[:-1:steps], steps, axis=0))
+    assert np.abs(u - a).max() > 0.01 and a.min() >= 0.01 - 1e-6  # activations lag; never below the minimum
+    header = (out / "excitations.sto").read_text().splitlines()
+    assert header[header.index("endheader") + 1].split("\t") == ["time", *muscles]
+    record = pipeline.PlanRecord.read(out)
+    np.testing.assert_allclose(record.result.excitation, u, atol=1e-5)

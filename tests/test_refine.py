@@ -95,22 +95,31 @@ def test_minimum_effort_hold_holds_with_less_effort(preset):
         assert np.sum(hold**2) <= np.sum(mild**2) + 1e-9
 
 
-def test_nominal_easing_starts_from_rest():
+def test_nominal_easing_starts_from_rest_and_keeps_the_timing():
     t = np.linspace(0, 2, 201)
     q = np.stack([np.sin(t), 0.5 * t, np.zeros_like(t), np.zeros_like(t)], 1)  # moving at t = 0
-    eased, lead, tail = refine.Nominal("x", t, q).eased(0.3)
-    # ramps of v / 2 rad/s^2, at most 0.3 s, delay the motion by half of theirs: 1 rad/s at the
-    # start (capped, 0.15 s), 0.5 rad/s at the end (0.125 s)
-    assert lead == pytest.approx(0.15) and tail == pytest.approx(0.125, abs=0.002)
+    nominal = refine.Nominal("x", t, q)
+    eased = nominal.eased(0.4)
     spline, duration = eased.spline("free")
+    assert duration == pytest.approx(2.0)  # no delay: the ramps catch up inside themselves
     assert np.abs(spline(0.0, 1)).max() < 0.02 and np.abs(spline(duration, 1)).max() < 0.02
     np.testing.assert_allclose(eased.q[0], q[0]) and np.testing.assert_allclose(eased.q[-1], q[-1])
+    # ramps 4 v / 2 rad/s^2 capped at 0.4 s at both ends (1 and 0.5 rad/s there); between them
+    # the motion is the recording's at its own time, and nowhere faster than 4/3 of it
+    middle = (eased.time >= 0.4) & (eased.time <= 1.6)
+    original, _ = nominal.spline("free")
+    np.testing.assert_allclose(eased.q[middle], original(eased.time[middle]), atol=1e-9)
+    fine = np.linspace(0.0, 2.0, 2001)
+    assert np.abs(spline(fine, 1)).max() <= 4 / 3 * np.abs(original(fine, 1)).max() + 0.02
     still = refine.Nominal("still", t, np.zeros_like(q))
-    assert still.eased()[0] is still
-    # a recording cut nearly at rest (0.1 rad/s) is delayed by 0.025 s, not 0.15 s
+    assert still.eased() is still
+    # a recording cut nearly at rest (0.1 rad/s): a ramp of 0.2 s, starting at 2 rad/s^2
     slow = refine.Nominal("slow", t, np.stack([0.1 * t, *np.zeros((3, len(t)))], 1))
-    _, lead, tail = slow.eased(0.3)
-    assert lead == pytest.approx(0.025, abs=1e-3) and tail == pytest.approx(0.025, abs=1e-3)
+    eased = slow.eased(0.4)
+    between = (eased.time >= 0.2 - 1e-9) & (eased.time <= 1.8)
+    np.testing.assert_allclose(eased.q[between, 0], 0.1 * eased.time[between], atol=1e-9)
+    tau = eased.time[:3]
+    np.testing.assert_allclose(eased.q[:3, 0], 0.1 * tau**2 * (0.4 - tau) / 0.04, atol=1e-12)
 
 
 def test_balanced_nominal_keeps_its_cop_inside(paper):
@@ -188,6 +197,26 @@ def test_plan_with_activation_dynamics_drives_excitations(paper):
     assert m_dyn["grf_roughness_N_per_s"] < 0.33 * m_direct["grf_roughness_N_per_s"]
     assert abs(m_dyn["duration_s"] - m_dyn["expert_duration_s"]) <= 0.2 * m_dyn["expert_duration_s"]
     assert m_dyn["end_activation_excess"] <= 0.05
+    # the excitations are the plan's controls: each interval's held over its steps, and the
+    # float64 reference driven by them from the start gives the plan's activations
+    assert without.excitation is None
+    u, steps = with_dynamics.excitation, dynamic.control_steps
+    assert u.shape == with_dynamics.activation.shape
+    schedule = u[:-1:steps]
+    np.testing.assert_array_equal(u[:-1], np.repeat(schedule, steps, axis=0))
+    start = dynamic.start
+    ref = reference.rollout(
+        dynamic.model,
+        start.q[None],
+        start.qd[None],
+        start.a[None],
+        schedule[None],
+        steps * len(schedule),
+        activation_dynamics=True,
+        record_every=steps,
+    )
+    np.testing.assert_allclose(ref.trajectory.activation[0], with_dynamics.activation[steps::steps], atol=2e-3)
+    assert np.abs(u - with_dynamics.activation).max() > 0.01  # they lead the activations
 
 
 def test_activation_reversals_count_changes_of_direction():
