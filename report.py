@@ -691,6 +691,11 @@ def rajagopal_coordinates(model, q) -> dict[str, np.ndarray]:
     return coords
 
 
+RAJAGOPAL_RANGES_DEG = {"ankle": (-40.0, 30.0), "knee": (0.0, 120.0), "hip": (-30.0, 120.0), "lumbar": (-90.0, 90.0)}
+"""Rajagopal 2016's coordinate ranges [deg] in our joints' signs (its lumbar_extension -90..90 is
+our lumbar flexion 90..-90); ``write_opensim`` clips the plan into them."""
+
+
 def write_opensim(folder: Path, record) -> None:
     """rajagopal2016.mot (coordinates), rajagopal2016_activations.sto and
     rajagopal2016_forces.sto: the plan in the names of OpenSim's Rajagopal 2016 model (also the
@@ -698,10 +703,13 @@ def write_opensim(folder: Path, record) -> None:
 
     Activations: a one-to-one muscle's own; a lumped group's (vasti, hamstrings, ...) given to
     each member (an assumption: equal activation within the group). Forces: one-to-one muscles
-    only, per leg (a two-leg body's force halved)."""
+    only, per leg (a two-leg body's force halved). Joint angles outside that model's ranges
+    (``RAJAGOPAL_RANGES_DEG``: our knee extends to -5 deg and flexes to 125, its knee stops at 0
+    and 120) are clipped to them, the pelvis placed by the clipped chain."""
     result, model = record.result, record.problem.model
     t = result.time
-    coords = rajagopal_coordinates(model, result.q)
+    lo, hi = np.radians(np.array([RAJAGOPAL_RANGES_DEG[j] for j in sim.JOINT_NAMES]).T)
+    coords = rajagopal_coordinates(model, np.clip(result.q, lo, hi))
     names = list(coords)
     table = np.column_stack([t] + [v if n in ("pelvis_tx", "pelvis_ty") else np.degrees(v) for n, v in coords.items()])
     _storage(folder / "rajagopal2016.mot", "muscleplan plan on Rajagopal2016", ["time", *names], table, degrees=True)

@@ -234,15 +234,17 @@ def _search(args, problem=None):
 
 
 def _with_options(args, problem):
-    """The problem with the command line's cost preset and, with --activation-dynamics, the
-    model's activation dynamics on (the start's holding activations then none below its minimum)."""
+    """The problem with the command line's cost preset and --activation-dynamics (given: the
+    model's switched, and the start's holding activations found again for it: with dynamics none
+    is below the model's minimum)."""
     import dataclasses
 
     from muscleplan import plan
 
     problem = dataclasses.replace(problem, weights=plan.COST_PRESETS[args.cost].weights)
-    if getattr(args, "activation_dynamics", False) and not problem.model.activation_dynamics:
-        model = dataclasses.replace(problem.model, activation_dynamics=True)
+    wanted = getattr(args, "activation_dynamics", None)
+    if wanted is not None and (wanted == "on") != problem.model.activation_dynamics:
+        model = dataclasses.replace(problem.model, activation_dynamics=wanted == "on")
         problem = dataclasses.replace(problem, model=model, start=plan.standing_start(model, problem.start.q))
     return problem
 
@@ -772,10 +774,10 @@ def _plan_options(parser, default_out: str, *, user: bool = True, verbose: bool 
     )
     parser.add_argument(
         "--activation-dynamics",
-        action="store_true",
-        help="plan through first-order activation dynamics (the model's time constants, 10 / 40 ms): the plan "
-        "drives excitations (written as excitations.csv and .sto) and the activations follow them [off: the "
-        "activations are the controls, as both presets have it]",
+        choices=["on", "off"],
+        help="'on': plan through first-order activation dynamics (the model's time constants, 10 / 40 ms): the "
+        "plan drives excitations (written as excitations.csv and .sto) and the activations follow them; 'off': "
+        "the activations are the controls [the model's: on for paper, off for moco-squat as Moco's example]",
     )
     parser.add_argument(
         "--tempo",

@@ -214,6 +214,11 @@ class _Search:
         qd = np.repeat(np.stack([n.state.qd for n in nodes]), na, 0)
         a = np.repeat(np.stack([n.state.a for n in nodes]), na, 0)
         control = np.clip(a + np.tile(actions, (len(nodes), 1)), 0.0, 1.0)
+        if self.simulator.activation_dynamics:
+            # an action changes the activation by the interval's end, as without dynamics: the
+            # excitation that gets it there (a falling one often cannot in 20 ms: it is then 0)
+            floor = refine.activation_floor(model)
+            control = refine.excitation_for(model, a, np.maximum(control, floor), p.control_steps, p.dt)
         out = self.simulator.rollout(q, qd, a, control, p.control_steps)
         self.successors_simulated += len(control)
         flags = out.flags

@@ -19,7 +19,7 @@ for every control interval, from the simulated state at its start,
    force-velocity curves at that state, linearised in a (exactly linear for DeGroote-Fregly,
    about the previous activations for Hill-Stroeve); floor: ``activation_floor``;
 4. where the model has activation dynamics (``Model.activation_dynamics``), the
-   excitations that bring the activations there by the interval's end (``excitation_for``);
+   excitations that bring the activations there 3/4 into the interval (``excitation_for``);
 5. the interval simulated with those controls by the same Warp simulator the search used
    (so the replayed plan is bit for bit what was checked).
 
@@ -447,7 +447,12 @@ def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_g
         qd_mid = qd + 0.5 * interval * qdd
         need = _torque_needed(model, q_mid[None], qd_mid[None], qdd)
         a_new = _solve(model, q_mid[None], qd_mid[None], need, a, settings, floor=floor)
-        u = excitation_for(model, a, a_new, steps, problem.dt) if simulator.activation_dynamics else a_new
+        # with activation dynamics: the excitation that brings the activation to a_new 3/4 into
+        # the interval. Aimed at its end the motion lagged (the built-in sit-to-stand as markers
+        # passed seat-off 1.01-1.17 times its velocity tolerance off, and failed); aimed at its
+        # midpoint, where the accelerations are aimed, the activation overshot by the end (a 90 kg
+        # user's squat lost its balance 0.04 s in). 3/4 passes both: a compromise from two cases.
+        u = excitation_for(model, a, a_new, (3 * steps) // 4, problem.dt) if simulator.activation_dynamics else a_new
         out = simulator.rollout(q[None], qd[None], a[None], u[None], steps)
         schedule.append(u)
         effort += float(out.effort[0])

@@ -227,7 +227,7 @@ def load_model(path: str | Path) -> Model:
 
 
 def preset(name: str) -> Model:
-    """A shipped model: ``paper`` (the seed paper's body, 11 muscles) or ``moco-squat``."""
+    """A shipped model: ``paper`` (the seed paper's body, 12 muscles, activation dynamics on) or ``moco-squat``."""
     if name not in PRESETS:
         raise InputError(f"unknown model preset {name!r}; choose one of {', '.join(PRESETS)}")
     return load_model(PRESET_DIR / PRESETS[name])

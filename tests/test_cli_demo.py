@@ -16,6 +16,8 @@ FILES = [
     "grf.csv",
     "plan.mot",
     "activations.sto",
+    "excitations.csv",
+    "excitations.sto",
     "activations.png",
     "angles.png",
     "filmstrip.png",
@@ -138,16 +140,13 @@ def test_demo_with_user_profile(tmp_path):
     assert 1.55 < float(motion[0]["head_com_y_m"]) < 1.8
 
 
-def test_demo_with_activation_dynamics_writes_the_excitations(tmp_path, demo_out):
-    """--activation-dynamics: the plan drives excitations, written beside the activations they
-    lead (each interval's held over its steps); without it neither file is written."""
+def test_demo_writes_the_excitations_of_its_activation_dynamics(tmp_path, demo_out):
+    """The paper preset has activation dynamics: the plan drives excitations, written beside the
+    activations they lead (each interval's held over its steps); with --activation-dynamics off
+    the activations are the controls and neither file is written."""
     from muscleplan import pipeline
 
-    _, plain = demo_out
-    assert not (plain / "excitations.csv").exists() and not (plain / "excitations.sto").exists()
-    assert json.loads((plain / "plan.json").read_text())["inputs"]["activation_dynamics"] is False
-    out = tmp_path / "dynamics"
-    assert main(["demo", "--out", str(out), "--quiet", "--activation-dynamics"]) == 0
+    _, out = demo_out
     summary = json.loads((out / "plan.json").read_text())
     assert summary["feasible"] and summary["inputs"]["activation_dynamics"] is True
     excitations, activations = _rows(out / "excitations.csv"), _rows(out / "activations.csv")
@@ -162,3 +161,8 @@ def test_demo_with_activation_dynamics_writes_the_excitations(tmp_path, demo_out
     assert header[header.index("endheader") + 1].split("\t") == ["time", *muscles]
     record = pipeline.PlanRecord.read(out)
     np.testing.assert_allclose(record.result.excitation, u, atol=1e-5)
+    plain = tmp_path / "direct"
+    assert main(["demo", "--out", str(plain), "--quiet", "--activation-dynamics", "off"]) == 0
+    assert json.loads((plain / "plan.json").read_text())["inputs"]["activation_dynamics"] is False
+    assert not (plain / "excitations.csv").exists() and not (plain / "excitations.sto").exists()
+    assert pipeline.PlanRecord.read(plain).result.excitation is None

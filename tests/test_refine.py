@@ -86,13 +86,19 @@ def test_inverse_dynamics_inverts_forward_dynamics(paper, rng):
 
 @pytest.mark.parametrize("preset", ["paper", "moco-squat"])
 def test_minimum_effort_hold_holds_with_less_effort(preset):
+    """Static optimisation holds a pose with less sum a^2 than the least-squares hold; with
+    activation dynamics (the paper preset's) no activation is below the model's minimum."""
     model = sim.preset(preset)
+    direct = dataclasses.replace(model, activation_dynamics=False)
     for q in (np.zeros(4), np.radians([20.0, 60.0, 50.0, 0.0])):
-        hold = plan.minimum_effort_hold(model, q)
-        dyn = sim.evaluate(model, q[None], np.zeros((1, 4)), hold[None])
-        assert np.abs(dyn.qdd).max() < 0.05  # still (within what a 1 N m shortfall allows)
-        mild, _ = sim.hold_activations(model, q)  # the least-squares hold with a pull to 0.05
-        assert np.sum(hold**2) <= np.sum(mild**2) + 1e-9
+        for body in (model, direct):
+            hold = plan.minimum_effort_hold(body, q)
+            dyn = sim.evaluate(body, q[None], np.zeros((1, 4)), hold[None])
+            assert np.abs(dyn.qdd).max() < 0.05  # still (within what a 1 N m shortfall allows)
+            assert hold.min() >= refine.activation_floor(body) - 1e-12
+        mild, _ = sim.hold_activations(direct, q)  # the least-squares hold with a pull to 0.05
+        assert np.sum(plan.minimum_effort_hold(direct, q) ** 2) <= np.sum(mild**2) + 1e-9
+    assert refine.activation_floor(model) == (model.activation_min if model.activation_dynamics else 0.0)
 
 
 def test_nominal_easing_starts_from_rest_and_keeps_the_timing():
@@ -180,13 +186,14 @@ def test_excitation_for_reaches_the_target_activation():
 
 
 def test_plan_with_activation_dynamics_drives_excitations(paper):
-    """A model with activation dynamics (``[activation] dynamics = true``): the demo squat is
-    followed through them at the expert's pace, no activation below the model's minimum, and the
-    ground reaction is smoother than with activations set directly (bench/plan_fidelity.py's
-    demo: 465 against 4,003 N/s)."""
-    problem, _, _ = demo.demo_problem(paper)
-    dynamic = dataclasses.replace(problem, model=dataclasses.replace(paper, activation_dynamics=True))
-    dynamic = dataclasses.replace(dynamic, start=plan.standing_start(dynamic.model, problem.start.q))
+    """The paper preset has activation dynamics (``[activation] dynamics = true``): the demo
+    squat is followed through them at the expert's pace, no activation below the model's
+    minimum, and the ground reaction is smoother than with activations set directly
+    (bench/plan_fidelity.py's demo: 450 against 3,966 N/s)."""
+    assert paper.activation_dynamics
+    dynamic, _, _ = demo.demo_problem(paper)
+    direct = dataclasses.replace(paper, activation_dynamics=False)
+    problem = dataclasses.replace(dynamic, model=direct, start=plan.standing_start(direct, dynamic.start.q))
     assert dynamic.start.a.min() >= paper.activation_min - 1e-12
     with_dynamics = plan.plan(dynamic, "default")
     without = plan.plan(problem, "default")
@@ -270,13 +277,15 @@ def test_all_five_real_repetitions_are_followed(tmp_path):
 def test_real_squat_activations_do_not_flicker(tmp_path):
     """The OpenCap mocap squat (its first repetition, auto keyframes): the balance correction of
     the expert's motion is smooth, so the activations rise and fall instead of flipping between
-    antagonists every 20 ms (measured: 22 reversals/s; 76/s with the correction unfiltered; a
-    smooth plan has 3-5)."""
+    antagonists every 20 ms (measured: 37 reversals/s summed over 12 muscles; 76/s over 11 with
+    the correction unfiltered; a smooth plan has 1-5), and the activation dynamics keep the ground
+    reaction smooth (measured 1,555 N/s; 6,777 with the activations as the controls)."""
     problem = _real_squat(tmp_path)
     result = plan.plan(problem, "default")
     assert result.complete and result.feasible, result.diagnosis
     m = fidelity.metrics(problem, result)
-    assert m["activation_reversals_per_s"] <= 35.0, m["activation_reversals_per_s"]
+    assert m["activation_reversals_per_s"] <= 45.0, m["activation_reversals_per_s"]
+    assert m["grf_roughness_N_per_s"] <= 2500.0, m["grf_roughness_N_per_s"]
     rise = list(m["activation_share"].values())[-1]
     assert fidelity.group_share(rise, EXTENSORS_PAPER) >= 0.5, rise
 
