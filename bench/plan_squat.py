@@ -8,7 +8,8 @@ Cases:
   (``"default"`` preset: the keyframes joined by minimum jerk at the natural pace, followed with
   minimum-effort activations; the search only if that fails);
 - ``squat-search``: the same problem by the search alone (refinement off: the seed paper's
-  method), the part #15 moves onto the GPU;
+  method, on its model without activation dynamics), the part #15 moves onto the GPU;
+  ``squat-search-dynamics`` (not in the default cases) the same with the preset's dynamics;
 - ``demo``: the built-in demo (``demo.demo_problem``: the expert's squat followed);
 - ``moco-rise``: rising from Moco's squat pose on ``moco-squat`` (dorsiflexion 28.6, knee 114.6,
   hip 114.6 deg -> standing), from the two poses alone, as ``squat``.
@@ -48,15 +49,18 @@ def search(device, **changes):
     )
 
 
-def squat_problem():
-    model = sim.preset("paper")
+def squat_problem(model=None):
+    model = sim.preset("paper") if model is None else model
     squat = plan.Keyframe(q=np.radians([25.0, 100.0, 90.0, 10.0]), qd=np.zeros(4), velocity_tol=0.3, name="squat")
     stand = plan.Keyframe(q=np.zeros(4), qd=np.zeros(4), velocity_tol=0.1, name="stand")
     return plan.Problem(model=model, start=plan.standing_start(model), keyframes=(squat, stand)), {}
 
 
-def squat_search_problem():
-    problem, _ = squat_problem()
+def squat_search_problem(dynamics: bool = False):
+    """The seed paper's method: its model has no activation dynamics (the preset's are off here,
+    so the figures compare with earlier rounds); ``squat-search-dynamics`` keeps them."""
+    model = dataclasses.replace(sim.preset("paper"), activation_dynamics=dynamics)
+    problem, _ = squat_problem(model)
     return problem, {"refine": plan.Refine(enabled=False)}
 
 
@@ -130,6 +134,7 @@ def main(argv=None):
     builders = {
         "squat": squat_problem,
         "squat-search": squat_search_problem,
+        "squat-search-dynamics": lambda: squat_search_problem(dynamics=True),
         "demo": demo_problem,
         "moco-rise": moco_rise_problem,
     }

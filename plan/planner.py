@@ -517,7 +517,10 @@ def _refine(problem: Problem, search: _Search, searched: Plan | None, tried: lis
                 yield from with_reshaping(nominal, fixed)
 
     for nominal, fixed in candidates():
-        nominal = nominal.eased()  # from rest, as the problem starts
+        # from rest, as the problem starts: a recorded or searched motion (one built here,
+        # minimum jerk or reshaped, is at rest at its ends already, though it may accelerate hard
+        # enough there for ``eased`` to see it moving: it ran the Moco rise's poses 4/3 as fast)
+        nominal = nominal.eased() if nominal.noisy else nominal
         moved, change = (nominal.smoothed(settings.smoothing_hz) if nominal.noisy else nominal), 0.0
         seated = _seated_spans(problem.keyframes, fixed)
         if problem.balance:
