@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Every GPU measurement in one device call: the CUDA tests, simulator throughput (Warp CPU vs
+# CUDA, and NumPy), the planning benchmark on cpu and cuda. Writes into $OUT (default
+# bench/results). Run from the project root with warp importable and the project importable as
+# `muscleplan` (on the device machine: PYTHONPATH=/root/site:/root/pkgs with
+# /root/pkgs/muscleplan -> the project root).
+set -u
+out=${OUT:-bench/results}
+mkdir -p "$out"
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$out/gpu.txt" 2>&1
+python - <<'PY' >> "$out/gpu.txt" 2>&1
+import os, platform, warp as wp
+wp.init()
+print("warp", wp.__version__, "cpus", os.cpu_count(), platform.processor())
+PY
+if python -c "import pytest" 2>/dev/null; then
+  timeout 170 python -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -15 > "$out/test_cuda.txt"
+else
+  echo "pytest not installed here" > "$out/test_cuda.txt"
+fi
+timeout 150 python bench/sim_throughput.py --batches ${BATCHES:-1000,10000,59049} --skip mujoco \
+  --json "$out/sim_throughput.json" > "$out/sim_throughput.txt" 2>&1
+timeout 260 python bench/plan_squat.py --devices cpu,cuda --json "$out/plan_squat.json" \
+  > "$out/plan_squat.txt" 2>&1
+tail -n 40 "$out"/*.txt
