@@ -40,6 +40,11 @@ def _storage(path: Path, name: str, header, table, *, degrees: bool):
     path.write_text("\n".join(lines) + "\n")
 
 
+def _series_csv(path: Path, t, columns, values, digits: int) -> None:
+    """A time series as CSV: ``time_s`` then ``columns``, one row per sample of ``values``."""
+    _write_csv(path, ["time_s", *columns], [[f"{t[i]:.4f}", *np.round(values[i], digits)] for i in range(len(t))])
+
+
 def write_tables(folder: Path, result) -> None:
     """motion.csv, activations.csv, muscle_forces.csv, torques.csv, grf.csv, plan.mot and
     activations.sto of a plan into ``folder``; excitations.csv and excitations.sto too where the
@@ -57,21 +62,9 @@ def write_tables(folder: Path, result) -> None:
             for i in range(len(t))
         ],
     )
-    _write_csv(
-        folder / "activations.csv",
-        ["time_s", *result.muscle_names],
-        [[f"{t[i]:.4f}", *np.round(result.activation[i], 5)] for i in range(len(t))],
-    )
-    _write_csv(
-        folder / "muscle_forces.csv",
-        ["time_s", *[f"{m}_N" for m in result.muscle_names]],
-        [[f"{t[i]:.4f}", *np.round(result.muscle_force[i], 3)] for i in range(len(t))],
-    )
-    _write_csv(
-        folder / "torques.csv",
-        ["time_s", *[f"{j}_moment_Nm" for j in joints]],
-        [[f"{t[i]:.4f}", *np.round(result.joint_torque[i], 4)] for i in range(len(t))],
-    )
+    _series_csv(folder / "activations.csv", t, result.muscle_names, result.activation, 5)
+    _series_csv(folder / "muscle_forces.csv", t, [f"{m}_N" for m in result.muscle_names], result.muscle_force, 3)
+    _series_csv(folder / "torques.csv", t, [f"{j}_moment_Nm" for j in joints], result.joint_torque, 4)
     seat = result.seat_force  # with a seat: its reaction beside the ground's (the foot's share)
     _write_csv(
         folder / "grf.csv",
@@ -95,11 +88,7 @@ def write_tables(folder: Path, result) -> None:
         degrees=False,
     )
     if result.excitation is not None:  # activation dynamics: the controls that drive them
-        _write_csv(
-            folder / "excitations.csv",
-            ["time_s", *result.muscle_names],
-            [[f"{t[i]:.4f}", *np.round(result.excitation[i], 5)] for i in range(len(t))],
-        )
+        _series_csv(folder / "excitations.csv", t, result.muscle_names, result.excitation, 5)
         _storage(
             folder / "excitations.sto",
             "muscleplan excitations (controls)",

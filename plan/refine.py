@@ -141,9 +141,10 @@ class Nominal:
         runs from 0 to full pace over a ramp of T = 4 v / ``accel`` (v: the fastest joint's
         speed there, ``_end_speed`` [rad/s]; at most ``seconds``) and catches up inside it:
         t = tau^2 (2T - tau) / T^2, at most 4/3 of the pace, the joints' acceleration at the
-        end 4 v / T (``accel`` unless the ramp is capped). After the ramp the motion is the recording's at its own time,
-        so a plan keeps the expert's timing (a ramp that only slowed down delayed everything
-        after it by T/2: on the real squat repetition 0.04 s, 4 deg of knee at 100 deg/s).
+        end 4 v / T (``accel`` unless the ramp is capped). After the ramp the motion is the
+        recording's at its own time, so a plan keeps the expert's timing (a ramp that only slowed
+        down delayed everything after it by T/2: on the real squat repetition 0.04 s, 4 deg of
+        knee at 100 deg/s).
         A motion at rest at both ends, or too short for its ramps, comes back unchanged."""
         spline, duration = self.spline("free")
         window = min(0.1, 0.25 * duration)
@@ -452,7 +453,9 @@ def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_g
         # passed seat-off 1.01-1.17 times its velocity tolerance off, and failed); aimed at its
         # midpoint, where the accelerations are aimed, the activation overshot by the end (a 90 kg
         # user's squat lost its balance 0.04 s in). 3/4 passes both: a compromise from two cases.
-        u = excitation_for(model, a, a_new, (3 * steps) // 4, problem.dt) if simulator.activation_dynamics else a_new
+        u = a_new
+        if simulator.activation_dynamics:
+            u = excitation_for(model, a, a_new, max(1, (3 * steps) // 4), problem.dt)
         out = simulator.rollout(q[None], qd[None], a[None], u[None], steps)
         schedule.append(u)
         effort += float(out.effort[0])

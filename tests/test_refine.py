@@ -277,9 +277,9 @@ def test_all_five_real_repetitions_are_followed(tmp_path):
 def test_real_squat_activations_do_not_flicker(tmp_path):
     """The OpenCap mocap squat (its first repetition, auto keyframes): the balance correction of
     the expert's motion is smooth, so the activations rise and fall instead of flipping between
-    antagonists every 20 ms (measured: 37 reversals/s summed over 12 muscles; 76/s over 11 with
+    antagonists every 20 ms (measured: 36 reversals/s summed over 12 muscles; 76/s over 11 with
     the correction unfiltered; a smooth plan has 1-5), and the activation dynamics keep the ground
-    reaction smooth (measured 1,555 N/s; 6,777 with the activations as the controls)."""
+    reaction smooth (measured 1,414 N/s; 6,777 with the activations as the controls)."""
     problem = _real_squat(tmp_path)
     result = plan.plan(problem, "default")
     assert result.complete and result.feasible, result.diagnosis
