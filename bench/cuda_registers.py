@@ -21,7 +21,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from muscleplan import sim  # noqa: E402
-from muscleplan.sim import kernels  # noqa: E402
+from muscleplan.sim import arrays, kernels  # noqa: E402
 
 _EIATTR_REGCOUNT = 0x2F
 _EIFMT_SVAL = 4
@@ -75,7 +75,7 @@ def main() -> int:
     rows = []
     for variant, fast in (("precise", False), ("fast", True)):
         kernel = kernels.rollout_kernel(
-            model.nmuscle, model.nbody, fast_math=fast, by_value=True, variant=kernels.model_variant(model)
+            model.nmuscle, model.nbody, fast_math=fast, by_value=True, variant=arrays.model_variant(model)
         )
         with tempfile.TemporaryDirectory() as folder:
             wp.compile_aot_module(kernel.module, arch=args.arch, module_dir=folder, use_ptx=False)

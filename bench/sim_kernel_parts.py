@@ -22,7 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from muscleplan import sim  # noqa: E402
-from muscleplan.sim import kernels  # noqa: E402
+from muscleplan.sim import arrays, kernels  # noqa: E402
 from muscleplan.sim import lanes as lane_kernels  # noqa: E402
 
 
@@ -80,12 +80,12 @@ def main() -> int:
             simulator = sim.Simulator(model, device=args.device, threads=1, lanes=lanes)
             if simulator.lanes > 1:
                 simulator._kernel = lane_kernels.rollout_kernel(
-                    nmuscle, nbody, simulator.lanes, kernels.model_variant(model)
+                    nmuscle, nbody, simulator.lanes, arrays.model_variant(model)
                 )
             else:
                 simulator._kernel = kernels.rollout_kernel(
                     nmuscle, nbody, fast_math=simulator.fast_math, by_value=simulator._device.is_cuda,
-                    variant=kernels.model_variant(model),
+                    variant=arrays.model_variant(model),
                 )  # fmt: skip
             wp.load_module(simulator._kernel.module, device=simulator._device, block_dim=simulator.block_dim)
         buf = _fill(simulator, model, args.batch)

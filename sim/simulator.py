@@ -7,7 +7,6 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
-from muscleplan.sim import reference
 from muscleplan.sim.types import NJOINT, Model, RolloutResult, Trajectory
 
 _F32 = np.float32
@@ -48,28 +47,6 @@ def _warp(device: str = "cpu"):
     return wp
 
 
-def composite_links(model: Model):
-    """Per-link constants of the composite-link equations (link frames, float64).
-
-    Returns n (4, 2): next-joint vectors (zero for the last link) [m]; v (4, 2): first
-    moment of link k's own bodies about its joint plus the mass above times n_k [kg·m];
-    diag (4,): own bodies' m |com|^2 + I plus the mass above times |n_k|^2 [kg·m^2].
-    """
-    nxt = model.link_next.copy()
-    nxt[NJOINT - 1] = 0.0
-    moment, diag = np.zeros((NJOINT, 2)), np.zeros(NJOINT)
-    for k in range(NJOINT):
-        own = model.body_link == k
-        above = model.body_mass[model.body_link > k].sum()
-        moment[k] = model.body_mass[own] @ model.body_com[own] + above * nxt[k]
-        diag[k] = (
-            model.body_mass[own] @ (model.body_com[own] ** 2).sum(1)
-            + model.body_inertia[own].sum()
-            + above * nxt[k] @ nxt[k]
-        )
-    return nxt, moment, diag
-
-
 class Simulator:
     """Runs B candidate futures of one model in one kernel launch (``cpu`` or ``cuda``).
 
@@ -106,7 +83,7 @@ class Simulator:
         if not (np.isfinite(dt) and 0.0 < dt <= 0.01):
             raise ValueError(f"dt = {dt}: expected 0 < dt <= 0.01 s")
         wp = _warp(device)
-        from muscleplan.sim import kernels
+        from muscleplan.sim import arrays, kernels
         from muscleplan.sim import lanes as lane_kernels
 
         try:
@@ -114,18 +91,18 @@ class Simulator:
         except (RuntimeError, ValueError) as exc:
             names = ", ".join(str(d) for d in wp.get_devices())
             raise ValueError(f"device {device!r} is not available ({exc}); available: {names}") from None
-        if model.nmuscle > kernels.MAX_MUSCLES:
+        if model.nmuscle > arrays.MAX_MUSCLES:
             raise ValueError(
-                f"model {model.name!r} has {model.nmuscle} muscles; the kernel holds at most {kernels.MAX_MUSCLES}"
+                f"model {model.name!r} has {model.nmuscle} muscles; the kernel holds at most {arrays.MAX_MUSCLES}"
             )
-        if model.nbody > kernels.MAX_BODIES:
+        if model.nbody > arrays.MAX_BODIES:
             raise ValueError(
-                f"model {model.name!r} has {model.nbody} bodies; the kernel holds at most {kernels.MAX_BODIES}"
+                f"model {model.name!r} has {model.nbody} bodies; the kernel holds at most {arrays.MAX_BODIES}"
             )
-        self._wp, self._kernels = wp, kernels
+        self._wp = wp
         self.block_dim = int(block_dim)
         # fast math by default on CUDA (measured faster, results within float32 tolerance of the
-        # CPU); never on the CPU (see kernels.rollout_kernel_fast)
+        # CPU); never on the CPU (see kernels.rollout_kernel)
         self.fast_math = self._device.is_cuda if fast_math is None else bool(fast_math)
         if self.fast_math and not self._device.is_cuda:
             raise ValueError("fast_math is for CUDA devices only (on the CPU it would drop NaN checks)")
@@ -141,8 +118,7 @@ class Simulator:
             )
         self.lanes = int(lanes)
         # pulley models (every path of order 1) get the kernel with constant moment arms
-        variant = kernels.model_variant(model)
-        self._linear = variant.linear
+        variant = arrays.model_variant(model)
         if self.lanes > 1:
             self._kernel = lane_kernels.rollout_kernel(model.nmuscle, model.nbody, self.lanes, variant)
         else:
@@ -154,7 +130,7 @@ class Simulator:
         self.device = str(self._device)
         cores = os.cpu_count() or 1
         self.threads = 1 if self._device.is_cuda else max(1, int(threads or cores))
-        self._arrays = self._put_model(model)
+        self._arrays = arrays.put_model(model, self._device)
         # Compile/load once here: concurrent first launches from the pool would race.
         wp.load_module(self._kernel.module, device=self._device, block_dim=self.block_dim)
         self._buffers: dict[tuple, dict] = {}
@@ -166,66 +142,6 @@ class Simulator:
         synchronised before the copy back) and copying results to the host, with the number of
         calls and of candidates simulated. ``launch`` on arrays already on the device is not
         counted."""
-
-    def _put_model(self, model: Model):
-        wp, kernels = self._wp, self._kernels
-        arr = kernels.ModelArrays()
-
-        arr.gravity, arr.ankle_height = model.gravity, model.ankle_height
-        arr.heel_x, arr.toe_x, arr.foot_mass = model.heel_x, model.toe_x, model.foot_mass
-        arr.foot_com = wp.vec2(*model.foot_com)
-        arr.joint_min, arr.joint_max = wp.vec4(*model.joint_min), wp.vec4(*model.joint_max)
-        arr.joint_free = wp.vec4(*(~model.joint_locked).astype(float))
-        arr.joint_damping = wp.vec4(*model.joint_damping)
-        arr.limit_stiffness = model.limit_stiffness
-        arr.limit_angle_scale = model.limit_angle_scale
-        arr.limit_damping = model.limit_damping
-        nxt, moment, diag = composite_links(model)
-        arr.link_next = self._kernels.mat24(*nxt.T.ravel())
-        arr.link_moment = self._kernels.mat24(*moment.T.ravel())
-        arr.link_diag = wp.vec4(*diag)
-        arr.total_mass = float(model.body_mass.sum())
-        arr.knee_shift1, arr.knee_shift2, arr.knee_shift3 = (wp.vec2(*row) for row in model.knee_shift)
-        arr.mass_above_knee = float(model.body_mass[model.body_link >= 1].sum())
-        height, front, depth, tissue, stiffness, damping, friction = model.seat
-        arr.seat_box = wp.vec3(height + tissue, front, front - depth)
-        arr.seat_spring = wp.vec3(stiffness, damping, friction)
-        bodies = np.zeros((kernels.MAX_BODIES, 4))
-        bodies[: model.nbody, 0] = model.body_link
-        bodies[: model.nbody, 1] = model.body_mass
-        bodies[: model.nbody, 2:4] = model.body_com
-        arr.body_par = kernels.mat_bodies(*bodies.astype(np.float32).ravel())
-        arr.body_rows = wp.array(bodies[: model.nbody].astype(np.float32), dtype=wp.vec4, device=self._device)
-        par = np.zeros((kernels.MAX_MUSCLES, kernels.MUSCLE_COLUMNS))
-        if self._linear:
-            length, arm = reference.muscle_geometry(model, np.zeros((1, 4)))
-            par[: model.nmuscle, kernels.M_L0] = length[0] - model.l_tendon
-            par[: model.nmuscle, kernels.M_ARM : kernels.M_ARM + 4] = arm[0]
-        n = model.nmuscle
-        par[:n, kernels.M_PENN_W] = model.l_opt * np.sin(model.pennation)
-        par[:n, kernels.M_FL_SCALE] = 1.0 / model.fl_width_scale
-        par[:n, kernels.M_DAMPING] = model.fiber_damping
-        par[:n, kernels.M_LTENDON] = model.l_tendon
-        par[:n, kernels.M_LOPT] = model.l_opt
-        par[:n, kernels.M_INV_WIDTH] = 1.0 / model.fl_width
-        par[:n, kernels.M_FMAX] = model.f_max
-        par[:n, kernels.M_VSH], par[:n, kernels.M_VSHL], par[:n, kernels.M_VML] = model.v_sh, model.v_shl, model.v_ml
-        par[:n, kernels.M_VVM], par[:n, kernels.M_VER] = model.v_vm, model.v_er
-        par[:n, kernels.M_PE_RATE] = model.pe_shape / (model.pe_strain * model.l_opt)
-        par[:n, kernels.M_PE_NORM] = 1.0 / np.expm1(model.pe_shape) if model.passive_fibres else 0.0
-        arr.muscle_par = kernels.mat_muscles(*par.astype(np.float32).ravel())
-        arr.muscle_rows = wp.array(par[:n].astype(np.float32), dtype=kernels.vec_muscle_row, device=self._device)
-        arr.tau_activation, arr.tau_deactivation = model.tau_activation, model.tau_deactivation
-        arr.activation_min = model.activation_min
-        from muscleplan.sim import paths
-
-        arr.path_coef = wp.array(
-            paths.square(model.path_coef).astype(np.float32), dtype=wp.float32, device=self._device
-        )
-        info = np.column_stack([model.path_joints, model.path_joints[:, 0] != model.path_joints[:, 1]])
-        info = info.astype(np.float32)
-        arr.path_info = wp.array(info, dtype=wp.vec3, device=self._device)
-        return arr
 
     def buffers(self, nbatch: int, nsegment: int = 1, nrecord: int = 0) -> dict:
         """Device arrays for a batch size, allocated on first use and then reused."""

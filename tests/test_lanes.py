@@ -1,11 +1,11 @@
-"""The CPU lane kernel (``sim.lanes``): its native primitives against float64 NumPy, and its
-rollouts against the one-candidate-per-thread kernel (``lanes=1``, the CUDA kernel)."""
+"""The CPU lane kernel (``sim.lanes``): its native primitives (``sim.ops``) against float64 NumPy,
+and its rollouts against the one-candidate-per-thread kernel (``lanes=1``, the CUDA kernel)."""
 
 import numpy as np
 import pytest
 import warp as wp
 from muscleplan import sim
-from muscleplan.sim import lanes
+from muscleplan.sim import lanes, ops
 
 from tests.conftest import random_states
 
@@ -14,8 +14,8 @@ WIDTHS = lanes.LANE_WIDTHS
 
 def _apply(width, name, x, *extra):
     """Run primitive ``name`` of ``width`` lanes over the float32 values x (a multiple of width)."""
-    p = lanes.primitives(width)
-    vl, fn = p["vl"], p[name]
+    p = ops.ops(width)
+    vl, fn = p.T, getattr(p, name)
     x = np.asarray(x, np.float32).reshape(-1, width)
 
     if extra:

@@ -1,22 +1,27 @@
-"""Each Warp muscle/limit curve, run alone in a one-thread kernel, against a hand table."""
+"""Each Warp muscle/limit curve of the step (``sim.step``, T = float), run alone in a one-thread
+kernel, against a hand table."""
 
 import math
 
 import numpy as np
 import pytest
 import warp as wp
-from muscleplan.sim import kernels, reference
+from muscleplan.sim import reference, step
+
+_S = step.stages(1, 1, 1)
+force_length, max_velocity, force_velocity = _S.force_length, _S.max_velocity, _S.force_velocity
+passive_force, limit_torque, solve_spd4 = _S.passive_force, _S.limit_torque, _S.solve_spd4
 
 
 @wp.kernel
 def _curves(inputs: wp.array2d(dtype=float), out: wp.array2d(dtype=float)):
     i = wp.tid()
     x = inputs[i]
-    out[i, 0] = kernels.force_length(x[0], x[1], 1.0 / x[2])
-    out[i, 1] = kernels.max_velocity(x[3], x[4], x[5], x[6])
-    out[i, 2] = kernels.force_velocity(x[7], x[8], x[9], x[10], x[11])
-    out[i, 3] = kernels.passive_force(x[12], x[13], x[14] / (x[15] * x[13]), 1.0 / (wp.exp(x[14]) - 1.0))
-    out[i, 4] = kernels.limit_torque(x[16], x[17], x[18], x[19], x[20], x[21], x[22])
+    out[i, 0] = force_length(x[0], x[1], 1.0 / x[2])
+    out[i, 1] = max_velocity(x[3], x[4], x[5], x[6])
+    out[i, 2] = force_velocity(x[7], x[8], x[9], x[10], x[11])
+    out[i, 3] = passive_force(x[12], x[13], x[14] / (x[15] * x[13]), 1.0 / (wp.exp(x[14]) - 1.0))
+    out[i, 4] = limit_torque(x[16], x[17], x[18], x[19], x[20], x[21], x[22])
 
 
 def run_curves(rows):
@@ -142,7 +147,8 @@ def test_curves_match_reference(seed):
 @wp.kernel
 def _solve(m: wp.array(dtype=wp.mat44), b: wp.array(dtype=wp.vec4), x: wp.array(dtype=wp.vec4)):
     i = wp.tid()
-    x[i] = kernels.solve_spd4(m[i], b[i])
+    a = m[i]  # the upper triangle only
+    x[i] = solve_spd4(a[0, 0], a[0, 1], a[0, 2], a[0, 3], a[1, 1], a[1, 2], a[1, 3], a[2, 2], a[2, 3], a[3, 3], b[i])
 
 
 def test_solve_spd4_matches_numpy(rng):

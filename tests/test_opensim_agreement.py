@@ -14,7 +14,7 @@ import pytest
 import scipy.optimize
 import warp as wp
 from muscleplan import sim
-from muscleplan.sim import kernels, reference
+from muscleplan.sim import reference, step
 
 DATA = json.loads((Path(__file__).parent / "data" / "opensim_moco_squat.json").read_text())
 SOLUTION = Path(__file__).resolve().parents[2] / "shared" / "reference" / "moco" / "moco_rise_1s_solution.sto"
@@ -50,11 +50,15 @@ def test_dgf_curves_match_opensim():
     assert reference.dgf_force_velocity(0.0) == pytest.approx(1.0, abs=1e-12)
 
 
+_S = step.stages(1, 1, 1)
+dgf_active, dgf_velocity = _S.dgf_active, _S.dgf_velocity
+
+
 @wp.kernel
 def _dgf(inputs: wp.array2d(dtype=float), out: wp.array2d(dtype=float)):
     i = wp.tid()
-    out[i, 0] = kernels.dgf_active(inputs[i, 0], 1.0 / 1.5)
-    out[i, 1] = kernels.dgf_velocity(inputs[i, 1])
+    out[i, 0] = dgf_active(inputs[i, 0], 1.0 / 1.5)
+    out[i, 1] = dgf_velocity(inputs[i, 1])
 
 
 def test_warp_dgf_curves_match_opensim():
