@@ -82,7 +82,7 @@ def stages(lanes: int, nmuscle: int, nbody: int, by_value: bool = False, variant
     # step are left to clang: forcing those inline too ran 1.2x faster again but compiled 3x
     # longer (moco-squat, 16 lanes: 145 s against 48 s on a 2-core Xeon).
     func = functools.partial(wp.func, module="unique")
-    tiny = functools.partial(wp.func, module="unique", inline=True)
+    inlined = functools.partial(wp.func, module="unique", inline=True)
 
     # --- parameters --------------------------------------------------------------------------
 
@@ -94,29 +94,29 @@ def stages(lanes: int, nmuscle: int, nbody: int, by_value: bool = False, variant
 
     if by_value:
 
-        @tiny
+        @inlined
         def par(prm: Params, i: int, column: int):
             """Muscle i's parameter ``column`` (``sim.arrays``), read at each use: a row read
             keeps all of a muscle's parameters live in registers on the GPU."""
             return prm[i, column]
 
-        @tiny
+        @inlined
         def body_par(model: ModelArrays, b: int, column: int):
             return model.body_par[b, column]
 
     else:
 
-        @tiny
+        @inlined
         def par(prm: Params, i: int, column: int):
             return prm[i][column]
 
-        @tiny
+        @inlined
         def body_par(model: ModelArrays, b: int, column: int):
             return model.body_rows[b][column]
 
     # --- small helpers ------------------------------------------------------------------------
 
-    @tiny
+    @inlined
     def pack(v0: T, v1: T, v2: T, v3: T):
         """Four T values as one per-joint container."""
         out = J(0.0)
@@ -126,7 +126,7 @@ def stages(lanes: int, nmuscle: int, nbody: int, by_value: bool = False, variant
         out[3] = v3
         return out
 
-    @tiny
+    @inlined
     def pick(k: int, v: J):
         """Entry k of v (k is the same for every candidate: a body's link, a muscle's joint)."""
         if k == 0:
@@ -137,29 +137,29 @@ def stages(lanes: int, nmuscle: int, nbody: int, by_value: bool = False, variant
             return v[2]
         return v[3]
 
-    @tiny
+    @inlined
     def unit(j: int, k: int):
         """1 where joint index j is k, else 0."""
         return wp.where(j == k, 1.0, 0.0)
 
-    @tiny
+    @inlined
     def rotate(c: T, s: T, x: float, y: float):
         """(forward, along) in a frame tilted by phi (c = cos phi, s = sin phi) -> world (x, y)."""
         return c * x + s * y, c * y - s * x
 
-    @tiny
+    @inlined
     def rotate_each(c: T, s: T, x: T, y: T):
         return vmul(c, x) + vmul(s, y), vmul(c, y) - vmul(s, x)
 
-    @tiny
+    @inlined
     def cross(ax: T, ay: T, bx: T, by: T):
         return vmul(ax, by) - vmul(ay, bx)
 
-    @tiny
+    @inlined
     def dot(ax: T, ay: T, bx: T, by: T):
         return vmul(ax, bx) + vmul(ay, by)
 
-    @tiny
+    @inlined
     def cubic(x: T, c1: float, c2: float, c3: float):
         """c1 x + c2 x^2 + c3 x^3 and its first and second derivatives in x."""
         value = vmul(vmul(x * c3 + T(c2), x) + T(c1), x)
@@ -168,18 +168,18 @@ def stages(lanes: int, nmuscle: int, nbody: int, by_value: bool = False, variant
 
     # --- muscle curves (method.md section 4; DeGroote et al. 2016) ---------------------------
 
-    @tiny
+    @inlined
     def force_length(l_ce: T, l_opt: float, inv_width: float):
         """F_lce = exp(-((l_ce - l_ce0) / l_cesh)^2), given inv_width = 1 / l_cesh."""
         x = (l_ce - T(l_opt)) * inv_width
         return vexp(-vmul(x, x))
 
-    @tiny
+    @inlined
     def max_velocity(a: T, f_lce: T, v_vm: float, v_er: float):
         """v_max = V_vm (1 - V_er (1 - a F_lce)) [m/s]."""
         return (T(1.0) - (T(1.0) - vmul(a, f_lce)) * v_er) * v_vm
 
-    @tiny
+    @inlined
     def force_velocity(v: T, v_max: T, v_sh: float, v_shl: float, v_ml: float):
         """Hill-Stroeve F_vce, v > 0 lengthening [m/s]: (c + V_ml v) / (c + v) with c = V_sh V_shl
         v_max when lengthening, V_sh (v_max + v) / (V_sh v_max - v) when shortening, 0 for
@@ -193,26 +193,26 @@ def stages(lanes: int, nmuscle: int, nbody: int, by_value: bool = False, variant
         shortening = vdiv((v_max + neg) * v_sh, v_max * v_sh - neg)
         return vmul(lengthening, shortening)
 
-    @tiny
+    @inlined
     def passive_force(l_ce: T, l_opt: float, pe_rate: float, pe_norm: float):
         """Parallel-elastic force / F_max, (exp(k_pe eps / eps0) - 1) / (exp(k_pe) - 1) for a
         stretch eps > 0, exactly 0 otherwise; pe_rate = k_pe / (eps0 l_opt), pe_norm = 1 / (exp(k_pe) - 1)."""
         stretch = wp.max(l_ce - T(l_opt), T(0.0))
         return (vexp(stretch * pe_rate) - T(1.0)) * pe_norm
 
-    @tiny
+    @inlined
     def dgf_bump(x: T, b1: float, b2: float, b3: float, b4: float):
         s = x * b4 + T(b3)
         d = x - T(b2)
         return vexp(vdiv(vmul(d, d), vmul(s, s)) * -0.5) * b1
 
-    @tiny
+    @inlined
     def dgf_active(norm_length: T, inv_scale: float):
         """Active force-length multiplier, widened about its peak by 1 / inv_scale."""
         x = (norm_length - T(1.0)) * inv_scale + T(1.0)
         return dgf_bump(x, b10, b11, b12, b13) + dgf_bump(x, b20, b21, b22, b23) + dgf_bump(x, b30, b31, b32, b33)
 
-    @tiny
+    @inlined
     def dgf_velocity(norm_velocity: T):
         """Force-velocity multiplier d1 asinh(d2 v + d3) + d4 (asinh by its odd symmetry, so that
         float32 keeps its precision for large negative arguments)."""
@@ -221,7 +221,7 @@ def stages(lanes: int, nmuscle: int, nbody: int, by_value: bool = False, variant
         magnitude = vlog(ay + vsqrt(vmul(ay, ay) + T(1.0)))
         return vwhere(-y, -magnitude, magnitude) * -0.3211346127989808 + T(0.8825327733249912)
 
-    @tiny
+    @inlined
     def limit_torque(q: T, qd: T, lo: float, hi: float, k: float, s: float, c: float):
         """Passive joint-limit torque [N·m]: k (exp(overshoot / s) - 1) back into the range and a
         damper c past it; exactly 0 inside."""
@@ -233,7 +233,7 @@ def stages(lanes: int, nmuscle: int, nbody: int, by_value: bool = False, variant
 
     # --- 1-3. muscles ---------------------------------------------------------------------------
 
-    @tiny
+    @inlined
     def horner7(coef: wp.array2d(dtype=float), i: int, row: int, x: T):
         """sum_k coef[i, 7 row + k] x^k and its derivative in x (Horner's rule, unrolled)."""
         g = T(0.0)
@@ -243,7 +243,7 @@ def stages(lanes: int, nmuscle: int, nbody: int, by_value: bool = False, variant
             g = vmul(g, x) + T(coef[i, 7 * row + 6 - k])
         return g, gd
 
-    @tiny
+    @inlined
     def path_length(coef: wp.array2d(dtype=float), i: int, two_joints: int, x0: T, x1: T):
         """Muscle i's length polynomial L(x0, x1) [m] and its partials (L, dL/dx0, dL/dx1). ``coef``
         holds it in a square 7 x 7 layout (row p0, column p1, zero-padded: ``sim.paths.square``),
@@ -262,7 +262,7 @@ def stages(lanes: int, nmuscle: int, nbody: int, by_value: bool = False, variant
                 d0 += vmul(dpower, g)
         return length, d0, d1
 
-    @tiny
+    @inlined
     def activation(excitation: T, a: T, tau_up: float, tau_down: float, floor: float, dynamics: int, dt: float):
         """The activation a step uses and the next step's: with ``dynamics``, da/dt = (u - a) / tau
         (tau_up rising, tau_down falling), clamped to [floor, 1];
@@ -274,7 +274,7 @@ def stages(lanes: int, nmuscle: int, nbody: int, by_value: bool = False, variant
             return a, updated
         return excitation, excitation
 
-    @tiny
+    @inlined
     def muscle_geometry(prm: Params, coef: wp.array2d(dtype=float), info: wp.vec3, i: int, q: J):
         """Muscle i's fibre projection on its path, L(q) - l_tendon [m], and its moment arms
         r = -dL/dq [m] (per joint): the path polynomial (``coef``, ``info``: ``ModelArrays.path_coef``
@@ -299,7 +299,7 @@ def stages(lanes: int, nmuscle: int, nbody: int, by_value: bool = False, variant
             along = length - T(par(prm, i, M_LTENDON))
         return along, r
 
-    @tiny
+    @inlined
     def muscle_force(prm: Params, i: int, a: T, along: T, rate: T):
         """Muscle i's force along its path [N] at activation a, fibre projection ``along`` [m] and
         path lengthening rate [m/s]. Rigid tendon: the fibre keeps its width l_opt sin(alpha_0)
