@@ -30,15 +30,15 @@ def _pulleys(model):
 
 
 def _columns(nm):
-    """Column offsets of the probe's output row."""
+    """The probe's output row: each output's column slice, and the row's width."""
     names = [("along", nm), ("arm", 4 * nm), ("force", nm), ("torque", 4), ("effort", 1), ("power", 1),
              ("after", nm), ("passive", 4), ("w", 8), ("u", 8), ("shift", 4), ("seat", 4), ("seat_q", 4),
              ("pdd", 4), ("grf", 3), ("inside", 1), ("segment", 1)]  # fmt: skip
-    offsets, start = {}, 0
+    columns, start = {}, 0
     for name, width in names:
-        offsets[name] = start
+        columns[name] = slice(start, start + width)
         start += width
-    return offsets, start
+    return columns, start
 
 
 def _probe(model, lanes):
@@ -47,7 +47,7 @@ def _probe(model, lanes):
     o = ops.ops(lanes)
     T, J, M = o.T, o.joints, o.muscles
     st = step.stages(lanes, nm, model.nbody, False, arrays.model_variant(model))
-    col, _ = _columns(nm)
+    col = {name: columns.start for name, columns in _columns(nm)[0].items()}
     c_along, c_arm, c_force, c_torque = col["along"], col["arm"], col["force"], col["torque"]
     c_effort, c_power, c_after, c_passive = col["effort"], col["power"], col["after"], col["passive"]
     c_w, c_u, c_shift, c_seat, c_seat_q = col["w"], col["u"], col["shift"], col["seat"], col["seat_q"]
@@ -171,9 +171,7 @@ def _run(model, lanes, q, qd, a, excitation):
     wp.launch(_probe(model, lanes), dim=NBATCH // lanes, inputs=[device_model, *device_inputs, out], device="cpu")
     got = out.numpy().astype(np.float64)
     assert np.isfinite(got).all()
-    names = list(col) + [None]
-    ends = dict(zip(names[:-1], [col[n] for n in names[1:-1]] + [width], strict=True))
-    return {n: got[:, col[n] : ends[n]] for n in col}, dyn
+    return {name: got[:, columns] for name, columns in col.items()}, dyn
 
 
 def _knee_centre_acceleration(model, q, qd):
