@@ -414,8 +414,12 @@ def retarget_kinematics(
     keyframes, changes, seat_doc = list(adapted.targets), list(clipped) + list(adapted.changes), None
     seated = [i for i, t in enumerate(keyframes) if t.seat == "on"]
     if seated:
-        seat_doc, keyframes[seated[0]], settled = seat_block(user, keyframes[seated[0]])
+        first = keyframes[seated[0]]
+        seat_doc, keyframes[seated[0]], settled = seat_block(user, first)
         changes += settled
+        for i in seated[1:]:
+            keyframes[i], settled = seated_again(user, first, keyframes[seated[0]], keyframes[i], seat_doc["sink_m"])
+            changes += settled
     return Targets(
         source=source,
         base_preset=base_name,
@@ -442,20 +446,36 @@ def seat_block(model: sim.Model, target: retarget.Target):
         "source": f"under the user's thighs in the pose of keyframe {target.name!r} "
         f"(the expert's at {target.time:.2f} s), settled under the body's weight",
     }
+    settled, changes = _settled(model, target, pose, doc["sink_m"])
+    return doc, settled, changes
+
+
+def _settled(model: sim.Model, target: retarget.Target, pose, sink: float, again: str = ""):
+    """``target`` in the seated ``pose``, and the changes that made (``seat_block``)."""
     changes = [
         retarget.Change(
             target.name,
             name,
             float(target.q[j]),
             float(pose[j]),
-            "seated: the thighs settle onto "
-            f"the seat ({1000 * doc['sink_m']:.1f} mm into it), the trunk keeps its lean",
+            f"seated{again}: the thighs settle onto the seat ({1000 * sink:.1f} mm into it), the trunk keeps its lean",
         )
         for j, name in enumerate(sim.JOINT_NAMES)
         if abs(pose[j] - target.q[j]) > 1e-6
     ]
-    settled = dataclasses.replace(target, q=pose, com=sim.kinematics(model, pose[None]).body_pos[0])
-    return doc, settled, changes
+    return dataclasses.replace(target, q=pose, com=sim.kinematics(model, pose[None]).body_pos[0]), changes
+
+
+def seated_again(
+    model: sim.Model, first: retarget.Target, settled: retarget.Target, target: retarget.Target, sink: float
+):
+    """A later seated keyframe ``target`` on the seat that ``seat_block`` put under the first one
+    (``first`` as recorded, ``settled`` as it rests): the same settling change of the thighs, so
+    that its pose is where a body sitting down on that seat comes to rest (the recorded one is
+    the thighs just touching it: tracked, a body sitting down sank 1.1 cm deeper, and that seated
+    keyframe was never reached)."""
+    pose = np.clip(target.q + (settled.q - first.q), model.joint_min, model.joint_max)
+    return _settled(model, target, pose, sink, " again, as on the first sitting")
 
 
 def video_block(kin, start_time: float) -> dict:

@@ -521,25 +521,35 @@ def _refine(problem: Problem, search: _Search, searched: Plan | None, tried: lis
         # minimum jerk or reshaped, is at rest at its ends already, though it may accelerate hard
         # enough there for ``eased`` to see it moving: it ran the Moco rise's poses 4/3 as fast)
         nominal = nominal.eased() if nominal.noisy else nominal
-        moved, change = (nominal.smoothed(settings.smoothing_hz) if nominal.noisy else nominal), 0.0
-        seated = _seated_spans(problem.keyframes, fixed)
-        if problem.balance:
-            moved, change = refine.balanced(problem.model, moved, fixed, settings.cop_margin + 0.015, seated=seated)
-        tracked = refine.track(
-            problem,
-            search.simulator,
-            goals,
-            moved,
-            settings,
-            is_goal=lambda g, q, qd: search.is_goal(g, PlanState(q, qd, None)),
-            balance_tol=BALANCE_TOLERANCE,
-        )
-        entry = dict(
-            nominal=nominal.name, ok=tracked.ok, reason=tracked.reason, balance_change_deg=math.degrees(change)
-        )
-        tried.append(entry)
-        if not tracked.ok:
+        smooth = nominal.smoothed(settings.smoothing_hz) if nominal.noisy else nominal
+        seated = _seated_spans(problem.keyframes, fixed, problem.model, nominal)
+        # a balanced motion's COM path is smoothed first (``refine.BALANCE_COM_HZ``); where that
+        # fails, the same motion with its COM path as recorded (only corrected where the COP
+        # leaves the foot) is tried before anything slows down: smoothing moved the phone video's
+        # squat, its COM near the heel at the bottom, 4 deg and it could not be followed
+        for com_hz in (refine.BALANCE_COM_HZ, None) if problem.balance else (None,):
+            moved, change = smooth, 0.0
+            if problem.balance:
+                moved, change = refine.balanced(
+                    problem.model, smooth, fixed, settings.cop_margin + 0.015, seated=seated, com_hz=com_hz
+                )
+            tracked = refine.track(
+                problem,
+                search.simulator,
+                goals,
+                moved,
+                settings,
+                is_goal=lambda g, q, qd: search.is_goal(g, PlanState(q, qd, None)),
+                balance_tol=BALANCE_TOLERANCE,
+                times=fixed or None,
+            )
+            name = nominal.name + ("" if com_hz is not None or not problem.balance else ", COM path as recorded")
+            entry = dict(nominal=name, ok=tracked.ok, reason=tracked.reason, balance_change_deg=math.degrees(change))
+            tried.append(entry)
+            if tracked.ok:
+                break
             feedback["time"] = tracked.fail_time  # on the nominal's own clock (easing keeps it)
+        if not tracked.ok:
             continue
         expansions = 0 if searched is None else searched.stats["expansions"]
         result = _assemble(problem, search, goals, tracked.schedule, tracked.reached_at, "found", expansions, 0.0)
@@ -554,19 +564,46 @@ def _refine(problem: Problem, search: _Search, searched: Plan | None, tried: lis
         else:
             what = "the expert's motion" if problem.reference is not None else "the keyframes' minimum-jerk motion"
             result.stats["search_status"] = f"skipped: {what} was followed"
-        result.stats["refinement"] = dict(nominal=nominal.name, tried=tried)
+        result.stats["refinement"] = dict(nominal=name, tried=tried)
         return result
     return None
 
 
-def _seated_spans(keyframes, times) -> list[tuple[float, float]]:
-    """(begin, end) [s] of each stretch spent on the seat: up to each seat-off keyframe from the
-    keyframe before it (the start for the first), on the clock of ``times`` (one per keyframe)."""
+TOUCH_DOWN_DROP = 0.01
+"""[m] Sitting down, the seat takes the body from the last time the hip is this far above the
+lowest it gets before the seated keyframe (``_touch_down``: seat-off mirrored, as
+``retarget.keyframes.SEAT_OFF_RISE`` finds it)."""
+
+
+def _seated_spans(keyframes, times, model=None, nominal=None) -> list[tuple[float, float]]:
+    """(begin, end) [s] of each stretch spent on the seat, on the clock of ``times`` (one per
+    keyframe): up to each seat-off keyframe from the keyframe before it (the start for the
+    first), or, where that is a seated keyframe reached by sitting down from a keyframe before
+    it, from the touch-down on the seat in ``nominal``'s motion (``_touch_down``; needs ``model``
+    and ``nominal``): the seat carries the body from there, and the feet alone need not."""
     spans = []
+    if times is None:
+        return spans
     for i, kf in enumerate(keyframes):
-        if kf.seat == "off" and times is not None:
-            spans.append((times[i - 1] if i > 0 else 0.0, times[i]))
+        if kf.seat != "off":
+            continue
+        begin = times[i - 1] if i > 0 else 0.0
+        if i > 1 and keyframes[i - 1].seat == "on" and nominal is not None:
+            begin = _touch_down(model, nominal, times[i - 2], times[i - 1])
+        spans.append((begin, times[i]))
     return spans
+
+
+def _touch_down(model, nominal, begin: float, seated: float, rate: float = 100.0) -> float:
+    """When the body sitting down between ``begin`` and ``seated`` [s] (on ``nominal``'s clock)
+    lands on the seat: the first time after the hip was last ``TOUCH_DOWN_DROP`` above the lowest
+    it gets until ``seated``; ``seated`` itself if it never was."""
+    spline, _ = nominal.spline()
+    t = np.linspace(begin, seated, max(int(round((seated - begin) * rate)), 1) + 1)
+    hip = sim.kinematics(model, spline(t)).joint_pos[:, 2, 1]
+    lowest_after = np.minimum.accumulate(hip[::-1])[::-1]
+    above = np.flatnonzero(hip > lowest_after + TOUCH_DOWN_DROP)
+    return float(t[min(above[-1] + 1, len(t) - 1)]) if above.size else float(seated)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -399,11 +399,22 @@ def _pressed(model, q, qd, qdd, share: float = SEAT_FOOT_SHARE):
     return _least_change(reference.mass_matrix(model, q)[0][np.ix_(free, free)], row, value, qdd, free)
 
 
-def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_goal, balance_tol) -> Tracked:
+def track(
+    problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_goal, balance_tol, times=None
+) -> Tracked:
     """Follow ``nominal`` from ``problem.start`` with least-effort activations (module text).
     While a seat carries the body, the desired accelerations also keep the feet pressed on the
     floor by ``sim.statics.SEAT_FOOT_SHARE`` of the weight, as the settled seat leaves them
-    (``_pressed``)."""
+    (``_pressed``).
+
+    ``times``: when the nominal is at each keyframe [s, from its start]. A keyframe before the
+    last then counts as reached at the interval nearest its time while the body is inside its
+    tolerances (or at the last one inside them, if it leaves them before that time), not where
+    it first enters them: a motion that passes through a pose enters its tolerance band early
+    (the real squat's deepest pose 0.09 s early), a pose held a while (seated) from when it
+    settles there (1.1 s early), and everything aligned on the keyframe times would lead by as
+    much. Without ``times``: where the body first enters them. The last keyframe is reached on
+    arrival at rest and relaxed."""
     model, steps = problem.model, problem.control_steps
     interval = steps * problem.dt
     # the motion's own end velocities ("free"): a clamped spline through samples that are not
@@ -418,6 +429,7 @@ def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_g
     q, qd, a = problem.start.q.copy(), problem.start.qd.copy(), problem.start.a.copy()
     floor = activation_floor(model) if simulator.activation_dynamics else 0.0
     schedule, reached_at, index = [], [], 0
+    best = None  # interval count inside the tolerances of the keyframe being passed, nearest its time
     limit = int(math.ceil((duration + settings.settle_seconds) / interval))
     effort = 0.0
     for k in range(limit):
@@ -472,12 +484,26 @@ def track(problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_g
         q, qd, a = out.q[0], out.qd[0], out.activation[0]
         while index < len(goals):
             last = index == len(goals) - 1
-            if not is_goal(goals[index], q, qd) or (last and np.max(a - hold) > settings.relax_tol):
+            inside = is_goal(goals[index], q, qd)
+            if not last and times is not None:
+                due = times[index] / interval  # interval count at the keyframe's time
+                if inside and (best is None or abs(k + 1 - due) < abs(best - due)):
+                    best = k + 1
+                if best is None or (inside and k + 1 < due):
+                    break  # not there yet, or there before its time: wait for it
+                reached_at.append(best)
+                best = None
+                index += 1
+                continue
+            if not inside or (last and np.max(a - hold) > settings.relax_tol):
                 break
             reached_at.append(k + 1)
             index += 1
         if index == len(goals):
             return Tracked(nominal.name, True, "", np.asarray(schedule), reached_at, effort)
+    if best is not None:  # the keyframe it was inside at the end
+        reached_at.append(best)
+        index += 1
     missed = "the last keyframe at rest and relaxed" if index == len(goals) - 1 else f"keyframe {index + 1}"
     reason = f"did not reach {missed} within {settings.settle_seconds:g} s of its end"
     return _failed(nominal, schedule, reached_at, effort, interval, reason, at_time=False)
@@ -515,12 +541,73 @@ def _cop(model, q, qd, qdd, kin=None) -> np.ndarray:
     return (m0 + np.einsum("nj,nj->n", m1, qdd)) / (g0 + np.einsum("nj,nj->n", g1, qdd))
 
 
+BALANCE_COM_HZ = 1.0
+"""[Hz] Low-pass cutoff of the whole-body COM's horizontal path in ``balanced`` (``_com_smoothed``).
+The COP follows the COM's acceleration, x_cop ~ x - (y / g) x'': at 2-3 Hz a 1 cm wobble of the
+COM is a 15-25 cm swing of the COP. Joint angles recorded in 3D and replayed on the planar chain
+carry such wobbles (the real squat repetition: COM accelerations of 4.4 m/s^2, a COP its own
+motion needs from 0.9 m behind the heel to 0.4 m past the toe), and the plan then rocked heel to
+toe at 3 Hz with tibialis anterior and gastrocnemius in turn (36 activation reversals/s). A
+squat's or a rise's COM moves at under 1 Hz; with this cutoff the same repetition's COP moves
+smoothly from mid-foot to the forefoot and back (11 reversals/s)."""
+
 BALANCE_SMOOTHING_HZ = 5.0
 """[Hz] Low-pass cutoff of the pose change ``balanced`` makes (measured on the real squat
 repetition: activation reversals 76/s unfiltered, 21-26/s with 4-8 Hz, 29/s with 2.5 Hz)."""
 
 
-def balanced(model: sim.Model, nominal: Nominal, fixed_times, margin: float, *, seated=(), rate=50.0, iterations=6):
+def _com_jacobian(model, q) -> np.ndarray:
+    """d x_com / d q at n poses (n, 4), the locked joints' columns zero."""
+    jac = np.einsum("b,nbj->nj", model.body_mass, reference.kinematics(model, q).jacobian[:, :, 0]) / model.total_mass
+    jac[:, model.joint_locked] = 0.0
+    return jac
+
+
+def _com_step(model, q, shift) -> np.ndarray:
+    """The least (Euclidean, linearised) joint change that moves the whole-body COM of each pose
+    q (n, 4) forward by ``shift`` (n,) [m], (n, 4) [rad]."""
+    jac = _com_jacobian(model, q)
+    return jac * (shift / np.maximum((jac**2).sum(1), 1e-12))[:, None]
+
+
+def _com_smoothed(model, t, q, fixed, on_seat, cutoff_hz: float, *, iterations: int = 3) -> np.ndarray:
+    """Poses q (n, 4) at times t changed the least (``_com_step``, linearised, repeated
+    ``iterations`` times, at most 5 cm a step) that makes their whole-body COM's horizontal
+    path its own low-pass at ``cutoff_hz`` (``BALANCE_COM_HZ``), the COM kept where it is at the
+    ``fixed`` samples and while ``on_seat``: there the low-pass's difference is taken out by a
+    quintic Hermite interpolant of it (value, slope and curvature), so that the path stays
+    smooth through them. (A Whittaker smoother held to the COM there by least squares instead
+    left the real squat's COP rocking at 1.5 m/s RMS, against 0.4 m/s.)"""
+    rate = 1.0 / (t[1] - t[0])
+    com = sim.whole_body_com(model, q)[:, 0]
+    target = _lowpass_at_rest(com, cutoff_hz, rate)
+    keep = np.zeros(len(t), bool)
+    keep[fixed] = True
+    keep |= on_seat
+    where = np.flatnonzero(keep)
+    gap = target - com
+    if len(where) > 1:  # up to the second derivative: a kink in it is a jolt of the COP
+        slope = np.gradient(gap, t)
+        derivatives = np.stack([gap, slope, np.gradient(slope, t)], axis=1)[where]
+        target -= scipy.interpolate.BPoly.from_derivatives(t[where], derivatives)(t)
+    for _ in range(iterations):
+        shift = np.clip(target - sim.whole_body_com(model, q)[:, 0], -0.05, 0.05)
+        shift[keep] = 0.0
+        q = q + _com_step(model, q, shift)
+    return np.clip(q, model.joint_min, model.joint_max)
+
+
+def balanced(
+    model: sim.Model,
+    nominal: Nominal,
+    fixed_times,
+    margin: float,
+    *,
+    seated=(),
+    rate=50.0,
+    iterations=6,
+    com_hz: float | None = BALANCE_COM_HZ,
+):
     """The nominal changed the least that makes the COP its own motion needs stay ``margin``
     inside the foot, with the poses at ``fixed_times`` (the keyframes) kept. Within the
     ``seated`` spans ((begin, end) [s] on the nominal's clock: sitting until seat-off) the seat
@@ -528,23 +615,27 @@ def balanced(model: sim.Model, nominal: Nominal, fixed_times, margin: float, *, 
     shift is held at zero, weight ``SEATED_PIN``, so the correction after seat-off starts from
     the seated motion).
 
-    Inverted-pendulum correction: where the COP would leave the band by e(t), the whole-body COM
+    First the COM's horizontal path is smoothed (``_com_smoothed``, ``com_hz``; None: not), so
+    that the COP moves no faster than a squat or a rise does. Then an inverted-pendulum
+    correction: where the COP would leave the band by e(t), the whole-body COM
     is moved by d(t) with d - (y_com / g) d'' = e (least squares; d = d' = 0 at the start and the
     end, and weakly at the fixed times between),
     each pose by the least joint change that moves its COM so (linearised), that change
-    low-passed at ``BALANCE_SMOOTHING_HZ``; repeated on the new motion. Returns the new nominal
+    low-passed at ``BALANCE_SMOOTHING_HZ``; repeated on the new motion (each repetition's
+    change filtered alone). Returns the new nominal
     (sampled at ``rate`` Hz) and the largest change [rad]."""
     spline, duration = nominal.spline()
     t = np.linspace(0.0, duration, max(int(round(duration * rate)), 2) + 1)
     q0 = spline(t)
     q = q0.copy()
-    free = ~model.joint_locked
     lo, hi = model.heel_x + margin, model.toe_x - margin
     fixed = sorted({0, len(t) - 1, *(int(np.argmin(np.abs(t - f))) for f in fixed_times)})
     h = t[1] - t[0]
     on_seat = np.zeros(len(t), bool)
     for begin, end in seated:
         on_seat |= (t >= begin - 1e-9) & (t <= end + 1e-9)
+    if com_hz is not None:
+        q = _com_smoothed(model, t, q, fixed, on_seat, com_hz)
     for _ in range(iterations):
         current = Nominal(nominal.name, t, q)
         cop = nominal_cop(model, current, t)
@@ -575,18 +666,15 @@ def balanced(model: sim.Model, nominal: Nominal, fixed_times, margin: float, *, 
             rhs.append(np.zeros(int(on_seat.sum())))
         shift = np.clip(np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0], -0.05, 0.05)
         shift[on_seat] = 0.0
-        # least-norm pose change that moves the whole-body COM by the shift (linearised)
-        jac = (
-            np.einsum("b,nbj->nj", model.body_mass, reference.kinematics(model, q).jacobian[:, :, 0]) / model.total_mass
-        )
-        jac[:, ~free] = 0.0
-        q = q + jac * (shift / np.maximum((jac**2).sum(1), 1e-12))[:, None]
-        # the change, low-passed: a correction made sample by sample is rough at the scale of
-        # the samples, and the tracked accelerations (the spline's second derivative) amplify
-        # that roughness into ankle torques that flip from one control interval to the next
-        change = _lowpass_at_rest(q - q0, BALANCE_SMOOTHING_HZ, rate)
+        # least-norm pose change that moves the whole-body COM by the shift (linearised),
+        # low-passed: a correction made sample by sample is rough at the scale of the samples,
+        # and the tracked accelerations (the spline's second derivative) amplify that roughness
+        # into ankle torques that flip from one control interval to the next. Only this
+        # iteration's change is filtered: filtering the sum again each time wore away the COM
+        # smoothing's 2-3 Hz part, and the COP swings it had cancelled came back.
+        change = _lowpass_at_rest(_com_step(model, q, shift), BALANCE_SMOOTHING_HZ, rate)
         change[on_seat] = 0.0  # the filter spreads the change after seat-off back onto the seat
-        q = np.clip(q0 + change, model.joint_min, model.joint_max)
+        q = np.clip(q + change, model.joint_min, model.joint_max)
     return dataclasses.replace(nominal, time=t, q=q), float(np.abs(q - q0).max())
 
 

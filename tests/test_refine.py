@@ -19,6 +19,7 @@ import pytest
 import scipy.optimize
 from muscleplan import demo, plan, sim
 from muscleplan.plan import fidelity, heuristics, planner, refine
+from muscleplan.plan.presets import search_preset
 from muscleplan.sim import reference
 
 EXTENSORS_PAPER = fidelity.EXTENSORS + fidelity.HIP_ADDUCTOR_EXTENSORS
@@ -278,16 +279,74 @@ def test_real_squat_activations_do_not_flicker(tmp_path):
     """The OpenCap mocap squat (its first repetition, auto keyframes): the balance correction of
     the expert's motion is smooth, so the activations rise and fall instead of flipping between
     antagonists every 20 ms (measured: 36 reversals/s summed over 12 muscles; 76/s over 11 with
-    the correction unfiltered; a smooth plan has 1-5), and the activation dynamics keep the ground
-    reaction smooth (measured 1,414 N/s; 6,777 with the activations as the controls)."""
+    the correction unfiltered; 11/s with the COM path smoothed as well; a smooth plan has 1-5),
+    and the activation dynamics keep the ground reaction smooth (measured 930 N/s; 1,414 before
+    the COM path was smoothed; 6,777 with the activations as the controls). The COP moves from
+    mid-foot to the forefoot and back instead of rocking heel to toe (its RMS rate: measured
+    0.41 m/s; 1.59 m/s before)."""
     problem = _real_squat(tmp_path)
     result = plan.plan(problem, "default")
     assert result.complete and result.feasible, result.diagnosis
     m = fidelity.metrics(problem, result)
-    assert m["activation_reversals_per_s"] <= 45.0, m["activation_reversals_per_s"]
-    assert m["grf_roughness_N_per_s"] <= 2500.0, m["grf_roughness_N_per_s"]
+    assert m["activation_reversals_per_s"] <= 20.0, m["activation_reversals_per_s"]
+    assert m["grf_roughness_N_per_s"] <= 1500.0, m["grf_roughness_N_per_s"]
+    cop_rate = np.sqrt(np.mean((np.diff(result.cop) / problem.dt) ** 2))
+    assert cop_rate <= 0.6, cop_rate
     rise = list(m["activation_share"].values())[-1]
     assert fidelity.group_share(rise, EXTENSORS_PAPER) >= 0.5, rise
+
+
+def test_balanced_smooths_the_com_path_of_a_real_recording(tmp_path):
+    """The real squat's joint angles, replayed on the planar chain, wobble its COM at 2-3 Hz: the
+    COP that motion needs swings from far behind the heel to far past the toe. ``balanced``
+    smooths the COM's horizontal path (``BALANCE_COM_HZ``) before it keeps the COP inside the
+    foot, so the COP moves slowly (measured: RMS rate 0.36 m/s; 1.29 m/s when only the excess
+    over the foot's edges is corrected), with the poses changed by under 3 deg."""
+    problem = _real_squat(tmp_path)
+    model = problem.model
+    nominal, times = planner._expert_nominal(problem)
+    smooth = nominal.eased().smoothed(refine.Refine().smoothing_hz)
+    raw = refine.nominal_cop(model, smooth, smooth.time)
+    assert raw.min() < model.heel_x - 0.3 and raw.max() > model.toe_x + 0.3  # the check has something to do
+
+    def cop_rate(com_hz):
+        moved, change = refine.balanced(model, smooth, times, 0.03, com_hz=com_hz)
+        # the ends of the clamped spline (at rest where the recording still moves) left out
+        cop = refine.nominal_cop(model, moved, moved.time)[2:-2]
+        assert cop.min() >= model.heel_x and cop.max() <= model.toe_x
+        return np.sqrt(np.mean((np.diff(cop) / np.diff(moved.time[2:-2])) ** 2)), change
+
+    smoothed, change = cop_rate(refine.BALANCE_COM_HZ)
+    edges_only, _ = cop_rate(None)
+    assert smoothed <= 0.6 < 1.0 <= edges_only, (smoothed, edges_only)
+    assert change < np.radians(3.0)
+
+
+def test_keyframe_is_reached_at_the_nominals_time(tmp_path):
+    """The real squat's deepest pose is passed through, not held: the tracking enters its
+    tolerances about 0.1 s before the expert gets there. Given the nominal's keyframe times, the
+    keyframe counts as reached at the interval nearest its time inside the tolerances, so the
+    plan's keyframe time is the expert's, and the motion aligned on it follows the expert within
+    2.5 deg RMS (measured 1.4; 4.3 on the previous main, which counted a keyframe at first entry)."""
+    problem = _real_squat(tmp_path)
+    search = planner._Search(problem, search_preset("default"))
+    goals = planner._resolve(problem)
+    nominal, times = planner._expert_nominal(problem)
+    moved, _ = refine.balanced(problem.model, nominal.eased().smoothed(3.5), times, 0.03)
+    common = dict(
+        is_goal=lambda g, q, qd: search.is_goal(g, plan.PlanState(q, qd, None)), balance_tol=planner.BALANCE_TOLERANCE
+    )
+    args = (problem, search.simulator, goals, moved, refine.Refine())
+    timed = refine.track(*args, **common, times=times)
+    first = refine.track(*args, **common)
+    assert timed.ok and first.ok
+    interval = problem.control_steps * problem.dt
+    at_time, at_first = timed.reached_at[0] * interval, first.reached_at[0] * interval
+    assert abs(at_time - times[0]) <= interval + 1e-9 < 0.05 < abs(at_first - times[0]), (at_time, at_first, times)
+    result = plan.plan(problem, "default")
+    m = fidelity.metrics(problem, result)
+    assert m["angle_rms_deg"] <= 2.5, m["angle_rms_deg"]
+    assert abs(m["keyframe_time_error_s"][problem.keyframes[0].name]) <= interval + 1e-9
 
 
 def test_refinement_lowers_the_effort_of_a_searched_plan(paper):

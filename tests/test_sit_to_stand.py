@@ -6,8 +6,9 @@ import json
 
 import numpy as np
 import pytest
-from muscleplan import demo, pipeline, plan, retarget, sim
+from muscleplan import capture, demo, pipeline, plan, retarget, sim
 from muscleplan.cli.main import main
+from muscleplan.plan import fidelity
 from muscleplan.sim import reference
 from muscleplan.sim.statics import SEAT_COP_MARGIN, SEAT_FOOT_SHARE
 
@@ -251,3 +252,34 @@ def test_noisy_sit_to_stand_still_plans(tmp_path, rise):
     assert main(["run", str(path), "--out", str(out), "--quiet"]) == 0
     summary = json.loads((out / "plan.json").read_text())
     assert summary["complete"] and [k["name"] for k in summary["keyframes"]] == ["seat-off", "standing"]
+
+
+def test_two_rises_with_a_sit_down_between_are_planned(paper):
+    """``--rep all`` on two rises with a sit-down between (the built-in rise, then it backwards,
+    then again): the sit-down lands on the same seat, the seat carries the body from touch-down
+    (not only from the seated keyframe: from there the feet alone would have to hold a body
+    whose COM is behind the heel, and it lost its balance), the second seated keyframe is the
+    pose the body rests in on that seat (the first sitting's settling applied again: the
+    recorded pose only touches the seat, and it was never reached), and every keyframe is
+    reached at the expert's time (measured: 8.54 s against the expert's 8.42 s, keyframes within
+    0.04 s but the end 0.12 s, angle RMS 1.7 deg; the expert's motion with its COM path as
+    recorded, after the smoothed one failed to sit still on the seat in time)."""
+    t, q, _ = demo.expert_sit_to_stand()
+    twice = np.vstack([q, q[::-1][1:], q[1:]])
+    time = np.arange(len(twice)) / 100.0
+    kin = capture.kinematics_from_angles(time, twice, paper, source="twice.mot")
+    targets = pipeline.retarget_kinematics(kin, source="twice.mot", rep="all")
+    first, second = (k for k in targets.keyframes if k.seat == "on")
+    np.testing.assert_allclose(second.q, first.q, atol=1e-6)  # both sit still in the same recorded pose
+    assert any(c.target == second.name and "again" in c.reason for c in targets.changes)
+    problem = targets.problem()
+    result = plan.plan(problem, "default")
+    assert result.complete and result.feasible, result.diagnosis
+    assert result.stats["refinement"]["nominal"].startswith("expert")
+    assert [k.name for k in result.keyframes] == ["seat-off 1", "standing 1", "seated 2", "seat-off 2", "end"]
+    on = result.seat_force[:, 1] > 0.0
+    changes = np.flatnonzero(np.diff(on.astype(int))) * problem.dt  # off, down again, off again
+    assert len(changes) == 3 and changes[1] < result.keyframes[2].time - 1.0
+    m = fidelity.metrics(problem, result)
+    assert all(abs(e) <= 0.05 for name, e in m["keyframe_time_error_s"].items() if name != "end"), m
+    assert m["angle_rms_deg"] <= 3.0 and m["end_activation_excess"] <= 0.05
