@@ -287,6 +287,37 @@ def cmd_demo(args) -> int:
     return _plan_and_write(args, problem, settings, targets, {"source": source}, inputs)
 
 
+COMPILE_NOTICE_S = 2.0
+"""[s] Building the simulator longer than this prints a notice (``prepare_simulator``)."""
+
+
+def prepare_simulator(problem, device: str, *, notice_after: float | None = None) -> None:
+    """Build the simulator ``plan`` will use (its kernels are then loaded, and the plan finds
+    them so), saying so on stderr if that takes longer than ``notice_after`` (default
+    ``COMPILE_NOTICE_S``): the first run on a machine compiles them for its CPU or GPU, about a
+    minute on 2 cores, and Warp's kernel cache keeps them for later runs."""
+    import threading
+
+    from muscleplan import sim
+
+    def say():
+        print(
+            "  compiling the simulator's kernels for this machine (first run only: about a minute on 2 cores; "
+            "cached for later runs)...",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    notice = threading.Timer(COMPILE_NOTICE_S if notice_after is None else notice_after, say)
+    notice.daemon = True
+    notice.start()
+    try:
+        model = problem.model
+        sim.Simulator(model, device=device, dt=problem.dt, activation_dynamics=model.activation_dynamics)
+    finally:
+        notice.cancel()
+
+
 def _plan_and_write(args, problem, settings, targets, inputs: dict, input_files) -> int:
     """Plan, write the output folder atomically, print the summary; the exit code. The callers
     have checked ``--out`` before any work; ``atomic_directory`` checks it again under its lock."""
@@ -311,6 +342,8 @@ def _plan_and_write(args, problem, settings, targets, inputs: dict, input_files)
             else:
                 print("\r" + line.ljust(100), end="", file=sys.stderr, flush=True)
 
+    if not args.quiet:
+        prepare_simulator(problem, settings.device)
     result = run_plan(problem, settings, progress=progress)
     if live and not args.verbose:
         print("\r" + " " * 100 + "\r", end="", file=sys.stderr, flush=True)

@@ -166,3 +166,29 @@ def test_demo_writes_the_excitations_of_its_activation_dynamics(tmp_path, demo_o
     assert json.loads((plain / "plan.json").read_text())["inputs"]["activation_dynamics"] is False
     assert not (plain / "excitations.csv").exists() and not (plain / "excitations.sto").exists()
     assert pipeline.PlanRecord.read(plain).result.excitation is None
+
+
+def test_a_slow_first_compile_is_announced(monkeypatch, capsys):
+    """Building the simulator (a first run compiles its kernels: about a minute on 2 cores) says
+    so on stderr when it takes a while, and says nothing when the kernels are cached."""
+    import importlib
+    import time
+
+    from muscleplan import demo, sim
+
+    cli = importlib.import_module("muscleplan.cli.main")
+
+    problem, _, _ = demo.demo_problem(sim.preset("paper"))
+    built = []
+
+    class Slow:
+        def __init__(self, model, **kwargs):
+            built.append(kwargs["device"])
+            time.sleep(0.3)
+
+    monkeypatch.setattr(sim, "Simulator", Slow)
+    cli.prepare_simulator(problem, "cpu", notice_after=0.05)
+    assert built == ["cpu"] and "compiling the simulator's kernels" in capsys.readouterr().err
+    cli.prepare_simulator(problem, "cpu", notice_after=1.0)
+    time.sleep(1.0)  # the notice would have fired by now had it not been cancelled
+    assert capsys.readouterr().err == ""
