@@ -526,7 +526,8 @@ def _refine(problem: Problem, search: _Search, searched: Plan | None, tried: lis
         # a balanced motion's COM path is smoothed first (``refine.BALANCE_COM_HZ``); where that
         # fails, the same motion with its COM path as recorded (only corrected where the COP
         # leaves the foot) is tried before anything slows down: smoothing moved the phone video's
-        # squat, its COM near the heel at the bottom, 4 deg and it could not be followed
+        # squat 4 deg, and from its start (standing with the COM 4 cm from the toe) it could not
+        # be followed
         for com_hz in (refine.BALANCE_COM_HZ, None) if problem.balance else (None,):
             moved, change = smooth, 0.0
             if problem.balance:
@@ -578,9 +579,10 @@ lowest it gets before the seated keyframe (``_touch_down``: seat-off mirrored, a
 def _seated_spans(keyframes, times, model=None, nominal=None) -> list[tuple[float, float]]:
     """(begin, end) [s] of each stretch spent on the seat, on the clock of ``times`` (one per
     keyframe): up to each seat-off keyframe from the keyframe before it (the start for the
-    first), or, where that is a seated keyframe reached by sitting down from a keyframe before
-    it, from the touch-down on the seat in ``nominal``'s motion (``_touch_down``; needs ``model``
-    and ``nominal``): the seat carries the body from there, and the feet alone need not."""
+    first), or, where that is a seated keyframe, from the touch-down on the seat in
+    ``nominal``'s motion since the keyframe (or the start) before it (``_touch_down``; needs
+    ``model`` and ``nominal``; a body seated all along touches down at the seated keyframe
+    itself): the seat carries the body from there, and the feet alone need not."""
     spans = []
     if times is None:
         return spans
@@ -588,8 +590,8 @@ def _seated_spans(keyframes, times, model=None, nominal=None) -> list[tuple[floa
         if kf.seat != "off":
             continue
         begin = times[i - 1] if i > 0 else 0.0
-        if i > 1 and keyframes[i - 1].seat == "on" and nominal is not None:
-            begin = _touch_down(model, nominal, times[i - 2], times[i - 1])
+        if i > 0 and keyframes[i - 1].seat == "on" and nominal is not None:
+            begin = _touch_down(model, nominal, times[i - 2] if i > 1 else 0.0, times[i - 1])
         spans.append((begin, times[i]))
     return spans
 
