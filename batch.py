@@ -15,8 +15,10 @@ re-run skips every trial whose complete folder (or, for bad input, whose record 
 ``DIR/index.html`` at the end, so a killed batch loses at most the trials that were running.
 
 Where trials run (``Executor``): in this process (``jobs=1``), a pool of local worker processes
-(default: one per core; a worker that dies is replaced and its trial retried), or Ray tasks on
-an existing cluster (``ray_address``; one CPU per task, one GPU with ``--device cuda``).
+(default: one per core; a worker that dies is replaced and its trial retried), Ray tasks on
+an existing cluster (``ray_address``; one CPU per task, one GPU with ``--device cuda``), or in
+this process ``lockstep`` trials at a time with their simulator launches shared
+(``plan.lockstep``: the plans are the same as alone; for a GPU, which one plan leaves idle).
 """
 
 from __future__ import annotations
@@ -605,6 +607,38 @@ class InProcess:
         """Nothing to release: the trials ran in this process."""
 
 
+class Lockstep(InProcess):
+    """Up to ``size`` trials at a time in this process, in lockstep (``plan.lockstep``): each
+    trial is ``run_trial`` in its own thread, one thread at a time, and their simulator calls
+    are merged into shared launches. A trial's files are what it writes alone (its plan is bit
+    for bit the same); its ``seconds`` is the wall time of its group."""
+
+    def __init__(self, size: int):
+        super().__init__()
+        self.name = f"this process, {size} trials in lockstep"
+        self.size = size
+
+    def wait(self, timeout):
+        from muscleplan.plan import lockstep
+
+        if not self._queue:
+            return []
+        specs = [self._queue.popleft() for _ in range(min(self.size, len(self._queue)))]
+        start = time.perf_counter()
+        results = lockstep.run([functools.partial(run_trial, spec) for spec in specs])
+        seconds = time.perf_counter() - start
+        finished = []
+        for spec, result in zip(specs, results):
+            if isinstance(result, KeyboardInterrupt):
+                raise result
+            if isinstance(result, BaseException):  # run_trial catches what a trial raises: a bug here
+                result = _Crashed(f"lockstep: {type(result).__name__}: {result}")
+            else:
+                result = {**result, "seconds": seconds}
+            finished.append((spec, result))
+        return finished
+
+
 class LocalPool:
     """``jobs`` worker processes (``python -m muscleplan.batch --worker``: fresh interpreters, so
     nothing is shared with the driver), each running one trial at a time. A worker that dies
@@ -832,9 +866,13 @@ def run_trials(
     retries: int = 2,
     quiet: bool = False,
     stream=None,
+    lockstep: int | None = None,
 ) -> BatchResult:
     """Run every one of ``trials`` not already done into the batch folder ``out``; ``inputs``:
-    files the folder must not hold (the manifest)."""
+    files the folder must not hold (the manifest); ``lockstep``: run that many at a time in
+    this process with shared simulator launches (``Lockstep``) instead of ``jobs`` processes."""
+    if lockstep is not None and (lockstep < 1 or jobs is not None or ray_address):
+        raise InputError(f"--lockstep {lockstep}: expected a whole number >= 1, and not with --jobs or --ray")
     start = time.perf_counter()
     batch = check_batch_folder(out, inputs=inputs)
     for trial in trials:
@@ -859,6 +897,8 @@ def run_trials(
     if todo:  # connect first: a refused --ray leaves nothing behind
         if ray_address:
             executor = RayCluster(ray_address, gpus=1.0 if device.startswith("cuda") else 0.0)
+        elif lockstep is not None:
+            executor = Lockstep(min(lockstep, len(todo)))
         elif (jobs or os.cpu_count() or 1) <= 1 or len(todo) == 1:
             executor = InProcess()
         else:

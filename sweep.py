@@ -92,7 +92,7 @@ def point_profile(base: dict, values: dict) -> dict:
 
 def run_sweep(
     input_path, user, varies: list[str], out, *, options: dict | None = None, jobs=None, ray_address=None,
-    device="cpu", quiet=False,
+    device="cpu", quiet=False, lockstep=None,
 ):  # fmt: skip
     """Plan every grid point (module docstring); returns the batch result and the sweep rows."""
     from muscleplan import batch, sim
@@ -136,7 +136,9 @@ def run_sweep(
             path.write_text(text)
         trials.append(batch.Trial(point, input_path.resolve(), path, dict(options or {}), f"sweep point {point}"))
         points.append((point, values))
-    result = batch.run_trials(trials, folder, jobs=jobs, ray_address=ray_address, device=device, quiet=quiet)
+    result = batch.run_trials(
+        trials, folder, jobs=jobs, ray_address=ray_address, device=device, quiet=quiet, lockstep=lockstep
+    )
     rows = sweep_rows(folder, points, result.rows, muscles)
     write_sweep_csv(folder / "sweep.csv", rows, keys, muscles)
     sweep_figure(folder / "sweep.png", rows, keys)

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Every GPU measurement in one device call: the CUDA tests, simulator throughput (Warp CPU vs
-# CUDA, and NumPy), the planning benchmark on cpu and cuda. Writes into $OUT (default
+# CUDA, and NumPy), the planning benchmark on cpu and cuda, and a sweep of plans in lockstep. Writes into $OUT (default
 # bench/results). Run from the project root with warp importable and the project importable as
 # `muscleplan` (on the device machine: PYTHONPATH=/root/site:/root/pkgs with
 # /root/pkgs/muscleplan -> the project root).
@@ -18,8 +18,11 @@ if python -c "import pytest" 2>/dev/null; then
 else
   echo "pytest not installed here" > "$out/test_cuda.txt"
 fi
-timeout 150 python bench/sim_throughput.py --batches ${BATCHES:-1000,10000,59049} --skip mujoco \
+timeout 120 python bench/sim_throughput.py --batches ${BATCHES:-1000,10000,59049} --skip mujoco \
   --json "$out/sim_throughput.json" > "$out/sim_throughput.txt" 2>&1
-timeout 260 python bench/plan_squat.py --devices cpu,cuda --json "$out/plan_squat.json" \
+timeout 200 python bench/plan_squat.py --devices cpu,cuda --json "$out/plan_squat.json" \
   > "$out/plan_squat.txt" 2>&1
+# many plans at once: one after another vs in lockstep (plan.plan_many), on the GPU
+timeout 100 python bench/plan_squat.py --devices cuda --cases "" --sweep ${SWEEP:-8} \
+  --json "$out/plan_sweep.json" > "$out/plan_sweep.txt" 2>&1
 tail -n 40 "$out"/*.txt

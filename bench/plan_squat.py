@@ -12,7 +12,10 @@ Cases:
   ``squat-search-dynamics`` (not in the default cases) the same with the preset's dynamics;
 - ``demo``: the built-in demo (``demo.demo_problem``: the expert's squat followed);
 - ``moco-rise``: rising from Moco's squat pose on ``moco-squat`` (dorsiflexion 28.6, knee 114.6,
-  hip 114.6 deg -> standing), from the two poses alone, as ``squat``.
+  hip 114.6 deg -> standing), from the two poses alone, as ``squat``;
+- ``--sweep N``: N users of the ``squat`` case (quadriceps 50..100%, two trunk masses) planned one
+  after another and then in lockstep (``plan.plan_many``: their launches shared), with plans/s,
+  the speed-up and whether every plan came out identical.
 
 Writes per case: preset, device, plan_seconds, the profile (seconds copying to the device,
 simulating, copying back, and the host's share: search bookkeeping, heuristics, refinement),
@@ -119,11 +122,74 @@ def run_case(name, build, device):
     return row
 
 
+def sweep_problems(count: int):
+    """``count`` users for the ``squat`` case: quadriceps (vasti and rectus femoris) at 50..100%
+    and the trunk 1.0 or 1.3 times as heavy, alternately (what ``muscleplan sweep`` plans)."""
+    paper = sim.preset("paper")
+    out = []
+    for k, factor in enumerate(np.linspace(0.5, 1.0, count)):
+        spec = sim.BodySpec(
+            segment_scale={}, segment_mass={"chest": 1.3} if k % 2 else {},
+            muscle_strength={"vasti": float(factor), "rectus_femoris": float(factor)},
+        )  # fmt: skip
+        out.append(squat_problem(sim.build_model(spec, paper))[0])
+    return out
+
+
+def run_sweep(count: int, device: str):
+    """The sweep's plans one after another, then all in lockstep (``plan.plan_many``), same run."""
+    problems = sweep_problems(count)
+    settings = search(device)
+    warm = dataclasses.replace(settings, budgets=plan.Budgets(max_expansions=3, max_seconds=30))
+    plan.plan_many(problems[:2], warm)  # warm-up: compile the shared kernel too
+    t0 = time.perf_counter()
+    alone = [plan.plan(p, settings) for p in problems]
+    sequential = time.perf_counter() - t0
+    stats = {}
+    t0 = time.perf_counter()
+    many = plan.plan_many(problems, settings, stats=stats)
+    lockstep = time.perf_counter() - t0
+    identical = all(
+        np.array_equal(a.q, m.q) and np.array_equal(a.activation, m.activation) and a.cost == m.cost
+        for a, m in zip(alone, many)
+    )
+    calls = sum(a.stats["profile"]["calls"] for a in alone)
+    row = {
+        "case": f"sweep-{count}",
+        "device": many[0].stats["device"],
+        "plans": count,
+        "sequential_seconds": sequential,
+        "lockstep_seconds": lockstep,
+        "sequential_plans_per_s": count / sequential,
+        "lockstep_plans_per_s": count / lockstep,
+        "lockstep_speedup": sequential / lockstep,
+        "identical": identical,
+        "feasible": sum(m.feasible for m in many),
+        "launches_alone": calls,
+        "launches_lockstep": stats["launches"],
+        "lockstep_simulate_s": sum(m.stats["profile"]["simulate_s"] for m in many),
+        "lockstep_host_s": sum(m.stats["profile"]["host_s"] for m in many),
+    }
+    print(
+        f"sweep of {count} on {row['device']}: one after another {sequential:.2f} s "
+        f"({row['sequential_plans_per_s']:.2f} plans/s, {calls} launches), lockstep {lockstep:.2f} s "
+        f"({row['lockstep_plans_per_s']:.2f} plans/s, "
+        f"{stats['launches']} launches): {row['lockstep_speedup']:.2f}x; identical plans: {identical}; "
+        f"{row['feasible']}/{count} feasible",
+        flush=True,
+    )
+    return row
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--json", type=Path)
     parser.add_argument("--devices", default=None, help="comma list (default: cpu, and cuda when present)")
     parser.add_argument("--cases", default="squat,squat-search,demo,moco-rise")
+    parser.add_argument(
+        "--sweep", type=int, default=0, metavar="N",
+        help="also plan N users of the squat case one after another and in lockstep (plan.plan_many)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     import warp as wp
 
@@ -138,14 +204,17 @@ def main(argv=None):
         "demo": demo_problem,
         "moco-rise": moco_rise_problem,
     }
-    unknown = sorted(set(args.cases.split(",")) - set(builders))
+    unknown = sorted(set(args.cases.split(",")) - set(builders) - {""})
     if unknown:
         parser.error(f"--cases: unknown {', '.join(unknown)}; expected some of {', '.join(builders)}")
     print(
         f"{'case':12s} {'device':6s} {'plan':>9s} | {'sim':>6s} {'copies':>6s} {'host':>6s} | {'calls':>6s} "
         f"{'candidates':>9s} | {'exp':>5s} {'feas.':5s} {'effort':>6s} {'motion':>7s}"
     )
-    rows = [run_case(case, builders[case], device) for device in devices for case in args.cases.split(",")]
+    cases = [c for c in args.cases.split(",") if c]
+    rows = [run_case(case, builders[case], device) for device in devices for case in cases]
+    if args.sweep:
+        rows += [run_sweep(args.sweep, device) for device in devices]
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.json.with_suffix(".tmp")

@@ -711,11 +711,16 @@ def cmd_batch(args) -> int:
     address = args.ray
     if not args.quiet:
         trials = batch.read_manifest(args.manifest)
-        where = f"Ray ({address})" if address else f"{min(jobs or os.cpu_count() or 1, len(trials))} local process(es)"
+        where = f"{min(jobs or os.cpu_count() or 1, len(trials))} local process(es)"
+        if address:
+            where = f"Ray ({address})"
+        elif args.lockstep:
+            where = f"this process, {min(args.lockstep, len(trials))} trial(s) in lockstep"
         print(f"batch of {len(trials)} trial(s) from {args.manifest} on {where} -> {args.out}", file=sys.stderr)
     result = batch.run_batch(
-        args.manifest, args.out, jobs=jobs, ray_address=address, device=device, retries=args.retries, quiet=args.quiet
-    )
+        args.manifest, args.out, jobs=jobs, ray_address=address, device=device, retries=args.retries, quiet=args.quiet,
+        lockstep=args.lockstep,
+    )  # fmt: skip
     if not args.quiet:
         counts = {s: sum(r["status"] == s for r in result.rows) for s in batch.STATUSES}
         print(
@@ -736,7 +741,7 @@ def cmd_sweep(args) -> int:
         raise InputError("--user: a sweep varies a user profile; give the base one, e.g. --user me.toml")
     result, rows = sweep.run_sweep(
         args.input, args.user, args.vary, args.out, options=_run_options_given(args), jobs=_jobs(args),
-        ray_address=args.ray, device=_check_device(args.device), quiet=args.quiet,
+        ray_address=args.ray, device=_check_device(args.device), quiet=args.quiet, lockstep=args.lockstep,
     )  # fmt: skip
     if not args.quiet:
         feasible = sum(bool(r.get("feasible")) for r in rows)
@@ -773,6 +778,11 @@ def _pool_options(parser) -> None:
     parser.add_argument(
         "--ray", help="run the trials as Ray tasks: 'auto' (the cluster this machine belongs to) or ADDRESS "
         "(host:port of 'ray start --head'); needs muscleplan[cluster]"
+    )  # fmt: skip
+    parser.add_argument(
+        "--lockstep", type=int, metavar="N",
+        help="plan N trials at a time in this process, their simulator launches shared (the same plans as alone; "
+        "for --device cuda, where one plan leaves the GPU idle); not with --jobs or --ray",
     )  # fmt: skip
 
 

@@ -9,7 +9,7 @@ expert's, ``Problem.reference``) with minimum-effort activations.
 
 from muscleplan.plan.astar import SearchNode, SearchResult, astar
 from muscleplan.plan.heuristics import energy_bound, mechanical_energy, paper_estimate
-from muscleplan.plan.planner import action_matrix, com_tolerance, plan, standing_start
+from muscleplan.plan.planner import action_matrix, com_tolerance, plan, plan_many, standing_start
 from muscleplan.plan.presets import SEARCH_PRESETS, search_preset
 from muscleplan.plan.refine import Refine, minimum_effort_hold
 from muscleplan.plan.types import (
@@ -52,6 +52,7 @@ __all__ = [
     "minimum_effort_hold",
     "paper_estimate",
     "plan",
+    "plan_many",
     "search_preset",
     "standing_start",
 ]

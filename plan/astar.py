@@ -82,6 +82,7 @@ def astar(
     max_nodes: int | None = None,
     progress: Callable[[int, SearchNode], None] | None = None,
     bounded: bool = False,
+    clock: Callable[[], float] = time.perf_counter,
 ) -> SearchResult:
     """Search from ``start`` until ``is_goal``; never raises for budgets or dead ends.
 
@@ -98,12 +99,13 @@ def astar(
     a child whose key was reached before with a lower or equal g is dropped; one whose key was
     expanded already is dropped too, unless ``bounded`` (then it is reopened when cheaper).
     ``bounded``: the cost is within ``weight`` x the optimum for any ``batch`` (module text).
+    ``clock``: what ``max_seconds`` and ``seconds`` are measured with [s].
     """
     if weight < 1.0 or not math.isfinite(weight):
         raise ValueError(f"weight = {weight}: expected a finite value >= 1")
     if batch < 1:
         raise ValueError(f"batch = {batch}: expected >= 1")
-    t0 = time.perf_counter()
+    t0 = clock()
     root = SearchNode(start, 0.0, float(heuristic([start])[0]), None, 0)
     counter = 0
     root_key = key(start)
@@ -120,12 +122,12 @@ def astar(
             # the best node generated so far already meets the goal but was not popped before the
             # budget ran out: a (bounded-suboptimal) solution, not a failure
             status, budget = "found", None
-        return SearchResult(status, _path(node), node.g, expansions, generated, time.perf_counter() - t0, budget)
+        return SearchResult(status, _path(node), node.g, expansions, generated, clock() - t0, budget)
 
     while open_heap:
         if max_expansions is not None and expansions >= max_expansions:
             return finish("budget", best, "expansions")
-        if max_seconds is not None and time.perf_counter() - t0 >= max_seconds:
+        if max_seconds is not None and clock() - t0 >= max_seconds:
             return finish("budget", best, "seconds")
         if max_nodes is not None and generated >= max_nodes:
             return finish("budget", best, "nodes")

@@ -12,12 +12,11 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-import time
 
 import numpy as np
 from muscleplan import sim
 from muscleplan.errors import InfeasibleError
-from muscleplan.plan import heuristics, refine, scoring
+from muscleplan.plan import heuristics, lockstep, refine, scoring
 from muscleplan.plan.astar import astar
 from muscleplan.plan.types import KeyframeResult, Plan, PlanState, Problem, Search
 from muscleplan.sim import reference
@@ -169,8 +168,10 @@ class _Search:
         self.model = problem.model
         self.problem = problem
         # the model decides whether the controls are excitations (activation dynamics) or activations
-        self.simulator = sim.Simulator(
-            problem.model, device=settings.device, dt=problem.dt, activation_dynamics=problem.model.activation_dynamics
+        options = dict(device=settings.device, dt=problem.dt, activation_dynamics=problem.model.activation_dynamics)
+        shared = lockstep.current()  # in plan_many: launches shared with the other plans
+        self.simulator = (
+            sim.Simulator(problem.model, **options) if shared is None else shared.client(problem.model, **options)
         )
         self.successors_simulated = 0
         self._scorer = None  # plan.scoring.Scorer, made on first use
@@ -315,14 +316,14 @@ def plan(problem: Problem, search: Search | str = "default", *, progress=None) -
     # compile the kernels (first use on this machine) before the budget clock starts
     state.simulator.rollout(start.q[None], start.qd[None], start.a[None], start.a[None], 1)
     warm = dict(state.simulator.profile)
-    t0 = time.perf_counter()
+    t0 = lockstep.now()
     tried: list = []
     # nothing to follow when the start already meets every keyframe: the search returns at once
     moving = not all(state.is_goal(goal, start) for goal in _resolve(problem))
     if settings.refine.enabled and settings.refine.tempo == "expert" and moving:
         followed = _refine(problem, state, None, tried)
         if followed is not None:
-            followed.stats["seconds"] = time.perf_counter() - t0
+            followed.stats["seconds"] = lockstep.now() - t0
             followed.stats["profile"] = _profile(state, followed.stats["seconds"], warm)
             followed.stats["budgets"] = {
                 "max_expansions": settings.budgets.max_expansions,
@@ -333,7 +334,7 @@ def plan(problem: Problem, search: Search | str = "default", *, progress=None) -
     budgets = settings.budgets
     for attempt in range(settings.attempts):
         left = settings.attempts - attempt
-        spent = time.perf_counter() - t0
+        spent = lockstep.now() - t0
         share = _Share(
             max(1, (budgets.max_expansions - total) // left), (budgets.max_seconds - spent) / left, budgets.max_nodes
         )
@@ -360,12 +361,36 @@ def plan(problem: Problem, search: Search | str = "default", *, progress=None) -
     if settings.refine.enabled:
         best.stats.setdefault("refinement", dict(nominal=None, tried=tried))
         best.stats["refinement"]["searched"] = dict(effort=searched_effort, duration_s=searched_duration)
-    best.stats["seconds"] = time.perf_counter() - t0
+    best.stats["seconds"] = lockstep.now() - t0
     best.stats["profile"] = _profile(state, best.stats["seconds"], warm)
     best.stats["successors"] = state.successors_simulated
     best.stats["expansions_all_attempts"] = total
     best.stats["budgets"] = {"max_expansions": budgets.max_expansions, "max_seconds": budgets.max_seconds}
     return best
+
+
+def plan_many(problems, search: Search | str | list = "default", *, stats: dict | None = None) -> list[Plan]:
+    """``plan(problem, search)`` for every problem, in lockstep (``plan.lockstep``): the plans'
+    simulator calls are merged into shared launches of ``sim.SharedSimulator``, so that N plans
+    cost about one plan's launches (what a GPU needs; on the CPU the host work, which is most of
+    a plan's time there, stays as it is). The problems may differ in user, strength, keyframes
+    and preset; those of the same muscle and body counts and kernel variant share launches.
+
+    ``search``: one setting (a ``Search`` or a preset name) for all, or one per problem. Each
+    plan is bit for bit the plan ``plan`` makes of its problem alone on the same device, unless
+    a seconds budget stopped it (its clock then counts only its own time: ``lockstep.now``);
+    its ``stats["seconds"]`` is that own time. ``stats`` (optional dict) gets the number of
+    shared launches and candidates. An error of one plan is raised after all have finished.
+    """
+    problems = list(problems)
+    settings = list(search) if isinstance(search, list | tuple) else [search] * len(problems)
+    if len(settings) != len(problems):
+        raise ValueError(f"plan_many: {len(settings)} search settings for {len(problems)} problems")
+    results = lockstep.run([lambda p=p, s=s: plan(p, s) for p, s in zip(problems, settings)], stats=stats)
+    for result in results:
+        if isinstance(result, BaseException):
+            raise result
+    return results
 
 
 def _profile(search: _Search, seconds: float, before: dict) -> dict:
@@ -662,7 +687,7 @@ def _progress(result: Plan):
 
 
 def _plan_once(problem: Problem, search, budgets: _Share, progress, t0) -> Plan:
-    t_start = time.perf_counter()
+    t_start = lockstep.now()
     goals = _resolve(problem)
     state, path_nodes = problem.start, []
     reached_at: list[int | None] = []
@@ -677,7 +702,7 @@ def _plan_once(problem: Problem, search, budgets: _Share, progress, t0) -> Plan:
         for target in [*_via_goals(problem, origin, goal, search), goal]:
             remaining = _Share(
                 budgets.max_expansions - expansions,
-                budgets.max_seconds - (time.perf_counter() - t_start),
+                budgets.max_seconds - (lockstep.now() - t_start),
                 budgets.max_nodes,
             )
             if remaining.max_expansions <= 0 or (remaining.max_seconds <= 0 and expansions > 0):
@@ -694,6 +719,7 @@ def _plan_once(problem: Problem, search, budgets: _Share, progress, t0) -> Plan:
                     weight=settings.heuristic_weight,
                     batch=settings.batch,
                     bounded=settings.bounded,
+                    clock=lockstep.now,
                     max_expansions=remaining.max_expansions,
                     max_seconds=max(remaining.max_seconds, 1e-9),
                     max_nodes=remaining.max_nodes,
@@ -780,7 +806,7 @@ def _assemble(problem, search, goals, schedule, reached_at, status, expansions, 
     stats = dict(
         expansions=expansions,
         successors=search.successors_simulated,
-        seconds=time.perf_counter() - t0,
+        seconds=lockstep.now() - t0,
         device=search.simulator.device,
         status=status,
         heuristic=settings.heuristic,
@@ -818,7 +844,7 @@ def _diagnose(problem, search, results, act, status, expansions, t0, share=None)
     model = problem.model
     budgets = search.settings.budgets
     if status == "budget":
-        spent = time.perf_counter() - t0
+        spent = lockstep.now() - t0
         hit_expansions = share is not None and expansions >= share.max_expansions
         which = "expansions" if hit_expansions else "time"
         reason = (

@@ -17,7 +17,7 @@ from muscleplan.sim.model_io import (
 )
 from muscleplan.sim.reference import Dynamics, energy, kinematics, mass_matrix
 from muscleplan.sim.reference import dynamics as evaluate
-from muscleplan.sim.simulator import PROFILE_FIELDS, Simulator
+from muscleplan.sim.simulator import PROFILE_FIELDS, SharedSimulator, Simulator
 from muscleplan.sim.statics import (
     gravity_torque,
     hold_activations,
@@ -53,6 +53,7 @@ __all__ = [
     "Model",
     "RolloutResult",
     "PROFILE_FIELDS",
+    "SharedSimulator",
     "Simulator",
     "Trajectory",
     "build_model",

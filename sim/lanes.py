@@ -40,16 +40,21 @@ def default_lanes() -> int:
     return 16 if " avx512f" in flags else 8
 
 
-def _make_rollout(nmuscle: int, nbody: int, lanes: int, variant: Variant):
+def _make_rollout(nmuscle: int, nbody: int, lanes: int, variant: Variant, shared: bool = False):
     """The lane rollout kernel for ``nmuscle`` muscles and ``nbody`` bodies (compile-time
     counts, as in ``sim.kernels``). Thread t simulates candidates offset + t * lanes + l for
-    l < lanes, those below ``end``; the last group's missing lanes repeat candidate end - 1."""
+    l < lanes, those below ``end``; the last group's missing lanes repeat candidate end - 1.
+    ``shared``: the form for several models, as in ``sim.kernels``; a thread's lanes take the
+    model of its first candidate, so each group of ``lanes`` candidates must be of one model
+    (``sim.SharedSimulator`` pads each model's rows to whole groups)."""
     o = ops(lanes)
     vl, joints, muscles, dead = o.T, o.joints, o.muscles, o.dead
     advance = stages(lanes, nmuscle, nbody, False, variant).advance
 
-    def _rollout(
+    @wp.func(module="unique", inline=True)
+    def simulate(
         model: ModelArrays,
+        base: int,
         q_start: wp.array(dtype=wp.vec4),
         qd_start: wp.array(dtype=wp.vec4),
         act_start: wp.array2d(dtype=float),
@@ -58,9 +63,7 @@ def _make_rollout(nmuscle: int, nbody: int, lanes: int, variant: Variant):
         dt: float,
         activation_dynamics: int,
         record_every: int,
-        offset: int,
         end: int,
-        # outputs
         q_out: wp.array(dtype=wp.vec4),
         qd_out: wp.array(dtype=wp.vec4),
         act_out: wp.array2d(dtype=float),
@@ -72,7 +75,7 @@ def _make_rollout(nmuscle: int, nbody: int, lanes: int, variant: Variant):
         traj_qd: wp.array2d(dtype=wp.vec4),
         traj_act: wp.array3d(dtype=float),
     ):
-        base = wp.tid() * lanes + offset
+        """The candidates base .. base + lanes - 1 (those below ``end``): the step loop, then their results."""
         q = joints(0.0)
         qd = joints(0.0)
         act = muscles(0.0)
@@ -132,16 +135,55 @@ def _make_rollout(nmuscle: int, nbody: int, lanes: int, variant: Variant):
                 flags_out[c] = flags
                 seat_out[c] = track[1, lane]
 
+    def _rollout(
+        model: ModelArrays,
+        models: wp.array(dtype=ModelArrays),
+        model_of: wp.array(dtype=int),
+        q_start: wp.array(dtype=wp.vec4),
+        qd_start: wp.array(dtype=wp.vec4),
+        act_start: wp.array2d(dtype=float),
+        control: wp.array3d(dtype=float),
+        steps: int,
+        dt: float,
+        activation_dynamics: int,
+        record_every: int,
+        offset: int,
+        end: int,
+        # outputs
+        q_out: wp.array(dtype=wp.vec4),
+        qd_out: wp.array(dtype=wp.vec4),
+        act_out: wp.array2d(dtype=float),
+        work_out: wp.array(dtype=wp.vec4),
+        margin_out: wp.array(dtype=float),
+        flags_out: wp.array(dtype=int),
+        seat_out: wp.array(dtype=float),
+        traj_q: wp.array2d(dtype=wp.vec4),
+        traj_qd: wp.array2d(dtype=wp.vec4),
+        traj_act: wp.array3d(dtype=float),
+    ):
+        base = wp.tid() * lanes + offset
+        if wp.static(shared):  # the model of the group's first candidate (sim.SharedSimulator)
+            simulate(
+                models[model_of[base]], base, q_start, qd_start, act_start, control, steps, dt, activation_dynamics,
+                record_every, end, q_out, qd_out, act_out, work_out, margin_out, flags_out, seat_out, traj_q, traj_qd,
+                traj_act,
+            )  # fmt: skip
+        else:
+            simulate(
+                model, base, q_start, qd_start, act_start, control, steps, dt, activation_dynamics, record_every, end,
+                q_out, qd_out, act_out, work_out, margin_out, flags_out, seat_out, traj_q, traj_qd, traj_act,
+            )  # fmt: skip
+
     return _rollout
 
 
 _VARIANTS: dict = {}
 
 
-def rollout_kernel(nmuscle: int, nbody: int, lanes: int, variant: Variant = PLAIN):
+def rollout_kernel(nmuscle: int, nbody: int, lanes: int, variant: Variant = PLAIN, shared: bool = False):
     """The lane rollout kernel for a model's muscle and body counts and ``variant``
-    (``sim.arrays.Variant``; cached, CPU only)."""
-    key = (nmuscle, nbody, lanes, variant)
+    (``sim.arrays.Variant``; cached, CPU only); ``shared``: the form for several models."""
+    key = (nmuscle, nbody, lanes, variant, shared)
     if key not in _VARIANTS:
         # -ffp-contract=fast: FMA across Warp's one-operation statements, as in sim.kernels.
         # -fno-unroll-loops: clang otherwise unrolls each fixed-length lane loop of Warp's vector
@@ -153,7 +195,7 @@ def rollout_kernel(nmuscle: int, nbody: int, lanes: int, variant: Variant = PLAI
             flags += " -mprefer-vector-width=512"
         options = {"enable_backward": False, "cpu_compiler_flags": flags}
         _VARIANTS[key] = wp.kernel(
-            _make_rollout(nmuscle, nbody, lanes, variant),
+            _make_rollout(nmuscle, nbody, lanes, variant, shared),
             module="unique",
             module_options=options,
         )

@@ -47,6 +47,39 @@ def _warp(device: str = "cpu"):
     return wp
 
 
+def check_rollout(nm: int, q, qd, activation, control, steps, record_every):
+    """``Simulator.rollout``'s inputs checked (``ValueError`` naming the argument) and as float32
+    arrays (q, qd, activation, control of shape (B, S, nm))."""
+    q = np.asarray(q, dtype=_F32)
+    nbatch = q.shape[0] if q.ndim == 2 else -1
+    expected = {
+        "q": (q, (nbatch, NJOINT)),
+        "qd": (np.asarray(qd, dtype=_F32), (nbatch, NJOINT)),
+        "activation": (np.asarray(activation, dtype=_F32), (nbatch, nm)),
+    }
+    for name, (value, shape) in expected.items():
+        if nbatch < 1 or value.shape != shape:
+            raise ValueError(f"rollout: {name} has shape {value.shape}, expected {shape} (B, {shape[1]}) with B >= 1")
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"rollout: {name} contains NaN or inf")
+    ctrl = np.asarray(control, dtype=_F32)
+    if ctrl.ndim == 2:
+        ctrl = ctrl[:, None, :]
+    if ctrl.ndim != 3 or ctrl.shape[0] != nbatch or ctrl.shape[2] != nm:
+        raise ValueError(
+            f"rollout: control has shape {np.shape(control)}, expected ({nbatch}, {nm}) or ({nbatch}, S, {nm})"
+        )
+    if not isinstance(steps, (int, np.integer)) or steps < 1 or steps % ctrl.shape[1]:
+        raise ValueError(
+            f"rollout: steps = {steps}: expected a positive multiple of the {ctrl.shape[1]} control segments"
+        )
+    if record_every < 0 or (record_every and steps % record_every):
+        raise ValueError(f"rollout: record_every = {record_every}: expected 0 or a divisor of steps = {steps}")
+    if not np.all(np.isfinite(ctrl)):
+        raise ValueError("rollout: control contains NaN or inf")
+    return q, expected["qd"][0], expected["activation"][0], np.ascontiguousarray(ctrl)
+
+
 class Simulator:
     """Runs B candidate futures of one model in one kernel launch (``cpu`` or ``cuda``).
 
@@ -79,6 +112,7 @@ class Simulator:
         max_registers: int | None = None,
         by_value: bool | None = None,
         lanes: int | None = None,
+        _shared: bool = False,
     ):
         if not (np.isfinite(dt) and 0.0 < dt <= 0.01):
             raise ValueError(f"dt = {dt}: expected 0 < dt <= 0.01 s")
@@ -117,20 +151,25 @@ class Simulator:
                 f"not of lanes = {lanes}"
             )
         self.lanes = int(lanes)
+        if by_value is None:
+            by_value = self._device.is_cuda and not _shared
+        if _shared and by_value:
+            raise ValueError("by_value: not with several models (their parameters are read from an array of models)")
         # pulley models (every path of order 1) get the kernel with constant moment arms
         variant = arrays.model_variant(model)
         if self.lanes > 1:
-            self._kernel = lane_kernels.rollout_kernel(model.nmuscle, model.nbody, self.lanes, variant)
+            self._kernel = lane_kernels.rollout_kernel(model.nmuscle, model.nbody, self.lanes, variant, _shared)
         else:
             self._kernel = kernels.rollout_kernel(
                 model.nmuscle, model.nbody, fast_math=self.fast_math, max_registers=max_registers,
-                by_value=self._device.is_cuda if by_value is None else bool(by_value), variant=variant,
+                by_value=bool(by_value), variant=variant, shared=_shared,
             )  # fmt: skip
         self.model, self.dt, self.activation_dynamics = model, float(dt), bool(activation_dynamics)
         self.device = str(self._device)
         cores = os.cpu_count() or 1
         self.threads = 1 if self._device.is_cuda else max(1, int(threads or cores))
         self._arrays = arrays.put_model(model, self._device)
+        self._no_models = wp.empty(0, dtype=arrays.ModelArrays, device=self._device)  # one-model kernels
         # Compile/load once here: concurrent first launches from the pool would race.
         wp.load_module(self._kernel.module, device=self._device, block_dim=self.block_dim)
         self._buffers: dict[tuple, dict] = {}
@@ -164,8 +203,14 @@ class Simulator:
                 "traj_q": wp.empty((nbatch if nrecord else 1, nr), dtype=wp.vec4, device=dev),
                 "traj_qd": wp.empty((nbatch if nrecord else 1, nr), dtype=wp.vec4, device=dev),
                 "traj_act": wp.empty((nbatch if nrecord else 1, nr, nm), dtype=wp.float32, device=dev),
+                "model_of": wp.zeros(nbatch, dtype=wp.int32, device=dev),
             }
         return self._buffers[key]
+
+    def _model_args(self, buffers: dict) -> list:
+        """The kernel's model arguments: the model, the models and each candidate's index into
+        them (here the one model; the other two are read by ``SharedSimulator``'s kernel only)."""
+        return [self._arrays, self._no_models, buffers["model_of"]]
 
     def launch(self, buffers: dict, steps: int, record_every: int = 0) -> None:
         """Run the kernel over arrays already on the device (no host copies)."""
@@ -191,7 +236,8 @@ class Simulator:
         def run(start, count):
             # Recorded launches (one per buffers, slice and step count) skip re-packing the
             # arguments, which costs more than a short CUDA rollout itself.
-            args = [self._arrays, *ins, steps, self.dt, int(self.activation_dynamics), record_every, start]
+            dynamics = int(self.activation_dynamics)
+            args = [*self._model_args(buffers), *ins, steps, self.dt, dynamics, record_every, start]
             if self.lanes > 1:
                 dim = -(-count // self.lanes)  # threads of ``lanes`` candidates, the last one partial
                 wp.launch(kernel, dim=dim, device=self._device, inputs=[*args, start + count], outputs=outs)
@@ -242,12 +288,18 @@ class Simulator:
         record_every: if > 0, also return the state after every ``record_every`` steps.
         """
         q, qd, act, ctrl = self._check(q, qd, activation, control, steps, record_every)
+        return self._run(q, qd, act, ctrl, steps, record_every)
+
+    def _run(self, q, qd, act, ctrl, steps: int, record_every: int, model_of=None) -> RolloutResult:
+        """``rollout`` on checked float32 inputs (``model_of``: each candidate's model, shared only)."""
         nbatch, nseg = ctrl.shape[0], ctrl.shape[1]
         nrecord = steps // record_every if record_every else 0
         buf = self.buffers(nbatch, nseg, nrecord)
         clock = time.perf_counter()
         for name, value in (("q_start", q), ("qd_start", qd), ("act_start", act), ("control", ctrl)):
             buf[name].assign(value)
+        if model_of is not None:
+            buf["model_of"].assign(model_of)
         if self._device.is_cuda:
             self._wp.synchronize_device(self._device)
         copied = time.perf_counter()
@@ -287,34 +339,67 @@ class Simulator:
         return result
 
     def _check(self, q, qd, activation, control, steps, record_every):
-        nm = self.model.nmuscle
-        q = np.asarray(q, dtype=_F32)
-        nbatch = q.shape[0] if q.ndim == 2 else -1
-        expected = {
-            "q": (q, (nbatch, NJOINT)),
-            "qd": (np.asarray(qd, dtype=_F32), (nbatch, NJOINT)),
-            "activation": (np.asarray(activation, dtype=_F32), (nbatch, nm)),
-        }
-        for name, (value, shape) in expected.items():
-            if nbatch < 1 or value.shape != shape:
+        return check_rollout(self.model.nmuscle, q, qd, activation, control, steps, record_every)
+
+
+class SharedSimulator(Simulator):
+    """Candidates of several models in one launch (``plan.plan_many``: many plans in lockstep).
+
+    ``rollout`` takes, besides ``Simulator.rollout``'s arguments, ``model_index``: each
+    candidate's model (an index into ``models``). The models must share muscle and body counts
+    and the kernel variant (``sim.arrays.model_variant``: path form, muscle model, pennation,
+    knee translation, seat); their parameters (strength, masses, lengths, ranges) may all
+    differ. The kernel runs the one-model kernel's per-candidate function on the model it
+    reads for each candidate (on the CPU's lane kernel: for each group of ``lanes`` candidates;
+    ``rollout`` pads each model's rows to whole groups), so every candidate's result is bit for
+    bit what ``Simulator(models[k])`` gives for it on the same device, alone or in any batch
+    (``tests/test_lockstep.py``). On CUDA the parameters are read from device memory rather
+    than from constant memory (the one-model kernel's ``by_value``)."""
+
+    def __init__(self, models, **options):
+        models = list(models)
+        if not models:
+            raise ValueError("SharedSimulator: expected at least one model")
+        if "by_value" in options or "max_registers" in options:
+            raise ValueError("SharedSimulator: by_value and max_registers are options of the one-model kernel")
+        from muscleplan.sim import arrays
+
+        first = models[0]
+        shape = (first.nmuscle, first.nbody, arrays.model_variant(first))
+        for k, model in enumerate(models[1:], 1):
+            other = (model.nmuscle, model.nbody, arrays.model_variant(model))
+            if other != shape:
                 raise ValueError(
-                    f"rollout: {name} has shape {value.shape}, expected {shape} (B, {shape[1]}) with B >= 1"
+                    f"SharedSimulator: model {k} ({model.name!r}) has {other[0]} muscles, {other[1]} bodies and "
+                    f"kernel variant {other[2]}; model 0 ({first.name!r}) has {shape[0]}, {shape[1]} and {shape[2]}: "
+                    "one launch takes models of one shape"
                 )
-            if not np.all(np.isfinite(value)):
-                raise ValueError(f"rollout: {name} contains NaN or inf")
-        ctrl = np.asarray(control, dtype=_F32)
-        if ctrl.ndim == 2:
-            ctrl = ctrl[:, None, :]
-        if ctrl.ndim != 3 or ctrl.shape[0] != nbatch or ctrl.shape[2] != nm:
+        super().__init__(first, **options, _shared=True)
+        self.models = models
+        self._structs = [arrays.put_model(model, self._device) for model in models]  # keeps their arrays alive
+        self._models = self._wp.array(self._structs, dtype=arrays.ModelArrays, device=self._device)
+
+    def _model_args(self, buffers: dict) -> list:
+        return [self._arrays, self._models, buffers["model_of"]]
+
+    def rollout(self, q, qd, activation, control, steps: int, *, model_index, record_every: int = 0) -> RolloutResult:
+        """``Simulator.rollout`` of candidates of several models; ``model_index`` (B,): each
+        candidate's model, an index into ``models``."""
+        q, qd, act, ctrl = self._check(q, qd, activation, control, steps, record_every)
+        index = np.asarray(model_index)
+        if index.shape != (q.shape[0],) or not np.issubdtype(index.dtype, np.integer):
             raise ValueError(
-                f"rollout: control has shape {np.shape(control)}, expected ({nbatch}, {nm}) or ({nbatch}, S, {nm})"
+                f"rollout: model_index has shape {index.shape} ({index.dtype}), expected ({q.shape[0]},) integers"
             )
-        if not isinstance(steps, (int, np.integer)) or steps < 1 or steps % ctrl.shape[1]:
-            raise ValueError(
-                f"rollout: steps = {steps}: expected a positive multiple of the {ctrl.shape[1]} control segments"
-            )
-        if record_every < 0 or (record_every and steps % record_every):
-            raise ValueError(f"rollout: record_every = {record_every}: expected 0 or a divisor of steps = {steps}")
-        if not np.all(np.isfinite(ctrl)):
-            raise ValueError("rollout: control contains NaN or inf")
-        return q, expected["qd"][0], expected["activation"][0], np.ascontiguousarray(ctrl)
+        if index.min() < 0 or index.max() >= len(self.models):
+            raise ValueError(f"rollout: model_index out of range 0..{len(self.models) - 1}")
+        if self.lanes == 1:
+            return self._run(q, qd, act, ctrl, steps, record_every, index.astype(np.int32))
+        # each run of one model padded to whole lane groups with copies of its last row
+        edges = np.flatnonzero(np.diff(index)) + 1
+        starts, ends = np.r_[0, edges], np.r_[edges, len(index)]
+        sizes = -(-(ends - starts) // self.lanes) * self.lanes
+        take = np.concatenate([np.minimum(np.arange(s, s + n), e - 1) for s, e, n in zip(starts, ends, sizes)])
+        keep = np.concatenate([o + np.arange(e - s) for s, e, o in zip(starts, ends, np.r_[0, np.cumsum(sizes)[:-1]])])
+        out = self._run(q[take], qd[take], act[take], ctrl[take], steps, record_every, index[take].astype(np.int32))
+        return out.take(keep)

@@ -255,6 +255,19 @@ class RolloutResult:
         """True where no flag was raised, shape (nbatch,)."""
         return self.flags == 0
 
+    def take(self, rows) -> RolloutResult:
+        """The candidates ``rows`` (an index array or a slice), in that order."""
+        trajectory = self.trajectory
+        if trajectory is not None:
+            t = trajectory
+            trajectory = Trajectory(t.step, t.q[rows], t.qd[rows], t.activation[rows])
+        fields = {
+            f.name: getattr(self, f.name)[rows]
+            for f in dataclasses.fields(self)
+            if f.name != "trajectory" and getattr(self, f.name) is not None
+        }
+        return dataclasses.replace(self, **fields, trajectory=trajectory)
+
 
 @dataclasses.dataclass(frozen=True)
 class Trajectory:

@@ -90,3 +90,26 @@ def test_cuda_scoring_equals_cpu(name, rng):
     np.testing.assert_allclose(h_gpu, h_cpu, rtol=1e-12, atol=1e-9)
     np.testing.assert_array_equal(met_gpu, met_cpu)
     assert planner._Search(problem, search_preset("default", device="cuda")).simulator.device.startswith("cuda")
+
+
+def test_cuda_shared_launch_equals_each_model_alone(paper, rng):
+    """``sim.SharedSimulator`` on CUDA (parameters from device memory) against the one-model CUDA
+    kernel (constant memory), per model: the same arithmetic, so equal to float32 round-off at
+    most (on the CPU they are bit for bit equal: tests/test_lockstep.py)."""
+    weak = sim.build_model(sim.BodySpec(segment_scale={}, segment_mass={}, muscle_strength={"vasti": 0.5}), paper)
+    heavy = sim.build_model(sim.BodySpec(segment_scale={}, segment_mass={"chest": 1.4}, muscle_strength={}), paper)
+    models = [paper, weak, heavy]
+    q, qd, a = random_states(paper, rng, 3000)
+    index = rng.integers(0, 3, 3000)
+    shared = sim.SharedSimulator(models, device="cuda").rollout(q, qd, a, a, 20, model_index=index, record_every=10)
+    exact = 0
+    for k, model in enumerate(models):
+        rows = np.flatnonzero(index == k)
+        alone = sim.Simulator(model, device="cuda").rollout(q[rows], qd[rows], a[rows], a[rows], 20, record_every=10)
+        part = shared.take(rows)
+        np.testing.assert_allclose(part.q, alone.q, atol=2e-6)
+        np.testing.assert_allclose(part.cost, alone.cost, rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(part.trajectory.q, alone.trajectory.q, atol=2e-6)
+        assert (part.flags == alone.flags).mean() > 0.999
+        exact += np.array_equal(part.q, alone.q)
+    print(f"shared launch bit-identical to the one-model kernel for {exact} of 3 models")

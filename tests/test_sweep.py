@@ -1,6 +1,7 @@
 """`muscleplan sweep`: a what-if grid of strengths and body sizes, end to end on a 2x2 grid."""
 
 import csv
+import re
 import tomllib
 
 import pytest
@@ -79,3 +80,29 @@ def test_a_sweep_needs_the_base_profile(grid, tmp_path, capsys):
     out = tmp_path / "never"
     assert main(["sweep", str(folder / "squat.csv"), "--vary", "mass_kg=60:90:2", "--out", str(out)]) == 2
     assert "--user: a sweep varies a user profile" in capsys.readouterr().err and not out.exists()
+
+
+def test_a_sweep_in_lockstep_plans_every_point_as_the_worker_processes_do(grid, tmp_path, capsys):
+    """``--lockstep 4``: the four points in this process, their simulator launches shared; every
+    point's plan is the one the worker processes made (the files, apart from timings)."""
+    folder, out, _ = grid
+    shared = tmp_path / "lockstep"
+    args = ["sweep", str(folder / "squat.csv"), "--user", str(folder / "me.toml"), "--vary", "quadriceps=0.1:1.0:2",
+            "--vary", "mass_kg=60:90:2", "--max-expansions", "300", "--out", str(shared),
+            "--lockstep", "4"]  # fmt: skip
+    assert main(args) == 0
+
+    def untimed(rows):  # a diagnosis names the time the search took
+        return [{k: re.sub(r"the plan [0-9.]+ s", "the plan _ s", v) for k, v in r.items() if k not in timing}
+                for r in rows]  # fmt: skip
+
+    timing = {"seconds", "host"}
+    assert untimed(_rows(shared)) == untimed(_rows(out))
+    for point in ("p0", "p1", "p2", "p3"):
+        tables = sorted(p.name for p in (out / point).glob("*.csv"))
+        assert {"motion.csv", "activations.csv", "torques.csv"} <= set(tables)
+        for name in tables:
+            assert (shared / point / name).read_bytes() == (out / point / name).read_bytes(), (point, name)
+    # --lockstep is for this process only
+    assert main([*args[:-2], "--lockstep", "2", "--jobs", "2"]) == 2
+    assert "not with --jobs or --ray" in capsys.readouterr().err
