@@ -611,32 +611,48 @@ class Lockstep(InProcess):
     """Up to ``size`` trials at a time in this process, in lockstep (``plan.lockstep``): each
     trial is ``run_trial`` in its own thread, one thread at a time, and their simulator calls
     are merged into shared launches. A trial's files are what it writes alone (its plan is bit
-    for bit the same); its ``seconds`` is the wall time of its group."""
+    for bit the same); its ``seconds`` is the wall time from its group's start to its end."""
 
     def __init__(self, size: int):
         super().__init__()
         self.name = f"this process, {size} trials in lockstep"
         self.size = size
+        self._group = None  # (specs, plan.lockstep.stream of their trials, start time)
+
+    def running(self) -> int:
+        return 0 if self._group is None else len(self._group[0]) - self._group[3]
 
     def wait(self, timeout):
+        """Advance the group (started from the queue when there is none) to its next finished
+        trial: so each trial is stored as it finishes, and an interrupt loses only those running."""
         from muscleplan.plan import lockstep
 
-        if not self._queue:
+        if self._group is None:
+            if not self._queue:
+                return []
+            specs = [self._queue.popleft() for _ in range(min(self.size, len(self._queue)))]
+            self._group = [specs, lockstep.stream([functools.partial(run_trial, spec) for spec in specs]),
+                           time.perf_counter(), 0]  # fmt: skip
+        specs, trials, start, done = self._group
+        try:
+            index, result = next(trials)
+        except StopIteration:
+            self._group = None
             return []
-        specs = [self._queue.popleft() for _ in range(min(self.size, len(self._queue)))]
-        start = time.perf_counter()
-        results = lockstep.run([functools.partial(run_trial, spec) for spec in specs])
-        seconds = time.perf_counter() - start
-        finished = []
-        for spec, result in zip(specs, results):
-            if isinstance(result, KeyboardInterrupt):
-                raise result
-            if isinstance(result, BaseException):  # run_trial catches what a trial raises: a bug here
-                result = _Crashed(f"lockstep: {type(result).__name__}: {result}")
-            else:
-                result = {**result, "seconds": seconds}
-            finished.append((spec, result))
-        return finished
+        self._group[3] = done + 1
+        if isinstance(result, KeyboardInterrupt):
+            raise result
+        if isinstance(result, BaseException):  # run_trial catches what a trial raises: a bug here
+            result = _Crashed(f"lockstep: {type(result).__name__}: {result}")
+        else:
+            result = {**result, "seconds": time.perf_counter() - start}
+        return [(specs[index], result)]
+
+    def close(self):
+        """Stop the trials of a group still running (interrupted batch)."""
+        if self._group is not None:
+            self._group[1].close()
+            self._group = None
 
 
 class LocalPool:

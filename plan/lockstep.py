@@ -25,7 +25,7 @@ import dataclasses
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -195,10 +195,13 @@ class _Coordinator:
                 start += n
 
 
-def run(work: Sequence[Callable[[], Any]], *, stats: dict | None = None) -> list:
-    """Run every callable of ``work`` as a lockstep job (module docstring); their results in
-    order, or the exception a job raised in its place. ``stats`` (a dict, optional) gets the
-    number of shared launches and of candidates simulated."""
+def stream(work: Sequence[Callable[[], Any]], *, stats: dict | None = None) -> Iterator[tuple[int, Any]]:
+    """Run every callable of ``work`` as a lockstep job (module docstring), yielding (index,
+    result) as each job finishes (the exception it raised in place of its result). The jobs
+    advance only while the generator is being advanced; closing it early (or an interrupt)
+    stops the jobs still running: those waiting for a rollout get ``KeyboardInterrupt`` (on an
+    interrupt) or ``_Aborted`` raised there. ``stats`` (optional dict) gets the number of
+    shared launches and of candidates simulated, kept up to date."""
     coordinator = _Coordinator()
     jobs = [_Job(coordinator, k, w) for k, w in enumerate(work)]
     for job in jobs:
@@ -209,15 +212,25 @@ def run(work: Sequence[Callable[[], Any]], *, stats: dict | None = None) -> list
         while live:
             for job in live:
                 _turn(job)
+            finished = [job for job in live if job.done]
             live = [job for job in live if not job.done]
             if live:
                 coordinator.serve(live)
-    except BaseException as exc:  # interrupted (or a bug here): stop every job, then re-raise
+            if stats is not None:
+                stats.update(launches=coordinator.launches, candidates=coordinator.candidates)
+            for job in finished:
+                yield job.index, job.error if job.error is not None else job.result
+    except BaseException as exc:  # interrupted, closed early (or a bug here): stop every job, then re-raise
         _stop(jobs, KeyboardInterrupt if isinstance(exc, KeyboardInterrupt) else _Aborted)
         raise
-    if stats is not None:
-        stats.update(launches=coordinator.launches, candidates=coordinator.candidates)
-    return [job.error if job.error is not None else job.result for job in jobs]
+
+
+def run(work: Sequence[Callable[[], Any]], *, stats: dict | None = None) -> list:
+    """``stream`` to the end: the results in the order of ``work``."""
+    results = [None] * len(work)
+    for index, result in stream(work, stats=stats):
+        results[index] = result
+    return results
 
 
 def _stop(jobs: list[_Job], error: type[BaseException]) -> None:

@@ -152,3 +152,24 @@ def test_lockstep_jobs_keep_their_own_output_errors_and_clock(paper):
             np.zeros((1, 4)), np.zeros((1, 4)), np.zeros((1, paper.nmuscle)), np.zeros((1, paper.nmuscle)), 1
         )
     assert math.isfinite(lockstep.now())
+
+
+def test_stream_yields_jobs_as_they_finish_and_closing_it_stops_the_others(paper):
+    """What ``batch --lockstep`` relies on: each trial is handed over as it finishes, and an
+    interrupted batch stops the trials still running (their clean-up runs)."""
+    cleaned = []
+
+    def job(count):
+        try:
+            _rolls(paper, count)
+            return count
+        finally:
+            cleaned.append(count)
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        results = lockstep.stream([lambda: job(3), lambda: job(1), lambda: job(2)])
+        assert next(results) == (1, 1)
+        assert next(results) == (2, 2)
+        assert cleaned == [1, 2]
+        results.close()
+    assert cleaned == [1, 2, 3]  # the first job was stopped waiting for its third rollout
