@@ -9,10 +9,14 @@ model (users of different strength or size), and every job gets its rows back. T
 of the jobs is as sequential as it would be one plan after another; what is shared is the
 simulator: one launch (and one copy each way) per round instead of one per plan, which is
 what a GPU needs to be busy (a plan alone launches about a thousand candidates at a time).
+Row-parallel host functions wrapped with ``rows`` (the refinement's batched static
+optimisation, ``plan.refine.box_quadratic``) are shared the same way: one NumPy call on the
+stacked rows of every job instead of one per job.
 
 Identity. A job sees exactly what it would see alone: the shared kernel runs the one-model
 kernel's per-candidate function (``sim.SharedSimulator``), so its rollouts are bit for bit the
-same, and since its control flow depends only on them, so is its plan. The one exception is a
+same (a shared host call's rows too), and since its control flow depends only on them, so is
+its plan. The one exception is a
 plan stopped by its seconds budget; for that, a job's clock (``now``) counts only its own time:
 the time it ran, plus its share (by candidates) of each launch it took part in. Running one
 thread at a time also keeps what is not thread-safe safe (Warp's kernel loading, NumPy's
@@ -22,6 +26,7 @@ random generators, ``sys.stdout``: each job keeps its own, swapped in while it r
 from __future__ import annotations
 
 import dataclasses
+import functools
 import sys
 import threading
 import time
@@ -124,7 +129,8 @@ class Client:
         if job is None or job.coordinator is not self.coordinator:
             raise RuntimeError("a lockstep simulator used outside its own run")
         checked = check_rollout(self.model.nmuscle, q, qd, activation, control, steps, record_every)
-        job.request = (self, checked, int(steps), int(record_every))
+        key = ("rollout", self.shape, int(steps), checked[3].shape[1], int(record_every))
+        job.request = (key, (self, checked), len(checked[0]))
         return job.wait_for_reply()
 
 
@@ -142,6 +148,7 @@ class _Coordinator:
         self.simulators: dict[tuple, tuple[int, Any]] = {}  # shape -> (models in it, SharedSimulator)
         self.launches = 0
         self.candidates = 0
+        self.host_calls = 0
 
     def client(self, model, *, device: str = "cpu", dt: float = 1e-3, activation_dynamics: bool = False) -> Client:
         out = Client(self, model, device=device, dt=dt, activation_dynamics=activation_dynamics)
@@ -162,37 +169,80 @@ class _Coordinator:
         return have[1]
 
     def serve(self, jobs: list[_Job]) -> None:
-        """One launch per request shape for every job waiting with a request."""
+        """One call per request key for every job waiting with a request: one launch per
+        rollout shape, one call per row-parallel function (``rows``)."""
         groups: dict[tuple, list[_Job]] = {}
         for job in jobs:
-            client, (q, qd, act, ctrl), steps, record_every = job.request
-            groups.setdefault((client.shape, steps, ctrl.shape[1], record_every), []).append(job)
-        for (shape, steps, _, record_every), members in groups.items():
-            simulator = self._simulator(shape)
-            parts = [job.request[1] for job in members]
-            sizes = [len(part[0]) for part in parts]
-            index = np.concatenate([np.full(n, self.slots[id(job.request[0])][1]) for job, n in zip(members, sizes)])
-            before = dict(simulator.profile)
+            groups.setdefault(job.request[0], []).append(job)
+        for key, members in groups.items():
+            sizes = [job.request[2] for job in members]
             clock = time.perf_counter()
-            out = simulator.rollout(
-                *(np.concatenate([part[k] for part in parts]) for k in range(4)), steps,
-                model_index=index, record_every=record_every,
-            )  # fmt: skip
+            if key[0] == "rollout":
+                replies, shares = self._launch(key, members, sizes)
+            else:
+                replies, shares = _call_rows(key[1], [job.request[1] for job in members], sizes), None
+                self.host_calls += 1
             seconds = time.perf_counter() - clock
-            self.launches += 1
-            self.candidates += int(sum(sizes))
-            total, start = sum(sizes), 0
-            for job, n in zip(members, sizes):
-                share = n / total
-                job.spent += share * seconds
-                profile = job.request[0].profile
-                for field in ("to_device_s", "simulate_s", "to_host_s"):
-                    profile[field] += share * (simulator.profile[field] - before[field])
-                profile["calls"] += 1
-                profile["candidates"] += n
-                job.reply = out.take(slice(start, start + n))
-                job.request = None
-                start += n
+            total = sum(sizes)
+            for job, n, reply in zip(members, sizes, replies):
+                job.spent += n / total * seconds
+                if shares is not None:
+                    profile = job.request[1][0].profile
+                    for field, value in shares.items():
+                        profile[field] += n / total * value
+                    profile["calls"] += 1
+                    profile["candidates"] += n
+                job.reply, job.request = reply, None
+
+    def _launch(self, key, members, sizes):
+        """The members' rollouts as one launch: each one's rows, and the launch's profile."""
+        _, shape, steps, _, record_every = key
+        simulator = self._simulator(shape)
+        parts = [job.request[1][1] for job in members]
+        index = np.concatenate([np.full(n, self.slots[id(job.request[1][0])][1]) for job, n in zip(members, sizes)])
+        before = dict(simulator.profile)
+        out = simulator.rollout(
+            *(np.concatenate([part[k] for part in parts]) for k in range(4)), steps,
+            model_index=index, record_every=record_every,
+        )  # fmt: skip
+        self.launches += 1
+        self.candidates += int(sum(sizes))
+        bounds = np.cumsum([0, *sizes])
+        replies = [out.take(slice(lo, hi)) for lo, hi in zip(bounds[:-1], bounds[1:])]
+        fields = ("to_device_s", "simulate_s", "to_host_s")
+        return replies, {field: simulator.profile[field] - before[field] for field in fields}
+
+
+def rows(fn: Callable) -> Callable:
+    """``fn(*arrays, **options)``, which returns an array or a tuple of arrays whose every row
+    (axis 0) depends only on the same row of each input array, made shareable: in a lockstep
+    job, the calls of every job of a round with the same ``fn``, options and row shapes are
+    made as one call on their stacked rows (host work shared, as launches are; the caller's
+    rows come back bit for bit as from its own call when ``fn`` is row-parallel in that
+    strong sense: tested for ``plan.refine.box_quadratic``). Outside a lockstep run: ``fn``."""
+
+    @functools.wraps(fn)
+    def shared(*arrays, **options):
+        job = getattr(_local, "job", None)
+        if job is None:
+            return fn(*arrays, **options)
+        arrays = tuple(np.asarray(a) for a in arrays)
+        key = ("rows", fn, tuple((a.shape[1:], a.dtype.str) for a in arrays), tuple(sorted(options.items())))
+        job.request = (key, (arrays, options), len(arrays[0]))
+        return job.wait_for_reply()
+
+    return shared
+
+
+def _call_rows(fn, payloads, sizes) -> list:
+    options = payloads[0][1]
+    stacked = [np.concatenate([arrays[k] for arrays, _ in payloads]) for k in range(len(payloads[0][0]))]
+    out = fn(*stacked, **options)
+    bounds = np.cumsum([0, *sizes])
+    cut = [slice(lo, hi) for lo, hi in zip(bounds[:-1], bounds[1:])]
+    if isinstance(out, tuple):
+        return [tuple(part[c] for part in out) for c in cut]
+    return [out[c] for c in cut]
 
 
 def stream(work: Sequence[Callable[[], Any]], *, stats: dict | None = None) -> Iterator[tuple[int, Any]]:
@@ -201,7 +251,8 @@ def stream(work: Sequence[Callable[[], Any]], *, stats: dict | None = None) -> I
     advance only while the generator is being advanced; closing it early (or an interrupt)
     stops the jobs still running: those waiting for a rollout get ``KeyboardInterrupt`` (on an
     interrupt) or ``_Aborted`` raised there. ``stats`` (optional dict) gets the number of
-    shared launches and of candidates simulated, kept up to date."""
+    shared launches, of candidates simulated and of shared host calls (``rows``), kept up to
+    date."""
     coordinator = _Coordinator()
     jobs = [_Job(coordinator, k, w) for k, w in enumerate(work)]
     for job in jobs:
@@ -217,7 +268,9 @@ def stream(work: Sequence[Callable[[], Any]], *, stats: dict | None = None) -> I
             if live:
                 coordinator.serve(live)
             if stats is not None:
-                stats.update(launches=coordinator.launches, candidates=coordinator.candidates)
+                stats.update(
+                    launches=coordinator.launches, candidates=coordinator.candidates, host_calls=coordinator.host_calls
+                )
             for job in finished:
                 yield job.index, job.error if job.error is not None else job.result
     except BaseException as exc:  # interrupted, closed early (or a bug here): stop every job, then re-raise

@@ -46,6 +46,7 @@ import scipy.interpolate
 import scipy.optimize
 from muscleplan import sim
 from muscleplan.errors import InputError
+from muscleplan.plan import lockstep
 from muscleplan.sim import reference
 from muscleplan.sim.statics import SEAT_FOOT_SHARE
 
@@ -347,8 +348,9 @@ def _solve(model, q, qd, need, a_prev, settings: Refine, *, smooth=None, floor: 
 def box_least_squares(matrix, rhs, start=None, *, iterations: int = 200) -> np.ndarray:
     """argmin |matrix x - rhs|^2 over 0 <= x <= 1 for a full-column-rank matrix
     (``box_quadratic`` on its normal equations), warm-started at ``start``."""
-    start = None if start is None else np.asarray(start, float)[None]
-    x, done = box_quadratic((matrix.T @ matrix)[None], (matrix.T @ rhs)[None], start, iterations=iterations)
+    lin = (matrix.T @ rhs)[None]
+    start = np.zeros_like(lin) if start is None else np.asarray(start, float)[None]
+    x, done = shared_box_quadratic((matrix.T @ matrix)[None], lin, start, iterations=iterations)
     if done[0]:
         return x[0]
     return scipy.optimize.lsq_linear(matrix, rhs, bounds=(0.0, 1.0), tol=1e-12).x
@@ -400,6 +402,10 @@ def box_quadratic(hess, lin, start=None, *, iterations: int = 200):
         x[rows], bound[rows] = new_x, new_held
         todo[rows[finished]] = False
     return x, ~todo
+
+
+shared_box_quadratic = lockstep.rows(box_quadratic)
+"""``box_quadratic`` (start given, (n, m)); in ``plan.plan_many`` one call for every plan's rows."""
 
 
 def _torque_needed(model, q, qd, qdd):
@@ -816,7 +822,7 @@ def _static_effort(model, nominal: Nominal, settings: Refine, rate, balance, sta
         hess = gram + h[:, :, None] * np.eye(model.nmuscle)
         lin = right + h * c
         previous = a
-        a, done = box_quadratic(hess, lin, a)
+        a, done = shared_box_quadratic(hess, lin, np.zeros_like(lin) if a is None else a)
         for i in np.flatnonzero(~done):  # (not seen) a sample the active set did not finish
             root = np.sqrt(h[i])
             a[i] = box_least_squares(np.vstack([g[i], np.diag(root)]), np.concatenate([r[i], root * c[i]]))

@@ -103,6 +103,7 @@ def test_plan_many_makes_each_plan_as_it_is_made_alone(paper):
     assert not np.array_equal(alone[0].activation[: len(alone[1].time)], alone[1].activation[: len(alone[0].time)])
     calls = [a.stats["profile"]["calls"] for a in alone]
     assert stats["launches"] < sum(calls) and stats["launches"] >= max(calls)
+    assert stats["host_calls"] > 0  # the refinements' static optimisations were shared too
     # a plan's profile leaves out its one-candidate warm-up call (it compiles the kernels)
     assert stats["candidates"] == sum(a.stats["profile"]["candidates"] for a in alone) + len(problems)
 
@@ -173,3 +174,24 @@ def test_stream_yields_jobs_as_they_finish_and_closing_it_stops_the_others(paper
         assert cleaned == [1, 2]
         results.close()
     assert cleaned == [1, 2, 3]  # the first job was stopped waiting for its third rollout
+
+
+def test_a_shared_host_call_gives_each_job_its_own_rows_bit_for_bit(rng):
+    """``lockstep.rows``: jobs' ``box_quadratic`` problems (the refinement's static optimisation)
+    stacked into one call come back as each job's own call gives them."""
+    from muscleplan.plan.refine import box_quadratic, shared_box_quadratic
+
+    def problems(n):
+        a = rng.normal(size=(n, 12, 12))
+        return a @ a.transpose(0, 2, 1) + np.eye(12), 3.0 * rng.normal(size=(n, 12)), rng.uniform(0, 1, (n, 12))
+
+    inputs = [problems(n) for n in (1, 5, 105, 1)]
+    alone = [box_quadratic(*p) for p in inputs]
+    stats = {}
+    shared = lockstep.run([lambda p=p: shared_box_quadratic(*p) for p in inputs], stats=stats)
+    assert stats["host_calls"] == 1 and stats["launches"] == 0
+    for (x, done), (y, done_shared) in zip(alone, shared):
+        np.testing.assert_array_equal(y, x)
+        np.testing.assert_array_equal(done_shared, done)
+    # outside a lockstep run it is the function itself
+    np.testing.assert_array_equal(shared_box_quadratic(*inputs[2])[0], alone[2][0])
