@@ -617,10 +617,10 @@ class Lockstep(InProcess):
         super().__init__()
         self.name = f"this process, {size} trials in lockstep"
         self.size = size
-        self._group = None  # (specs, plan.lockstep.stream of their trials, start time)
+        self._group: _Group | None = None
 
     def running(self) -> int:
-        return 0 if self._group is None else len(self._group[0]) - self._group[3]
+        return 0 if self._group is None else len(self._group.specs) - self._group.done
 
     def wait(self, timeout):
         """Advance the group (started from the queue when there is none) to its next finished
@@ -631,28 +631,39 @@ class Lockstep(InProcess):
             if not self._queue:
                 return []
             specs = [self._queue.popleft() for _ in range(min(self.size, len(self._queue)))]
-            self._group = [specs, lockstep.stream([functools.partial(run_trial, spec) for spec in specs]),
-                           time.perf_counter(), 0]  # fmt: skip
-        specs, trials, start, done = self._group
+            trials = lockstep.stream([functools.partial(run_trial, spec) for spec in specs])
+            self._group = _Group(specs, trials, time.perf_counter())
+        group = self._group
         try:
-            index, result = next(trials)
+            index, result = next(group.trials)
         except StopIteration:
             self._group = None
             return []
-        self._group[3] = done + 1
+        group.done += 1
         if isinstance(result, KeyboardInterrupt):
             raise result
         if isinstance(result, BaseException):  # run_trial catches what a trial raises: a bug here
             result = _Crashed(f"lockstep: {type(result).__name__}: {result}")
         else:
-            result = {**result, "seconds": time.perf_counter() - start}
-        return [(specs[index], result)]
+            result = {**result, "seconds": time.perf_counter() - group.start}
+        return [(group.specs[index], result)]
 
     def close(self):
         """Stop the trials of a group still running (interrupted batch)."""
         if self._group is not None:
-            self._group[1].close()
+            self._group.trials.close()
             self._group = None
+
+
+@dataclasses.dataclass
+class _Group:
+    """Trials running together in lockstep: their specs, the ``plan.lockstep.stream`` of their
+    results, when they started and how many have finished."""
+
+    specs: list
+    trials: object
+    start: float
+    done: int = 0
 
 
 class LocalPool:

@@ -105,16 +105,9 @@ class Client:
 
     def __init__(self, coordinator: _Coordinator, model, *, device: str, dt: float, activation_dynamics: bool):
         from muscleplan import sim
-        from muscleplan.sim.simulator import _warp
+        from muscleplan.sim.simulator import device_for
 
-        wp = _warp(device)
-        try:
-            self.device = str(wp.get_device(device))
-        except (RuntimeError, ValueError) as exc:
-            names = ", ".join(str(d) for d in wp.get_devices())
-            raise ValueError(f"device {device!r} is not available ({exc}); available: {names}") from None
-        if not (np.isfinite(dt) and 0.0 < dt <= 0.01):
-            raise ValueError(f"dt = {dt}: expected 0 < dt <= 0.01 s")
+        self.device = str(device_for(device, dt))
         self.coordinator, self.model = coordinator, model
         self.dt, self.activation_dynamics = float(dt), bool(activation_dynamics)
         self.profile = {field: 0 if field in ("calls", "candidates") else 0.0 for field in sim.PROFILE_FIELDS}

@@ -47,6 +47,19 @@ def _warp(device: str = "cpu"):
     return wp
 
 
+def device_for(device: str, dt: float):
+    """The Warp device ``device`` (``ValueError`` naming the ones there are) after checking the
+    time step ``dt`` [s]; Warp initialised (``_warp``)."""
+    if not (np.isfinite(dt) and 0.0 < dt <= 0.01):
+        raise ValueError(f"dt = {dt}: expected 0 < dt <= 0.01 s")
+    wp = _warp(device)
+    try:
+        return wp.get_device(device)
+    except (RuntimeError, ValueError) as exc:
+        names = ", ".join(str(d) for d in wp.get_devices())
+        raise ValueError(f"device {device!r} is not available ({exc}); available: {names}") from None
+
+
 def check_rollout(nm: int, q, qd, activation, control, steps, record_every):
     """``Simulator.rollout``'s inputs checked (``ValueError`` naming the argument) and as float32
     arrays (q, qd, activation, control of shape (B, S, nm))."""
@@ -114,17 +127,11 @@ class Simulator:
         lanes: int | None = None,
         _shared: bool = False,
     ):
-        if not (np.isfinite(dt) and 0.0 < dt <= 0.01):
-            raise ValueError(f"dt = {dt}: expected 0 < dt <= 0.01 s")
+        self._device = device_for(device, dt)
         wp = _warp(device)
         from muscleplan.sim import arrays, kernels
         from muscleplan.sim import lanes as lane_kernels
 
-        try:
-            self._device = wp.get_device(device)
-        except (RuntimeError, ValueError) as exc:
-            names = ", ".join(str(d) for d in wp.get_devices())
-            raise ValueError(f"device {device!r} is not available ({exc}); available: {names}") from None
         if model.nmuscle > arrays.MAX_MUSCLES:
             raise ValueError(
                 f"model {model.name!r} has {model.nmuscle} muscles; the kernel holds at most {arrays.MAX_MUSCLES}"
@@ -170,6 +177,7 @@ class Simulator:
         self.threads = 1 if self._device.is_cuda else max(1, int(threads or cores))
         self._arrays = arrays.put_model(model, self._device)
         self._no_models = wp.empty(0, dtype=arrays.ModelArrays, device=self._device)  # one-model kernels
+        self._no_index = wp.empty(0, dtype=wp.int32, device=self._device)
         # Compile/load once here: concurrent first launches from the pool would race.
         wp.load_module(self._kernel.module, device=self._device, block_dim=self.block_dim)
         self._buffers: dict[tuple, dict] = {}
@@ -203,14 +211,13 @@ class Simulator:
                 "traj_q": wp.empty((nbatch if nrecord else 1, nr), dtype=wp.vec4, device=dev),
                 "traj_qd": wp.empty((nbatch if nrecord else 1, nr), dtype=wp.vec4, device=dev),
                 "traj_act": wp.empty((nbatch if nrecord else 1, nr, nm), dtype=wp.float32, device=dev),
-                "model_of": wp.zeros(nbatch, dtype=wp.int32, device=dev),
             }
         return self._buffers[key]
 
     def _model_args(self, buffers: dict) -> list:
         """The kernel's model arguments: the model, the models and each candidate's index into
-        them (here the one model; the other two are read by ``SharedSimulator``'s kernel only)."""
-        return [self._arrays, self._no_models, buffers["model_of"]]
+        them (here the one model and two empty arrays: only ``SharedSimulator``'s kernel reads them)."""
+        return [self._arrays, self._no_models, self._no_index]
 
     def launch(self, buffers: dict, steps: int, record_every: int = 0) -> None:
         """Run the kernel over arrays already on the device (no host copies)."""
@@ -378,6 +385,13 @@ class SharedSimulator(Simulator):
         self.models = models
         self._structs = [arrays.put_model(model, self._device) for model in models]  # keeps their arrays alive
         self._models = self._wp.array(self._structs, dtype=arrays.ModelArrays, device=self._device)
+
+    def buffers(self, nbatch: int, nsegment: int = 1, nrecord: int = 0) -> dict:
+        """``Simulator.buffers`` and each candidate's model index."""
+        buffers = super().buffers(nbatch, nsegment, nrecord)
+        if "model_of" not in buffers:
+            buffers["model_of"] = self._wp.empty(nbatch, dtype=self._wp.int32, device=self._device)
+        return buffers
 
     def _model_args(self, buffers: dict) -> list:
         return [self._arrays, self._models, buffers["model_of"]]
