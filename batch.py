@@ -882,6 +882,13 @@ def run_batch(manifest, out, **settings) -> BatchResult:
     return run_trials(read_manifest(manifest), out, inputs=[manifest], **settings)
 
 
+def check_pool(jobs: int | None, ray_address: str | None, lockstep: int | None) -> None:
+    """Refuse (``InputError``) a ``--lockstep`` that is not a whole number >= 1 or comes with
+    ``--jobs`` or ``--ray`` (before anything is written)."""
+    if lockstep is not None and (lockstep < 1 or jobs is not None or ray_address):
+        raise InputError(f"--lockstep {lockstep}: expected a whole number >= 1, and not with --jobs or --ray")
+
+
 def run_trials(
     trials: list[Trial],
     out,
@@ -898,8 +905,7 @@ def run_trials(
     """Run every one of ``trials`` not already done into the batch folder ``out``; ``inputs``:
     files the folder must not hold (the manifest); ``lockstep``: run that many at a time in
     this process with shared simulator launches (``Lockstep``) instead of ``jobs`` processes."""
-    if lockstep is not None and (lockstep < 1 or jobs is not None or ray_address):
-        raise InputError(f"--lockstep {lockstep}: expected a whole number >= 1, and not with --jobs or --ray")
+    check_pool(jobs, ray_address, lockstep)
     start = time.perf_counter()
     batch = check_batch_folder(out, inputs=inputs)
     for trial in trials:

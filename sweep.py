@@ -98,6 +98,7 @@ def run_sweep(
     from muscleplan import batch, sim
     from muscleplan.output import BATCH_FORMAT, BATCH_MARKER, check_batch_folder, write_json
 
+    batch.check_pool(jobs, ray_address, lockstep)
     input_path, user = Path(input_path), Path(user)
     base = sim.read_toml(user, "user profile")
     model = (options or {}).get("model", "paper")

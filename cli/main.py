@@ -709,6 +709,7 @@ def cmd_batch(args) -> int:
         raise InputError(f"--retries {args.retries}: expected 0..10")
     device = _check_device(args.device)
     address = args.ray
+    batch.check_pool(jobs, address, args.lockstep)
     if not args.quiet:
         trials = batch.read_manifest(args.manifest)
         where = f"{min(jobs or os.cpu_count() or 1, len(trials))} local process(es)"

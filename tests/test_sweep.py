@@ -103,6 +103,8 @@ def test_a_sweep_in_lockstep_plans_every_point_as_the_worker_processes_do(grid, 
         assert {"motion.csv", "activations.csv", "torques.csv"} <= set(tables)
         for name in tables:
             assert (shared / point / name).read_bytes() == (out / point / name).read_bytes(), (point, name)
-    # --lockstep is for this process only
-    assert main([*args[:-2], "--lockstep", "2", "--jobs", "2"]) == 2
-    assert "not with --jobs or --ray" in capsys.readouterr().err
+    # --lockstep is for this process only, and a whole number: refused before anything is written
+    never = tmp_path / "never"
+    for bad in (["--lockstep", "2", "--jobs", "2"], ["--lockstep", "0"]):
+        assert main([*args[:-4], "--out", str(never), *bad]) == 2
+        assert "not with --jobs or --ray" in capsys.readouterr().err and not never.exists()
