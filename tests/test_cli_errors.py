@@ -11,7 +11,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -283,9 +282,14 @@ def test_signals_exit_cleanly_without_output(tmp_path, sig, code):
         stdout=subprocess.PIPE,
         text=True,
     )
-    time.sleep(3.0)  # into the kernel compile or the search
+    # into the kernel compile or the search: once it says it is planning (a fixed sleep raced a
+    # fast machine, where the whole demo had finished before the signal)
+    seen = ""
+    while "planning" not in seen and proc.poll() is None:
+        seen += proc.stderr.readline()
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
+    err = seen + err
     assert proc.returncode == code, err
     assert "Traceback" not in err and err.strip().splitlines()[-1].startswith("muscleplan demo:")
     assert list(tmp_path.iterdir()) == []
