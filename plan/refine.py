@@ -297,18 +297,19 @@ def minimum_effort_hold(model: sim.Model, q, settings: Refine | None = None) -> 
 def _muscle_map(model, q, qd, a):
     """Muscle joint torque ~ tau0 + G a near activations a at (q, qd): (tau0 (4,), G (4, nm))."""
     nm = model.nmuscle
+    length, arm = reference.muscle_geometry(model, q)
+    both = np.repeat(length, 2, 0), np.repeat(arm, 2, 0)  # the geometry of the two probes' rows
     if model.muscle_model == "degroote-fregly":
         probe = np.vstack([np.zeros(nm), np.ones(nm)])
-        force = reference.muscle_force(model, np.repeat(q, 2, 0), np.repeat(qd, 2, 0), probe)
+        force = reference.muscle_force(model, np.repeat(q, 2, 0), np.repeat(qd, 2, 0), probe, both)
         base, gain = force[0], force[1] - force[0]
     else:  # v_max depends on a: secant about the current activations
         eps = 0.02
         lo, hi = np.clip(a - eps, 0, 1), np.clip(a + eps, 0, 1)
         hi = np.where(hi - lo < 1e-9, lo + eps, hi)
-        force = reference.muscle_force(model, np.repeat(q, 2, 0), np.repeat(qd, 2, 0), np.vstack([lo, hi]))
+        force = reference.muscle_force(model, np.repeat(q, 2, 0), np.repeat(qd, 2, 0), np.vstack([lo, hi]), both)
         gain = (force[1] - force[0]) / (hi - lo)
         base = force[0] - lo * gain
-    _, arm = reference.muscle_geometry(model, q)
     return base @ arm[0], (arm[0] * gain[:, None]).T
 
 
@@ -436,9 +437,9 @@ def _cop_rows_batch(model, q, qd, kin=None):
     return g0, g1, m0, m1
 
 
-def _cop_rows(model, q, qd):
+def _cop_rows(model, q, qd, kin=None):
     """``_cop_rows_batch`` at one state (q, qd of shape (1, 4)): (g0, g1 (4,), m0, m1 (4,))."""
-    g0, g1, m0, m1 = _cop_rows_batch(model, q, qd)
+    g0, g1, m0, m1 = _cop_rows_batch(model, q, qd, kin)
     return float(g0[0]), g1[0], float(m0[0]), m1[0]
 
 
@@ -462,8 +463,9 @@ def _balanced(model, q, qd, qdd, margin):
     """The joint accelerations nearest qdd (in the mass-matrix metric) whose COP lies at least
     ``margin`` inside the foot; qdd itself when it already does."""
     free = ~model.joint_locked
-    g0, g1, m0, m1 = _cop_rows(model, q, qd)
-    mass = reference.mass_matrix(model, q)[0][np.ix_(free, free)]
+    kin = reference.kinematics(model, q, qd)
+    g0, g1, m0, m1 = _cop_rows(model, q, qd, kin)
+    mass = reference.mass_matrix(model, q, kin)[0][np.ix_(free, free)]
     out = qdd
     # moment - x grf_y >= 0 keeps the COP in front of x, <= 0 behind it
     for edge, sign in ((model.heel_x + margin, 1.0), (model.toe_x - margin, -1.0)):
@@ -477,10 +479,11 @@ def _pressed(model, q, qd, qdd, share: float = SEAT_FOOT_SHARE):
     pressed on the floor by at least ``share`` of the body weight (the seat carries the rest;
     a thigh sunk a fraction of a millimetre deeper would otherwise take the feet's load)."""
     free = ~model.joint_locked
-    g0, g1, _, _ = _cop_rows(model, q, qd)
+    kin = reference.kinematics(model, q, qd)
+    g0, g1, _, _ = _cop_rows(model, q, qd, kin)
     row = g1[free]
     value = g0 + row @ qdd[free] - share * model.total_mass * model.gravity
-    return _least_change(reference.mass_matrix(model, q)[0][np.ix_(free, free)], row, value, qdd, free)
+    return _least_change(reference.mass_matrix(model, q, kin)[0][np.ix_(free, free)], row, value, qdd, free)
 
 
 def track(
@@ -516,12 +519,13 @@ def track(
     best = None  # interval count inside the tolerances of the keyframe being passed, nearest its time
     limit = int(math.ceil((duration + settings.settle_seconds) / interval))
     effort = 0.0
+    # the nominal at every interval's midpoint, at rest at its last pose after its end
+    mids = np.minimum((np.arange(limit) + 0.5) * interval, duration)
+    past = (np.arange(limit) + 0.5) * interval > duration
+    nominal_q, nominal_qd, nominal_qdd = spline(mids), velocity(mids), accel(mids)
+    nominal_qd[past], nominal_qdd[past] = 0.0, 0.0
     for k in range(limit):
-        t_mid = (k + 0.5) * interval
-        if t_mid <= duration:
-            qn, qdn, qddn = spline(t_mid), velocity(t_mid), accel(t_mid)
-        else:
-            qn, qdn, qddn = spline(duration), np.zeros(4), np.zeros(4)
+        qn, qdn, qddn = nominal_q[k], nominal_qd[k], nominal_qdd[k]
         # state at the interval's midpoint if the desired acceleration held from its start
         qdd = qddn + kp * (qn - (q + 0.5 * interval * qd)) + kd * (qdn - qd)
         qdd = np.where(free, qdd, 0.0)
@@ -802,21 +806,47 @@ def _static_effort(model, nominal: Nominal, settings: Refine, rate, balance, sta
     of them (the solution is unique; a close guess saves active-set steps)."""
     spline, duration = nominal.spline()
     t = np.linspace(0.0, duration, max(int(round(duration * rate)), 2) + 1)
-    q, qd, qdd = spline(t), spline(t, 1), spline(t, 2)
+    cost, penalty, a = _static_rows(model, spline(t), spline(t, 1), spline(t, 2), settings, balance, start)
+    return float(np.sum(cost)) * duration / (len(t) - 1) + float(np.sum(penalty)), a
+
+
+def _static_terms(model, q, qd, qdd, settings: Refine, balance):
+    """What ``static_effort`` needs at n states besides the activations: the weighted muscle map
+    g (n, nfree, nmuscle) and torque r (n, nfree), so that the torque penalty is |g a - r|^2,
+    and the COP (n,) (None without ``balance``; ``_cop_penalty``)."""
     kin = reference.kinematics(model, q, qd)
     need = _torques_needed(model, q, qd, qdd, kin)
     tau0, gain = _muscle_maps(model, q, qd)
     free = ~model.joint_locked
     w = settings.torque_weight
+    cop = _cop(model, q, qd, qdd, kin) if balance else None
+    return w * gain[:, free], w * (need - tau0)[:, free], cop
+
+
+def _cop_penalty(model, settings: Refine, cop):
+    """``static_effort``'s penalty of a COP outside the foot less ``cop_margin``, per sample, and
+    its derivative by the COP (zeros for ``cop`` None)."""
+    if cop is None:
+        return 0.0, 0.0
+    behind = np.maximum(model.heel_x + settings.cop_margin - cop, 0.0)
+    ahead = np.maximum(cop - model.toe_x + settings.cop_margin, 0.0)
+    return 1e4 * (behind**2 + ahead**2), 2e4 * (ahead - behind)
+
+
+def _static_rows(model, q, qd, qdd, settings: Refine, balance, start=None):
+    """Per state (n rows of q, qd, qdd): the integrand of ``static_effort`` (torque penalty and
+    effort: sum it times the sample spacing), its COP penalty (per sample) and the least-effort
+    activations (n, nmuscle); ``start``: a guess of them."""
+    g, r, cop = _static_terms(model, q, qd, qdd, settings, balance)
+    penalty = np.broadcast_to(_cop_penalty(model, settings, cop)[0], (len(q),))
     weights = effort_weights(model, settings.effort_weights)
-    # every sample's least squares |w (G a - (need - tau0))|^2 + sum w_i a_i^p over 0 <= a <= 1
-    # at once (a cubic p by sequential quadratic models, ``_effort_rows``)
-    g, r = w * gain[:, free], w * (need - tau0)[:, free]
-    gram, right = np.einsum("nji,njk->nik", g, g), np.einsum("nji,nj->ni", g, r)
-    a = start if start is not None and len(start) == len(t) else None
+    # every sample's least squares |g a - r|^2 + sum w_i a_i^p over 0 <= a <= 1 at once (a cubic
+    # p by sequential quadratic models, ``_effort_rows``)
+    gram, right = np.matmul(g.transpose(0, 2, 1), g), np.einsum("nji,nj->ni", g, r)
+    a = start if start is not None and len(start) == len(q) else None
     cubic = settings.effort_exponent == 3
     if cubic and a is None:
-        a = np.zeros((len(t), model.nmuscle))
+        a = np.zeros((len(q), model.nmuscle))
     for _ in range(CUBIC_ITERATIONS if cubic else 1):
         h, c = _effort_rows(weights, settings.effort_exponent, np.zeros_like(right) if a is None else a)
         hess = gram + h[:, :, None] * np.eye(model.nmuscle)
@@ -829,23 +859,84 @@ def _static_effort(model, nominal: Nominal, settings: Refine, rate, balance, sta
         if not cubic or (previous is not None and np.max(np.abs(a - previous)) < 1e-5):
             break
     residual = np.einsum("njm,nm->nj", g, a) - r
-    total = float(np.sum(residual**2) + np.sum(weights * a**settings.effort_exponent))
-    total *= duration / (len(t) - 1)
-    if balance:
-        cop = _cop(model, q, qd, qdd, kin)
-        lo, hi = model.heel_x + settings.cop_margin, model.toe_x - settings.cop_margin
-        total += 1e4 * float(np.sum(np.maximum(lo - cop, 0) ** 2 + np.maximum(cop - hi, 0) ** 2))
-    return total, a
+    return np.sum(residual**2, 1) + np.sum(weights * a**settings.effort_exponent, 1), penalty, a
 
 
-def optimise_shape(model, nominal: Nominal, fixed_times, settings: Refine, *, balance: bool = True, evaluations=400):
+SHAPE_SCALE = 0.1
+"""[rad] Unit of ``optimise_shape``'s offsets: L-BFGS's first step is one unit long, and a
+radian-long first step lands far outside the feet (a COP penalty of 10^7)."""
+
+STATIC_STEP = 1e-6
+"""[rad, rad/s, rad/s^2] Forward-difference step of ``_static_gradient``."""
+
+
+def _static_gradient(model, q, qd, qdd, a, settings: Refine, balance, spacing):
+    """Gradient of sum_n (spacing (torque penalty + effort) + COP penalty) at n states with
+    respect to each state's q, qd and qdd, (n, 3, 4), at the least-effort activations ``a``
+    (n, nmuscle) of those states.
+
+    The activations stay fixed: they minimise the sum at every state over a box that does not
+    depend on the state, so the minimum's gradient is the gradient at the minimiser (Danskin's
+    theorem; the effort, not depending on the state, drops out). The torque penalty is |e|^2
+    with e = g a - r, so its gradient is 2 e . de/dx; the COP penalty's is its derivative by
+    the COP times dCOP/dx. In qdd both are exact: r is affine in qdd through the mass matrix
+    (dr/dqdd = torque_weight M) and the COP a ratio of affine functions (``_cop_rows_batch``).
+    In q and qd the smooth e and COP are differenced (forward, the 8 inputs of every state in
+    one batched call), not the penalties: the torque penalty at fixed activations is steep in q
+    (torque_weight^2), and a forward difference of it is off by its curvature."""
+    n = len(q)
+    free = ~model.joint_locked
+    base = np.stack([q, qd], 1)  # (n, 2, 4)
+    probes = np.repeat(base[None], 8, 0)  # (8, n, 2, 4): probe k moves input k of every state
+    probes.reshape(8, n, 8)[np.arange(8), :, np.arange(8)] += STATIC_STEP
+    rows = np.concatenate([base[None], probes]).reshape(9 * n, 2, 4)
+    g, r, cop = _static_terms(model, rows[:, 0], rows[:, 1], np.tile(qdd, (9, 1)), settings, balance)
+    e = (np.einsum("njm,nm->nj", g, np.tile(a, (9, 1))) - r).reshape(9, n, -1)
+    gradient = np.zeros((n, 3, 4))
+    by_state = 2.0 * spacing * np.einsum("nj,knj->kn", e[0], (e[1:] - e[0]) / STATIC_STEP)
+    kin = reference.kinematics(model, q, qd)
+    mass = reference.mass_matrix(model, q, kin)[:, free]  # (n, nfree, 4): d need / d qdd
+    gradient[:, 2] = -2.0 * spacing * settings.torque_weight * np.einsum("nj,nji->ni", e[0], mass)
+    if cop is not None:
+        cop = cop.reshape(9, n)
+        slope = _cop_penalty(model, settings, cop[0])[1]
+        by_state += slope * (cop[1:] - cop[0]) / STATIC_STEP
+        g0, g1, _, m1 = _cop_rows_batch(model, q, qd, kin)
+        height = g0 + np.einsum("nj,nj->n", g1, qdd)
+        gradient[:, 2] += (slope / height)[:, None] * (m1 - cop[0][:, None] * g1)
+    gradient[:, :2] = by_state.T.reshape(n, 2, 4)
+    return gradient
+
+
+def optimise_shape(model, nominal: Nominal, fixed_times, settings: Refine, *, balance: bool = True, evaluations=60):
     """A motion with no demonstrated shape (a searched one, or poses only), reshaped for least
     effort: smooth offsets sin^2(pi s) and sin^2(pi s)(2 s - 1) of every free joint in every phase
     (s: time within the phase; zero, with zero slope, at the start, the keyframes and the end),
-    chosen by Powell's method on ``static_effort``. Returns (nominal, effort before, after)."""
-    spline, duration = nominal.spline()
+    chosen by L-BFGS on ``static_effort`` with its gradient (``_shape_objective``), at most
+    ``evaluations`` of both. Returns (nominal, effort before, after)."""
+    cost, shaped, size = _shape_objective(model, nominal, fixed_times, settings, balance)
+    x0 = np.zeros(size)
+    before = cost(x0, gradient=False)
+    best = scipy.optimize.minimize(cost, x0, jac=True, method="L-BFGS-B", options={"maxfun": evaluations})
+    if not best.fun < before:
+        return nominal, before, before
+    out = shaped(best.x)
+    return dataclasses.replace(out, name=f"{nominal.name}, reshaped for least effort"), before, float(best.fun)
+
+
+def _shape_objective(model, nominal: Nominal, fixed_times, settings: Refine, balance):
+    """``optimise_shape``'s problem: (cost, shaped, size). ``cost(x, gradient=True)`` is
+    ``static_effort`` of the motion with offsets x (size,) in units of ``SHAPE_SCALE``, and its
+    gradient; ``shaped(x)`` that motion as a Nominal.
+
+    The motion is sampled at 50 Hz and clipped to the joint ranges; ``static_effort`` samples its
+    clamped cubic spline at ``STATIC_RATE``. That spline is linear in the 50 Hz samples, so its
+    angles, velocities and accelerations at the static samples are fixed matrices times them,
+    and the gradient is exact up to ``_static_gradient``'s differences: the chain rule through
+    those matrices, the clip and the offsets' basis."""
+    _, duration = nominal.spline()
     t = np.linspace(0.0, duration, max(int(round(duration * 50.0)), 2) + 1)
-    q0 = spline(t)
+    q0 = nominal.spline()[0](t)
     bounds = sorted({0.0, duration, *(min(max(f, 0.0), duration) for f in fixed_times)})
     basis = []
     for a, b in zip(bounds[:-1], bounds[1:]):
@@ -856,28 +947,35 @@ def optimise_shape(model, nominal: Nominal, fixed_times, settings: Refine, *, ba
         basis += [bump, bump * (2 * s - 1)]
     basis = np.array(basis)  # (nbasis, T)
     free = np.flatnonzero(~model.joint_locked)
+    at = np.linspace(0.0, duration, max(int(round(duration * STATIC_RATE)), 2) + 1)
+    unit = scipy.interpolate.CubicSpline(t, np.eye(len(t)), bc_type="clamped")  # as Nominal.spline
+    maps = np.stack([unit(at, k) for k in range(3)])  # (3, n, T): q, qd, qdd from the samples
+    spacing = duration / (len(at) - 1)
+
+    def raw(x):
+        q = q0.copy()
+        q[:, free] += basis.T @ (SHAPE_SCALE * np.asarray(x, float)).reshape(len(basis), len(free))
+        return q
+
+    last = [None]  # the previous evaluation's activations: the next one is close to it
+
+    def cost(x, gradient=True):
+        unclipped = raw(x)
+        states = np.matmul(maps, np.clip(unclipped, model.joint_min, model.joint_max))  # (3, n, 4)
+        effort, penalty, last[0] = _static_rows(model, *states, settings, balance, last[0])
+        value = float(np.sum(effort)) * spacing + float(np.sum(penalty))
+        if not gradient:
+            return value
+        by_state = _static_gradient(model, *states, last[0], settings, balance, spacing)
+        by_sample = np.einsum("knt,nkj->tj", maps, by_state)
+        by_sample *= (unclipped >= model.joint_min) & (unclipped <= model.joint_max)
+        return value, SHAPE_SCALE * (basis @ by_sample[:, free]).ravel()
 
     def shaped(x):
-        q = q0.copy()
-        q[:, free] += basis.T @ x.reshape(len(basis), len(free))
-        return Nominal(nominal.name, t, np.clip(q, model.joint_min, model.joint_max))
+        q = np.clip(raw(x), model.joint_min, model.joint_max)
+        return Nominal(nominal.name, t, q, shape_known=False, noisy=False)
 
-    last = [None]  # the previous evaluation's activations: Powell's next one is close to it
-
-    def cost(x):
-        total, last[0] = _static_effort(model, shaped(x), settings, STATIC_RATE, balance, last[0])
-        return total
-
-    x0 = np.zeros(len(basis) * len(free))
-    before = cost(x0)
-    best = scipy.optimize.minimize(
-        cost, x0, method="Powell", options={"maxfev": evaluations, "xtol": 1e-3, "ftol": 1e-4}
-    )
-    if best.fun >= before:
-        return nominal, before, before
-    out = shaped(best.x)
-    name = f"{nominal.name}, reshaped for least effort"
-    return Nominal(name, out.time, out.q, shape_known=False, noisy=False), before, float(best.fun)
+    return cost, shaped, len(basis) * len(free)
 
 
 def through_anchors(time, q, anchors) -> np.ndarray:

@@ -103,17 +103,20 @@ def evaluate(joints, layout, q):
     nb, nm = q.shape[0], joints.shape[0]
     n = MAX_ORDER + 1
     coef = square(layout).reshape(nm, n, n)  # [muscle, p0, p1]
-    powers = np.arange(n)
-    x0 = q[:, joints[:, 0]][..., None] ** powers  # (nb, nm, n): x0^p
-    x1 = q[:, joints[:, 1]][..., None] ** powers
 
-    def along_x0(x):  # (nb, nm, n0) -> sum over p0 of x[p0] coef[:, p0, p1]: (nb, nm, n)
-        return np.matmul(x.transpose(1, 0, 2), coef[:, n - x.shape[-1] :, :]).transpose(1, 0, 2)
+    def table(x):  # angles (nb, nm) -> powers x^0 .. x^(n-1), (nm, nb, n)
+        out = np.empty((nm, nb, n))
+        out[..., 0] = 1.0
+        for p in range(1, n):
+            np.multiply(out[..., p - 1], x.T, out=out[..., p])
+        return out
 
-    inner = along_x0(x0)
-    length = np.sum(inner * x1, -1)
-    d0 = np.sum(along_x0(x0[..., :-1] * powers[1:]) * x1, -1)
-    d1 = np.sum(inner[..., 1:] * powers[1:] * x1[..., :-1], -1)
+    x0, x1 = table(q[:, joints[:, 0]]), table(q[:, joints[:, 1]])
+    powers = np.arange(1, n, dtype=np.float64)
+    inner = np.matmul(x0, coef)  # sum over p0 of x0^p0 coef[p0, p1]: (nm, nb, n)
+    length = np.einsum("mbp,mbp->bm", inner, x1)
+    d0 = np.einsum("mbp,mbp->bm", np.matmul(x0[..., :-1] * powers, coef[:, 1:, :]), x1)
+    d1 = np.einsum("mbp,mbp->bm", inner[..., 1:] * powers, x1[..., :-1])
     arm = np.zeros((nb, nm, 4))
     muscle = np.arange(nm)
     arm[:, muscle, joints[:, 0]] -= d0

@@ -273,8 +273,9 @@ def mass_matrix(model: Model, q, kin: Kinematics | None = None) -> np.ndarray:
     """Joint-space mass matrix M(q) [kg·m^2], shape (nbatch, 4, 4); ``kin``: ``kinematics(model,
     q)`` (with or without qd) when the caller has it."""
     kin = kinematics(model, q) if kin is None else kin
-    jac = kin.jacobian
-    mass = np.einsum("b,nbci,nbcj->nij", model.body_mass, jac, jac)
+    jac = kin.jacobian  # (n, nbody, 2, 4)
+    weighted = (jac * np.sqrt(model.body_mass)[None, :, None, None]).reshape(len(jac), -1, 4)
+    mass = np.matmul(weighted.transpose(0, 2, 1), weighted)
     rot = _S[model.body_link]  # d phi_body / d q, (nbody, 4)
     mass += np.einsum("b,bi,bj->ij", model.body_inertia, rot, rot)[None]
     return mass

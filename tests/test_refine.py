@@ -196,6 +196,80 @@ def test_static_effort_of_each_form_is_the_per_sample_optimum(moco, form):
     assert total == pytest.approx(value * duration / (len(t) - 1), rel=1e-9)
 
 
+@pytest.mark.parametrize("form", FORMS[:2], ids=[f"p{p}-{w}" for p, w in FORMS[:2]])
+@pytest.mark.parametrize("preset", ["paper", "moco-squat"])
+def test_static_gradient_is_the_gradient_of_the_minimum(preset, form):
+    """``_static_gradient`` at the least-effort activations against central differences of the
+    minimum itself, re-solved at every probe: on ``paper`` with balance at states whose COP is
+    behind the heel, inside and past the toe (the penalty's both sides), on Moco's model without."""
+    model = sim.preset(preset)
+    balance = preset == "paper"
+    settings = refine.Refine(effort_exponent=form[0], effort_weights=form[1])
+    rng = np.random.default_rng(4)
+    free = ~model.joint_locked
+    n = 9
+    q = np.radians([25.0, 90.0, 80.0, 10.0]) * rng.uniform(0.3, 1.0, (n, 1)) + rng.normal(0, 0.05, (n, 4))
+    qd, qdd = rng.normal(0, 0.5, (n, 4)), rng.normal(0, 4.0, (n, 4))
+    qdd[:3, 0] += 15.0  # shanks thrown forward: the COP behind the heel ...
+    qdd[3:6, 0] -= 15.0  # ... and past the toe
+    q[6:] *= 0.1  # nearly standing, nearly still: inside
+    qd[6:] *= 0.05
+    qdd[6:] *= 0.05
+    q, qd, qdd = (np.where(free, x, 0.0) for x in (q, qd, qdd))
+    spacing = 0.04
+
+    def minimum(states):
+        effort, penalty, _ = refine._static_rows(model, *states, settings, balance)
+        return spacing * effort + penalty
+
+    states = np.stack([q, qd, qdd])
+    _, penalty, act = refine._static_rows(model, *states, settings, balance)
+    if balance:
+        assert (penalty > 0).sum() >= 4 and (penalty == 0).sum() >= 2
+    ours = refine._static_gradient(model, q, qd, qdd, act, settings, balance, spacing)
+    step = 1e-6
+    for k in range(3):
+        for j in np.flatnonzero(free):
+            up, down = states.copy(), states.copy()
+            up[k, :, j] += step
+            down[k, :, j] -= step
+            theirs = (minimum(up) - minimum(down)) / (2 * step)
+            np.testing.assert_allclose(ours[:, k, j], theirs, rtol=2e-4, atol=2e-4 * (1 + np.abs(theirs).max()))
+
+
+@pytest.mark.parametrize("preset", ["paper", "moco-squat"])
+def test_shape_objective_is_static_effort_and_its_gradient(preset):
+    """``optimise_shape``'s objective: its value at any offsets is ``static_effort`` of the motion
+    it builds (the spline matrices sample the 50 Hz motion as ``Nominal.spline`` does), its
+    gradient matches central differences of that value (joint ranges clipping part of the
+    motion included), and the optimiser lowers it."""
+    model = sim.preset(preset)
+    balance = preset == "paper"
+    settings = refine.Refine()
+    time = np.linspace(0.0, 2.0, 101)
+    s = time / 2.0
+    bump = 10 * s**3 - 15 * s**4 + 6 * s**5
+    squat = np.where(model.joint_locked, 0.0, np.radians([25.0, 100.0, 90.0, 10.0]))
+    nominal = refine.Nominal("poses", time, np.outer(np.sin(np.pi * bump) ** 2, squat), shape_known=False)
+    cost, shaped, size = refine._shape_objective(model, nominal, [1.0], settings, balance)
+    rng = np.random.default_rng(8)
+    x = rng.normal(0, 0.5, size)
+    x[: np.count_nonzero(~model.joint_locked)] = -3.0  # the first phase's bump below the range
+    lo = shaped(x).q <= model.joint_min + 1e-12
+    assert lo.any(), "the test's offsets should reach the joint range"
+    value, gradient = cost(x)
+    assert value == pytest.approx(refine.static_effort(model, shaped(x), settings, balance=balance), rel=1e-9)
+    step = 1e-6
+    for i in range(size):
+        e = np.zeros(size)
+        e[i] = step
+        theirs = (cost(x + e, gradient=False) - cost(x - e, gradient=False)) / (2 * step)
+        assert gradient[i] == pytest.approx(theirs, rel=1e-3, abs=1e-4 * (1 + abs(value)))
+    out, before, after = refine.optimise_shape(model, nominal, [1.0], settings, balance=balance)
+    assert after < before
+    assert refine.static_effort(model, out, settings, balance=balance) == pytest.approx(after, rel=1e-9)
+
+
 def test_effort_value_and_form():
     model = sim.preset("paper")
     a = np.full((50, model.nmuscle), 0.2)
