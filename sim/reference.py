@@ -148,7 +148,19 @@ def limit_torque(model: Model, q, qd):
 def _rotate(phi, vec):
     """Vectors given as (forward, along) in frames tilted by phi, in world (x, y)."""
     c, s = np.cos(phi), np.sin(phi)
-    return np.stack([vec[..., 0] * c + vec[..., 1] * s, -vec[..., 0] * s + vec[..., 1] * c], -1)
+    x, y = vec[..., 0], vec[..., 1]
+    out = np.empty(np.broadcast_shapes(c.shape, x.shape) + (2,))
+    out[..., 0] = x * c + y * s
+    out[..., 1] = -x * s + y * c
+    return out
+
+
+def _perp(v):
+    """d R(phi) v / d phi of world vectors v (..., 2): (v_y, -v_x)."""
+    return v[..., ::-1] * _FLIP
+
+
+_FLIP = np.array([1.0, -1.0])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,8 +177,20 @@ class Kinematics:
     """d body_pos / d q [m/rad], (nbatch, nbody, 2, 4)."""
     bias_accel: np.ndarray
     """Body COM acceleration at qdd = 0 [m/s^2], (nbatch, nbody, 2) (needs qd; zero if None)."""
-    joint_jacobian: np.ndarray
-    """d joint_pos / d q [m/rad], (nbatch, 4, 2, 4)."""
+    links: np.ndarray
+    """World vector of each link [m], (nbatch, 4, 2)."""
+    slide: np.ndarray
+    """d(knee centre) / d q_knee in the world [m/rad], (nbatch, 2) (zero for a hinge knee)."""
+
+    @property
+    def joint_jacobian(self) -> np.ndarray:
+        """d joint_pos / d q [m/rad], (nbatch, 4, 2, 4) (built when asked for)."""
+        nbatch = self.links.shape[0]
+        out = np.zeros((nbatch, NJOINT, 2, NJOINT))
+        for k in range(1, NJOINT):
+            out[:, k] = out[:, k - 1] + _perp(self.links[:, k - 1])[..., None] * _S[k - 1]
+        out[:, 1:, :, 1] += self.slide[:, None]
+        return out
 
 
 def knee_shift(model: Model, q_knee):
@@ -200,28 +224,23 @@ def kinematics(model: Model, q, qd=None) -> Kinematics:
     body_pos = joint_pos[:, link] + com
     # d p / d phi_l: perpendicular of the link vector for links below the body's own link,
     # perpendicular of the COM offset for its own link; chain rule through S to q.
-    perp = lambda v: np.stack([v[..., 1], -v[..., 0]], -1)  # noqa: E731  d R(phi) v / d phi
     below = (np.arange(NJOINT)[None, :] < link[:, None]).astype(np.float64)  # (nbody, 4): links below
     own = (np.arange(NJOINT)[None, :] == link[:, None]).astype(np.float64)
-    dphi = below[None, :, None, :] * perp(seg).transpose(0, 2, 1)[:, None]
-    dphi = dphi + own[None, :, None, :] * perp(com)[..., None]
+    dphi = below[None, :, None, :] * _perp(seg).transpose(0, 2, 1)[:, None]
+    dphi += own[None, :, None, :] * _perp(com)[..., None]
     jacobian = dphi @ _S
     slide = _rotate(phi[:, 0], dshift)  # D = d(knee centre) / d q_knee in the world, (b, 2)
     above = (link >= 1)[None, :, None]
     jacobian[..., 1] += above * slide[:, None]
-    joint_jacobian = np.zeros((nbatch, NJOINT, 2, NJOINT))
-    for k in range(1, NJOINT):
-        joint_jacobian[:, k] = joint_jacobian[:, k - 1] + perp(seg[:, k - 1])[..., None] * _S[k - 1]
-    joint_jacobian[:, 1:, :, 1] += slide[:, None]
     bias = np.zeros((nbatch, model.nbody, 2))
     if qd is not None:
         qd = np.asarray(qd, dtype=np.float64)
         phid = qd @ _S.T
         bias -= np.einsum("bl,nlc->nbc", below, seg * phid[..., None] ** 2) + com * phid[:, link, None] ** 2
         knee_rate = qd[:, 1, None]
-        centre = 2.0 * perp(slide) * phid[:, 0, None] * knee_rate + _rotate(phi[:, 0], ddshift) * knee_rate**2
+        centre = 2.0 * _perp(slide) * phid[:, 0, None] * knee_rate + _rotate(phi[:, 0], ddshift) * knee_rate**2
         bias += above * centre[:, None]
-    return Kinematics(phi, joint_pos, body_pos, jacobian, bias, joint_jacobian)
+    return Kinematics(phi, joint_pos, body_pos, jacobian, bias, seg, slide)
 
 
 @dataclasses.dataclass(frozen=True)
