@@ -60,6 +60,10 @@ class ModelArrays:
     joint_max: wp.vec4
     joint_free: wp.vec4
     joint_damping: wp.vec4
+    capsule_moment: wp.vec4
+    """``Model.joint_capsule``'s moments A [N·m] (zero: none) ..."""
+    capsule_rate: wp.vec4
+    """... and 1 / s [1/rad]: tau = A exp(-q / s)."""
     limit_stiffness: float
     limit_angle_scale: float
     limit_damping: float
@@ -162,6 +166,8 @@ def put_model(model: Model, device) -> ModelArrays:
     arr.joint_min, arr.joint_max = wp.vec4(*model.joint_min), wp.vec4(*model.joint_max)
     arr.joint_free = wp.vec4(*(~model.joint_locked).astype(float))
     arr.joint_damping = wp.vec4(*model.joint_damping)
+    arr.capsule_moment = wp.vec4(*model.joint_capsule[:, 0])
+    arr.capsule_rate = wp.vec4(*(1.0 / model.joint_capsule[:, 1]))
     arr.limit_stiffness = model.limit_stiffness
     arr.limit_angle_scale = model.limit_angle_scale
     arr.limit_damping = model.limit_damping

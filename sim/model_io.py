@@ -27,7 +27,17 @@ MUSCLE_MODELS = ("hill-stroeve", "degroote-fregly")
 _KEYS = {
     "model": {"name", "description", "gravity", "source", "muscle_model", "passive_fibres", "legs"},
     "foot": {"ankle_height", "heel_x", "toe_x", "mass", "com", "source"},
-    "joint": {"name", "range_deg", "locked", "damping", "centre_shift_forward", "centre_shift_along", "source"},
+    "joint": {
+        "name",
+        "range_deg",
+        "locked",
+        "damping",
+        "capsule_moment",
+        "capsule_scale_deg",
+        "centre_shift_forward",
+        "centre_shift_along",
+        "source",
+    },
     "limits": {"stiffness", "angle_scale", "damping", "source"},
     "activation": {"tau_activation", "tau_deactivation", "activation_min", "dynamics", "source"},
     "segment": {
@@ -289,6 +299,7 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
     joint_min, joint_max = np.zeros(NJOINT), np.zeros(NJOINT)
     joint_locked, joint_damping = np.zeros(NJOINT, bool), np.zeros(NJOINT)
     knee_shift = np.zeros((3, 2))
+    capsule = np.array([[0.0, 1.0]] * NJOINT)
     for k, table in enumerate(joints):
         jr = _Reader(origin, f"joint.{JOINT_NAMES[k]}", table, "joint")
         lo, hi = jr.vector("range_deg", 2)
@@ -297,6 +308,11 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
         joint_min[k], joint_max[k] = np.radians(lo), np.radians(hi)
         joint_locked[k] = jr.boolean("locked", False)
         joint_damping[k] = jr.number("damping", 0.0, nonnegative=True)
+        if jr.has("capsule_moment") or jr.has("capsule_scale_deg"):
+            capsule[k] = (
+                jr.number("capsule_moment", nonnegative=True),
+                np.radians(jr.number("capsule_scale_deg", positive=True)),
+            )
         for column, key in enumerate(("centre_shift_forward", "centre_shift_along")):
             if jr.has(key):
                 if JOINT_NAMES[k] != "knee":
@@ -520,6 +536,7 @@ def model_from_dict(data: dict, *, origin: str = "<model>") -> Model:
         passive_fibres=passive_fibres,
         legs=int(legs),
         knee_shift=knee_shift,
+        joint_capsule=capsule,
         seat=seat,
         sources=sources,
     )
@@ -562,6 +579,7 @@ def validate(model: Model, *, origin: str = "<model>") -> Model:
         "fl_width_scale": (nm,),
         "fiber_damping": (nm,),
         "knee_shift": (3, 2),
+        "joint_capsule": (NJOINT, 2),
         "seat": (7,),
     }
     for field, shape in shapes.items():
@@ -593,6 +611,12 @@ def validate(model: Model, *, origin: str = "<model>") -> Model:
         value = getattr(model, field)
         if not (math.isfinite(value) and value > 0):
             raise InputError(f"{origin}: model.{field} = {value}: expected a finite value > 0")
+    bad = np.flatnonzero((model.joint_capsule[:, 0] < 0) | (model.joint_capsule[:, 1] <= 0))
+    if bad.size:
+        raise InputError(
+            f"{origin}: joint_capsule of the {JOINT_NAMES[bad[0]]} = {model.joint_capsule[bad[0]].tolist()}: "
+            "expected a moment >= 0 [N m] and a scale > 0 [rad]"
+        )
     if np.any(model.joint_min >= model.joint_max):
         raise InputError(
             f"{origin}: joint ranges {np.degrees(model.joint_min)}..."

@@ -22,15 +22,16 @@ PASSIVE_GRID = np.radians(
     [
         [a, k, h, 0.0]
         for a, k, h in itertools.product(
-            (-20.0, -5.0, 10.0, 20.0), (15.0, 45.0, 75.0, 105.0, 120.0), (-10.0, 20.0, 50.0, 80.0, 110.0)
+            (-20.0, -5.0, 10.0, 20.0), (0.0, 5.0, 15.0, 45.0, 75.0, 105.0, 120.0), (-10.0, 20.0, 50.0, 80.0, 110.0)
         )
         if not (k < 45.0 and h >= 80.0)
     ]
 )
-"""Poses [rad] (ankle, knee, hip, lumbar) at which the passive band is checked: 92 poses over
-the ranges of a deep squat, without a hip flexed 80 deg or more on a straight knee (the end of
-the straight-leg raise the hamstrings allow) and without the last 15 deg of knee extension (where
-the curves' knee term is the joint capsule's, which the model leaves to its joint limit)."""
+"""Poses [rad] (ankle, knee, hip, lumbar) at which the passive band is checked: 116 poses over
+the ranges of a deep squat and standing, without a hip flexed 80 deg or more on a straight knee
+(the end of the straight-leg raise the hamstrings allow). The knee's last 15 deg of extension,
+where the curves' knee term exp(2.220 - 0.25 k) is the joint capsule's, are in the grid since the
+model has that term (``Model.joint_capsule``); without it 3 of the poses fall outside."""
 
 BAND_ABSOLUTE = 15.0
 """[N·m] Half-width of the band, absolute part."""

@@ -133,13 +133,15 @@ def muscle_torque(model: Model, q, force):
 
 
 def limit_torque(model: Model, q, qd):
-    """Passive joint-limit plus joint damping torque [N·m], shape (nbatch, 4)."""
+    """Passive joint-limit plus joint damping torque, plus the capsule moments
+    (``Model.joint_capsule``) [N·m], shape (nbatch, 4)."""
     over = q - model.joint_max
     under = model.joint_min - q
     k, s, c = model.limit_stiffness, model.limit_angle_scale, model.limit_damping
     tau = np.where(over > 0, -k * np.expm1(np.maximum(over, 0) / s) - c * qd, 0.0)
     tau += np.where(under > 0, k * np.expm1(np.maximum(under, 0) / s) - c * qd, 0.0)
-    return tau - model.joint_damping * qd
+    moment, scale = model.joint_capsule[:, 0], model.joint_capsule[:, 1]
+    return tau - model.joint_damping * qd + np.where(moment != 0.0, moment * np.exp(-q / scale), 0.0)
 
 
 # --- rigid chain (method.md section 5) ------------------------------------------------------

@@ -353,12 +353,14 @@ def stages(lanes: int, nmuscle: int, nbody: int, by_value: bool = False, variant
 
     @func
     def joint_passive(model: ModelArrays, q: J, qd: J):
-        """Joint-limit torques minus joint damping [N·m], per joint."""
+        """Joint-limit torques minus joint damping, plus the capsule moments [N·m], per joint."""
         out = J(0.0)
         k, s, c = model.limit_stiffness, model.limit_angle_scale, model.limit_damping
         for j in range(4):
             out[j] = limit_torque(q[j], qd[j], model.joint_min[j], model.joint_max[j], k, s, c)
             out[j] = out[j] - qd[j] * model.joint_damping[j]
+            if model.capsule_moment[j] != 0.0:
+                out[j] = out[j] + vexp(q[j] * -model.capsule_rate[j]) * model.capsule_moment[j]
         return out
 
     # --- 4. kinematics ---------------------------------------------------------------------------

@@ -171,6 +171,13 @@ class Model:
     [m per rad^k] as (forward, along), so d(0) = 0 and ``link_next[0]`` is the standing knee.
     Zero: a pin (the paper's body). The thigh and everything above move with the centre."""
 
+    joint_capsule: np.ndarray = dataclasses.field(default_factory=lambda: np.array([[0.0, 1.0]] * 4))
+    """A passive moment near full extension, per joint, as (moment A [N·m], angle scale s [rad]):
+    tau = A exp(-q / s), flexing for A > 0 and fading as the joint flexes (s > 0); A = 0: none.
+    The ``paper`` knee's is Riener & Edrich (1999)'s extension term (the joint capsule and
+    ligaments resisting the last degrees of extension), which holds a standing knee against
+    gravity without its flexors, as in quiet standing."""
+
     seat: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(7))
     """An optional seat under the thighs (all zero: none), as (height, front_x, depth, tissue,
     stiffness, damping, friction): the seat top's height above the floor [m], its front edge's x

@@ -121,7 +121,9 @@ def test_demo_with_a_cubic_effort(tmp_path):
     model = sim.preset("paper")
     cubic_hold = plan.minimum_effort_hold(model, np.zeros(4), plan.COST_PRESETS["effort-cubic"].refine_settings())
     np.testing.assert_allclose(acts.iloc[0, 1:].to_numpy(), cubic_hold, atol=1e-4)
-    assert np.abs(cubic_hold - plan.minimum_effort_hold(model, np.zeros(4))).max() > 0.01
+    # the check above tells the two holds apart: standing with the knee on its capsule, most
+    # muscles are at their floor in both, and the rest differ by several times its tolerance
+    assert np.abs(cubic_hold - plan.minimum_effort_hold(model, np.zeros(4))).max() > 5e-4
     assert "effort minimised (Σ activation³ over time)" in (out / "report.html").read_text(encoding="utf-8")
 
 

@@ -64,7 +64,8 @@ def test_warp_accelerations_match_reference(paper, paper_sim, rng):
 
 
 def _passive_chain(model, **changes):
-    """Muscles off (F_max ~ 0), no damping, joint limits far away: a free 4-link pendulum."""
+    """Muscles off (F_max ~ 0), no damping, joint limits far away, no capsule: a free 4-link
+    pendulum."""
     far = np.full(4, 100.0)
     return dataclasses.replace(
         model,
@@ -73,6 +74,7 @@ def _passive_chain(model, **changes):
         joint_max=far,
         limit_damping=0.0,
         joint_damping=np.zeros(4),
+        joint_capsule=np.array([[0.0, 1.0]] * 4),
         **changes,
     )
 

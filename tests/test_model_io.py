@@ -101,6 +101,14 @@ BAD = {
     "tendon too long": (lambda d: _muscle(d, "soleus").update(l_tendon=0.5), r"muscle\.soleus\.l_rest"),
     "duplicate muscle": (lambda d: d["muscle"].append(copy.deepcopy(_muscle(d, "soleus"))), r"duplicate muscle"),
     "three legs": (lambda d: d["model"].update(legs=3), r"model\.legs = 3.*expected 1 .*or 2"),
+    "capsule scale zero": (
+        lambda d: d["joint"][1].update(capsule_scale_deg=0.0),
+        r"joint\.knee\.capsule_scale_deg = 0\.0: expected a value > 0",
+    ),
+    "negative capsule": (
+        lambda d: d["joint"][1].update(capsule_moment=-5.0),
+        r"joint\.knee\.capsule_moment = -5\.0: expected a value >= 0",
+    ),
 }
 
 

@@ -103,8 +103,10 @@ def _balancing_activations(model, q):
     data = mujoco.MjData(mj)
     data.qpos[:] = np.ravel(q)[~model.joint_locked]
     mujoco.mj_forward(mj, data)
+    # what the muscles hold plus what the passive joint torques do (the knee capsule) is gravity's
+    passive = reference.limit_torque(model, q, np.zeros_like(q))[0]
     np.testing.assert_allclose(
-        sim.gravity_torque(model, q)[0][~model.joint_locked], data.qfrc_bias, rtol=1e-8, atol=1e-8
+        (sim.gravity_torque(model, q)[0] + passive)[~model.joint_locked], data.qfrc_bias, rtol=1e-8, atol=1e-8
     )
     return act
 
