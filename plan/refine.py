@@ -520,8 +520,8 @@ def track(
     limit = int(math.ceil((duration + settings.settle_seconds) / interval))
     effort = 0.0
     # the nominal at every interval's midpoint, at rest at its last pose after its end
-    mids = np.minimum((np.arange(limit) + 0.5) * interval, duration)
-    past = (np.arange(limit) + 0.5) * interval > duration
+    times = (np.arange(limit) + 0.5) * interval
+    mids, past = np.minimum(times, duration), times > duration
     nominal_q, nominal_qd, nominal_qdd = spline(mids), velocity(mids), accel(mids)
     nominal_qd[past], nominal_qdd[past] = 0.0, 0.0
     for k in range(limit):
@@ -934,9 +934,9 @@ def _shape_objective(model, nominal: Nominal, fixed_times, settings: Refine, bal
     angles, velocities and accelerations at the static samples are fixed matrices times them,
     and the gradient is exact up to ``_static_gradient``'s differences: the chain rule through
     those matrices, the clip and the offsets' basis."""
-    _, duration = nominal.spline()
+    spline, duration = nominal.spline()
     t = np.linspace(0.0, duration, max(int(round(duration * 50.0)), 2) + 1)
-    q0 = nominal.spline()[0](t)
+    q0 = spline(t)
     bounds = sorted({0.0, duration, *(min(max(f, 0.0), duration) for f in fixed_times)})
     basis = []
     for a, b in zip(bounds[:-1], bounds[1:]):
