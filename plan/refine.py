@@ -520,8 +520,8 @@ def track(
     limit = int(math.ceil((duration + settings.settle_seconds) / interval))
     effort = 0.0
     # the nominal at every interval's midpoint, at rest at its last pose after its end
-    times = (np.arange(limit) + 0.5) * interval
-    mids, past = np.minimum(times, duration), times > duration
+    centres = (np.arange(limit) + 0.5) * interval
+    mids, past = np.minimum(centres, duration), centres > duration
     nominal_q, nominal_qd, nominal_qdd = spline(mids), velocity(mids), accel(mids)
     nominal_qd[past], nominal_qdd[past] = 0.0, 0.0
     for k in range(limit):
