@@ -14,18 +14,31 @@ bottom, 34.5 / 104 / 103.5 / 28 deg, has it 15 cm in front); at 25 deg of dorsif
 1.5 cm behind, and holding it took the tibialis anterior (26% of the rise's effort). More
 dorsiflexion still (30 deg: 4 cm in front) and the search alone no longer finds the rise in its
 budget (``tests/test_plan.py``)."""
+STANCE_DEG = np.array([0.0, 0.0, 0.0, 0.0])
+"""The demo expert's stance [deg]: upright, every joint at zero, the whole-body COM 0.6 cm in front
+of the ankle. Holding it takes the tibialis anterior (0.12: gravity asks almost nothing of the
+ankle, so the dorsiflexor holds the calf's passive plantarflexing moment). People stand with the
+COM 3-6 cm in front (Winter 1995, Gait Posture 3:193): at 2 deg of dorsiflexion (3.6 cm) the hold
+is at the floor. Standing so, the ``--cost paper`` search found neither the squat nor the return
+to standing within its budget (from 1 deg and from 2 deg; from zero it finds both in 1,666
+expansions), so the demo stands upright. ``expert_squat(stance_deg=...)`` makes the other."""
 
 
-def expert_squat(duration: float = 3.0, rate: float = 100.0, depth_deg=SQUAT_DEG):
-    """A smooth expert squat, standing -> squat -> standing, sampled at ``rate`` [Hz].
+def expert_squat(duration: float = 3.0, rate: float = 100.0, depth_deg=SQUAT_DEG, stance_deg=STANCE_DEG):
+    """A smooth expert squat, standing (``stance_deg``) -> squat (``depth_deg``) -> standing,
+    sampled at ``rate`` [Hz].
 
-    Cosine profile in every joint; on the way up the hip flexes a little more (the trunk leans
-    forward to keep the COM over the feet). Returns time [s] (T,), q [rad] (T, 4), qd [rad/s].
+    Cosine profile in every joint; on the way down and up the hip flexes a little more (0.1 rad at
+    mid-depth: the trunk leans forward to keep the whole-body COM 0.6-1.8 cm in front of the
+    ankle, where a plain joint-space blend passes 1.4 cm behind it on the way down, and the
+    tibialis anterior led the descent: 41% of its effort, now 25%). Returns time [s] (T,),
+    q [rad] (T, 4), qd [rad/s].
     """
     t = np.arange(0.0, duration + 1e-9, 1.0 / rate)
     s = 0.5 * (1.0 - np.cos(2.0 * np.pi * t / duration))
-    q = np.radians(np.asarray(depth_deg, float))[None] * s[:, None]
-    q[:, 2] += np.where(t > duration / 2, 0.1 * np.sin(np.pi * s), 0.0)
+    stance, depth = np.radians(np.asarray(stance_deg, float)), np.radians(np.asarray(depth_deg, float))
+    q = stance[None] + (depth - stance)[None] * s[:, None]
+    q[:, 2] += 0.1 * np.sin(np.pi * s)
     return t, q, np.gradient(q, t, axis=0)
 
 
@@ -49,8 +62,8 @@ def expert_sit_to_stand(
     """A smooth expert sit-to-stand sampled at ``rate`` [Hz]: seated still for ``sit_s``, the trunk
     leans forward over ``lean_s``, the body rises to standing over ``rise_s`` from ``overlap_s``
     before the lean ends (the trunk's forward momentum carries the body off the seat; hip and
-    trunk ``lag_s`` behind the knee), then stands still for 0.8 s. Minimum-jerk profiles. Returns
-    time [s] (T,), q [rad] (T, 4), qd [rad/s]."""
+    trunk ``lag_s`` behind the knee), then stands still (``STANCE_DEG``) for 0.8 s. Minimum-jerk
+    profiles. Returns time [s] (T,), q [rad] (T, 4), qd [rad/s]."""
     t = np.arange(0.0, sit_s + lean_s - overlap_s + rise_s + 0.9 + 1e-9, 1.0 / rate)
 
     def smooth(x):
@@ -60,7 +73,7 @@ def expert_sit_to_stand(
     seated, lean = np.radians(SEATED_DEG), np.radians(LEAN_DEG)
     leaning = smooth((t - sit_s) / lean_s)[:, None]
     rising = smooth((t[:, None] - sit_s - lean_s + overlap_s - np.array([0.0, 0.0, lag_s, lag_s])) / rise_s)
-    q = seated + (lean - seated) * leaning - lean * rising
+    q = seated + (lean - seated) * leaning + (np.radians(STANCE_DEG) - lean) * rising
     return t, q, np.gradient(q, t, axis=0)
 
 
@@ -104,7 +117,7 @@ def demo_problem(model: sim.Model, *, expert_body=None):
         keyframes, changes = user_keyframes(model, expert_body, t, q)
     from muscleplan.pipeline import expert_reference
 
-    start = plan.standing_start(model)
+    start = plan.standing_start(model, np.radians(STANCE_DEG))
     reference = expert_reference(t, q, 0.0, [(0.0, start.q), *((k.time, k.q) for k in keyframes)])
     problem = plan.Problem(model=model, start=start, keyframes=keyframes, reference=reference)
     return problem, (t, q), changes

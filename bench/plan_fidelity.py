@@ -8,6 +8,10 @@ Cases:
 - opencap-squat: the first repetition of the real squats in ``../shared/data/opencap-squat``
   (marker-mocap joint angles, right side) on ``paper``, through the same pipeline as
   ``muscleplan run`` (auto keyframes: repetitions found from the whole-body COM height);
+- opencap-video (not run unless named in ``--cases``: the video stage takes about a minute on
+  2 cores and needs the pose model, ``muscleplan models``): the same first repetition from the
+  oblique phone video of those squats, as ``muscleplan run video.mp4 --expert-height 1.65``
+  captures it;
 - moco-rise: rising from Moco's squat pose to standing on ``moco-squat`` with Moco's optimal 1 s
   rise as the expert motion (balance off: Moco's model welds the foot to the floor);
 - moco-rise-poses: the same task with only the start and end poses and the 1 s duration given
@@ -169,6 +173,17 @@ def opencap_problem() -> plan.Problem:
     return targets.problem()
 
 
+def opencap_video_problem() -> plan.Problem:
+    """The same squats from the phone video (``video.mp4``, oblique), through capture as
+    ``muscleplan run video.mp4 --expert-height 1.65`` does it (BlazePose: ``muscleplan models``
+    first), then the pipeline's retarget (auto keyframes: repetition 1)."""
+    from muscleplan import capture
+
+    video = SHARED / "data" / "opencap-squat" / "video.mp4"
+    kin = capture.read_kinematics(video, model=sim.preset("paper"), height_m=1.65)
+    return pipeline.retarget_kinematics(kin, source=str(video), keyframes="auto").problem()
+
+
 def demo_problem() -> plan.Problem:
     return demo.demo_problem(sim.preset("paper"))[0]
 
@@ -192,6 +207,7 @@ def _refine_for(name: str) -> plan.Refine:
 CASES = {
     "demo-squat": lambda moco: (demo_problem(), None),
     "opencap-squat": lambda moco: (opencap_problem(), None),
+    "opencap-video": lambda moco: (opencap_video_problem(), None),
     "moco-rise": lambda moco: (moco_problem(moco, with_reference=True), moco),
     "moco-rise-poses": lambda moco: (moco_problem(moco, with_reference=False), moco),
     # the same task with the effort's other forms, on both sides (Moco solved with the same form)

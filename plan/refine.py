@@ -639,6 +639,34 @@ toe at 3 Hz with tibialis anterior and gastrocnemius in turn (36 activation reve
 squat's or a rise's COM moves at under 1 Hz; with this cutoff the same repetition's COP moves
 smoothly from mid-foot to the forefoot and back (11 reversals/s)."""
 
+RANGE_EASE_DEG = 3.0
+"""[deg] Width of the band inside each end of a joint's range over which ``eased_into_range``
+bends a motion that runs past the end back inside it."""
+
+
+def eased_into_range(model: sim.Model, q, width_deg: float = RANGE_EASE_DEG) -> np.ndarray:
+    """Joint angles q (T, 4) kept inside the model's ranges smoothly. A joint whose motion runs
+    past an end of its range is bent there: unchanged up to w = ``width_deg`` from the end, and
+    beyond that end - w + w tanh((q - (end - w)) / w), which meets the identity with equal slope
+    and curvature and never reaches the end (where q is at the end: 0.24 w inside it). A hard clip
+    is a kink there, and the tracking then has no room: the phone video's squat, its ankle pushed
+    past 35 deg by the balance correction and clipped, left the ankle's range at every pace but
+    x1.32 slower than the expert. A joint that stays inside its range, up to its ends (a
+    recording clipped to them and smoothed), is left as it is, as are locked joints: the bend's
+    curvature moves the COP too (13 cm at the real squat's bottom, its ankle 0.7 deg short of the
+    end, where nothing needed it)."""
+    q = np.asarray(q, dtype=np.float64)
+    w = math.radians(width_deg)
+    free = ~model.joint_locked
+    upper = free & (q > model.joint_max + 1e-9).any(0)
+    lower = free & (q < model.joint_min - 1e-9).any(0)
+    if not (upper.any() or lower.any()):
+        return q
+    lo, hi = model.joint_min + w, model.joint_max - w
+    out = np.where(upper & (q > hi), hi + w * np.tanh((q - hi) / w), q)
+    return np.where(lower & (q < lo), lo - w * np.tanh((lo - q) / w), out)
+
+
 BALANCE_SMOOTHING_HZ = 5.0
 """[Hz] Low-pass cutoff of the pose change ``balanced`` makes (measured on the real squat
 repetition: activation reversals 76/s unfiltered, 21-26/s with 4-8 Hz, 29/s with 2.5 Hz)."""
@@ -682,7 +710,7 @@ def _com_smoothed(model, t, q, fixed, on_seat, cutoff_hz: float, *, iterations: 
         shift = np.clip(target - sim.whole_body_com(model, q)[:, 0], -0.05, 0.05)
         shift[keep] = 0.0
         q = q + _com_step(model, q, shift)
-    return np.clip(q, model.joint_min, model.joint_max)
+    return q  # possibly past a joint's range: ``balanced`` eases it back (``eased_into_range``)
 
 
 def balanced(
@@ -710,7 +738,8 @@ def balanced(
     end, and weakly at the fixed times between),
     each pose by the least joint change that moves its COM so (linearised), that change
     low-passed at ``BALANCE_SMOOTHING_HZ``; repeated on the new motion (each repetition's
-    change filtered alone). Returns the new nominal
+    change filtered alone). Where the changes take a joint past its range, the motion is bent
+    back inside it (``eased_into_range``), not clipped. Returns the new nominal
     (sampled at ``rate`` Hz) and the largest change [rad]."""
     spline, duration = nominal.spline()
     t = np.linspace(0.0, duration, max(int(round(duration * rate)), 2) + 1)
@@ -722,8 +751,8 @@ def balanced(
     on_seat = np.zeros(len(t), bool)
     for begin, end in seated:
         on_seat |= (t >= begin - 1e-9) & (t <= end + 1e-9)
-    if com_hz is not None:
-        q = _com_smoothed(model, t, q, fixed, on_seat, com_hz)
+    raw = _com_smoothed(model, t, q, fixed, on_seat, com_hz) if com_hz is not None else q
+    q = eased_into_range(model, raw)  # the changes add up unbounded in raw; q is eased from it
     for _ in range(iterations):
         current = Nominal(nominal.name, t, q)
         cop = nominal_cop(model, current, t)
@@ -762,7 +791,8 @@ def balanced(
         # smoothing's 2-3 Hz part, and the COP swings it had cancelled came back.
         change = _lowpass_at_rest(_com_step(model, q, shift), BALANCE_SMOOTHING_HZ, rate)
         change[on_seat] = 0.0  # the filter spreads the change after seat-off back onto the seat
-        q = np.clip(q + change, model.joint_min, model.joint_max)
+        raw = raw + change
+        q = eased_into_range(model, raw)
     return dataclasses.replace(nominal, time=t, q=q), float(np.abs(q - q0).max())
 
 

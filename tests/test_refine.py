@@ -330,6 +330,51 @@ def test_balanced_nominal_keeps_its_cop_inside(paper):
     np.testing.assert_allclose(moved.q[-1], smooth.q[-1], atol=1e-3)
 
 
+def test_eased_into_range_bends_a_motion_past_an_end_smoothly(paper):
+    """``eased_into_range``: a joint that runs past an end of its range is bent inside it,
+    monotonically and without a kink (its curvature stays within the bound the tanh bend gives:
+    |q''| + 0.77 q'^2 / w; a clip's kink is a curvature of q' / h); a joint that reaches an end
+    without passing it, and the stretch of a bent one more than w from the end, are exactly as
+    they were."""
+    w = np.radians(refine.RANGE_EASE_DEG)
+    h = 1e-3
+    t = np.arange(0.0, 2.0 + h / 2, h)
+    q = np.zeros((len(t), 4))
+    top = paper.joint_max
+    q[:, 0] = top[0] - 0.15 + 0.25 * np.sin(np.pi * t / 2.0)  # 0.1 rad past the ankle's end
+    q[:, 1] = top[1] * np.sin(np.pi * t / 2.0)  # the knee reaches its end, no further
+    q[:, 2] = paper.joint_min[2] - 0.05 * np.sin(np.pi * t / 2.0)  # past the hip's lower end
+    out = refine.eased_into_range(paper, q)
+    np.testing.assert_array_equal(out[:, 1], q[:, 1])
+    for j, end in ((0, top[0]), (2, paper.joint_min[2])):
+        inside = out[:, j] < end if j == 0 else out[:, j] > end
+        assert inside.all()
+        far = (end - q[:, j] if j == 0 else q[:, j] - end) >= w  # more than w inside
+        np.testing.assert_array_equal(out[far, j], q[far, j])
+        assert np.all(np.diff(out[:, j]) * np.diff(q[:, j]) >= 0)  # order kept
+        q1, q2 = np.gradient(q[:, j], h), np.gradient(np.gradient(q[:, j], h), h)
+        bound = np.abs(q2).max() + 0.77 * (q1**2).max() / w
+        assert np.abs(np.diff(out[:, j], 2) / h**2).max() <= 1.05 * bound
+    clipped = np.clip(q[:, 0], None, top[0])
+    assert np.abs(np.diff(clipped, 2) / h**2).max() > 50 * bound  # what the bound rules out
+
+
+def test_balanced_keeps_a_motion_pushed_past_a_joint_end_inside_it(paper):
+    """A squat whose ankle the recording took past its range (clipped to it, then smoothed, as
+    the pipeline does) sits at the end; ``balanced``'s COM corrections push it past, and the
+    motion it returns is eased back inside (``eased_into_range``), not clipped onto the end
+    where the tracking has no room (the phone video's squat left the ankle's range there and was
+    slowed x1.32 to be followed), with its COP still inside the foot."""
+    t, q, _ = demo.expert_squat(depth_deg=[40.0, 100.0, 90.0, 10.0])
+    q = np.clip(q, paper.joint_min, paper.joint_max)
+    smooth = refine.Nominal("clipped at the ankle's end", t, q).smoothed(3.5)
+    assert np.degrees(paper.joint_max[0] - smooth.q[:, 0].max()) < 0.05  # at the end
+    moved, _ = refine.balanced(paper, smooth, [1.5], 0.03)
+    assert np.degrees(paper.joint_max[0] - moved.q[:, 0].max()) > 0.5
+    cop = refine.nominal_cop(paper, moved, moved.time)[1:-1]  # the pinned ends are the spline's own
+    assert cop.min() >= paper.heel_x and cop.max() <= paper.toe_x
+
+
 @pytest.fixture(scope="module")
 def demo_plan(paper):
     problem, _, _ = demo.demo_problem(paper)
@@ -344,6 +389,10 @@ def test_demo_squat_is_believable(demo_plan):
     rise = m["activation_share"]["squat->stand"]
     assert fidelity.group_share(rise, EXTENSORS_PAPER) >= 0.5, rise
     assert fidelity.group_share(rise, fidelity.ANTERIOR) <= 0.35, rise
+    # the descent too: with the COM 1.4 cm behind the ankle half-way down (the trunk not
+    # leaning forward on the way down) it was led by the tibialis anterior (41% of its effort)
+    descent = m["activation_share"]["start->squat"]
+    assert fidelity.group_share(descent, fidelity.ANTERIOR) <= 0.35, descent
     assert m["end_activation_excess"] <= 0.05
     assert abs(m["duration_s"] - m["expert_duration_s"]) <= 0.2 * m["expert_duration_s"]
     assert m["angle_rms_deg"] <= 5.0
