@@ -744,14 +744,13 @@ def balanced(
     spline, duration = nominal.spline()
     t = np.linspace(0.0, duration, max(int(round(duration * rate)), 2) + 1)
     q0 = spline(t)
-    q = q0.copy()
     lo, hi = model.heel_x + margin, model.toe_x - margin
     fixed = sorted({0, len(t) - 1, *(int(np.argmin(np.abs(t - f))) for f in fixed_times)})
     h = t[1] - t[0]
     on_seat = np.zeros(len(t), bool)
     for begin, end in seated:
         on_seat |= (t >= begin - 1e-9) & (t <= end + 1e-9)
-    raw = _com_smoothed(model, t, q, fixed, on_seat, com_hz) if com_hz is not None else q
+    raw = _com_smoothed(model, t, q0, fixed, on_seat, com_hz) if com_hz is not None else q0
     q = eased_into_range(model, raw)  # the changes add up unbounded in raw; q is eased from it
     for _ in range(iterations):
         current = Nominal(nominal.name, t, q)
