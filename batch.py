@@ -34,6 +34,7 @@ import math
 import os
 import pickle
 import re
+import shutil
 import socket
 import struct
 import subprocess
@@ -675,7 +676,11 @@ class LocalPool:
     def __init__(self, jobs: int):
         self.name = f"{jobs} local processes"
         threads = str(max(1, (os.cpu_count() or 1) // jobs))
-        self._env = {**os.environ, **{k: os.environ.get(k, threads) for k in THREAD_VARIABLES}}
+        # the workers' temporary folders live in one of the pool's, removed when it closes: a
+        # worker killed mid-trial (SIGKILL, out of memory) cannot clean up its trial's folder
+        self._scratch = tempfile.mkdtemp(prefix="muscleplan-batch-")
+        scratch = {name: self._scratch for name in ("TMPDIR", "TEMP", "TMP")}
+        self._env = {**os.environ, **{k: os.environ.get(k, threads) for k in THREAD_VARIABLES}, **scratch}
         self._idle, self._busy, self._queue = [], {}, deque()
         for _ in range(jobs):
             self._idle.append(self._start())
@@ -732,6 +737,7 @@ class LocalPool:
                 worker.process.kill()
                 worker.process.wait()
             worker.close()
+        shutil.rmtree(self._scratch, ignore_errors=True)
 
 
 @dataclasses.dataclass(eq=False)

@@ -28,7 +28,9 @@ Cases:
 Per case: ``plan.fidelity.metrics`` (effort, duration against the expert's, angle RMS against
 the time-aligned expert, keyframe time errors, per-phase effort shares, end activation excess
 over the minimum-effort hold, ground-reaction roughness), the rise's share of the extensors
-(vasti + gluteus maximus + hamstrings) and of rectus femoris + tibialis anterior, the planning
+(vasti + gluteus maximus + hamstrings; ``_with_adductor``: and adductor magnus; ``_legs``: of the
+leg muscles' effort alone, as in Moco's model, which has no trunk muscles) and of rectus femoris
++ tibialis anterior, the planning
 time and what the search and refinement did. For the Moco cases, Moco's optimum: solved in
 this run when ``--moco-python`` names a Python with ``opensim`` 4.6 (MocoStudy, minimum
 control effort, 1 s, the fitted paths; about a minute), else the committed solution
@@ -287,6 +289,7 @@ def run_case(name: str, moco_python, cache: dict) -> dict | None:
         "rise_extensor_share_with_adductor": fidelity.group_share(
             rise, fidelity.EXTENSORS + fidelity.HIP_ADDUCTOR_EXTENSORS
         ),
+        "rise_extensor_share_legs": fidelity.group_share(rise, fidelity.EXTENSORS, among=fidelity.is_leg_muscle),
         "rise_anterior_share": fidelity.group_share(rise, fidelity.ANTERIOR),
         "keyframe_errors_deg": [float(np.degrees(k.angle_error).max()) for k in result.keyframes],
         "keyframe_com_errors_m": [float(k.com_error.max()) for k in result.keyframes],
@@ -333,6 +336,7 @@ def main(argv=None) -> int:
         ("angle_rms_shape_deg", "{:.2f}"),
         ("rise_extensor_share", "{:.2f}"),
         ("rise_extensor_share_with_adductor", "{:.2f}"),
+        ("rise_extensor_share_legs", "{:.2f}"),
         ("rise_anterior_share", "{:.2f}"),
         ("end_activation_excess", "{:.3f}"),
         ("seat_off_s", "{:.2f}"),

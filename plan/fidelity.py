@@ -123,6 +123,10 @@ HIP_ADDUCTOR_EXTENSORS = ("adductor_magnus",)
 bench/plan_fidelity.py's ``rise_extensor_share_with_adductor`` counts them with ``EXTENSORS``."""
 ANTERIOR = ("rectus_femoris", "tibialis_anterior")
 """Muscles that should not (Moco's optimum: 25%)."""
+TRUNK = ("abdominals", "back_extensors")
+"""The ``paper`` preset's trunk muscles. Moco's model has none (its torso is welded to the
+pelvis), so its shares are of the leg muscles alone: bench/plan_fidelity.py's
+``rise_extensor_share_legs`` compares like with like."""
 
 
 REVERSAL_STEP = 0.01
@@ -143,6 +147,16 @@ def activation_reversals(activation) -> int:
     return total
 
 
-def group_share(shares: dict, names) -> float:
-    """Sum of the shares of the named muscles present."""
-    return float(sum(shares.get(n, 0.0) for n in names))
+def group_share(shares: dict, names, *, among=None) -> float:
+    """Sum of the shares of the named muscles present; with ``among`` (a predicate on a muscle's
+    name), as a share of the effort of the muscles it accepts only."""
+    part = float(sum(shares.get(n, 0.0) for n in names))
+    if among is None:
+        return part
+    total = float(sum(v for n, v in shares.items() if among(n)))
+    return part / total if total > 0 else 0.0
+
+
+def is_leg_muscle(name: str) -> bool:
+    """Not one of ``TRUNK``: the muscles Moco's model has kinds of."""
+    return name not in TRUNK

@@ -300,8 +300,10 @@ def plan(problem: Problem, search: Search | str = "default", *, progress=None) -
     keyframes: returns the best partial plan with a diagnosis instead. Deterministic.
 
     Greedy (weighted) search can get trapped; when an attempt spends its share of the budget
-    without completing, the next attempt replans from the start with another action seed,
-    heuristic weight and via-goal spacing (``_ATTEMPTS``), up to ``search.attempts``. The
+    without completing, the next attempt plans with another action seed, heuristic weight and
+    via-goal spacing (``_ATTEMPTS``), up to ``search.attempts``: the second, fourth, ... go on from
+    the keyframes that the best attempt so far reached, kept as it reached them
+    (``stats["resumed_after"]`` names the last), the others replan from the start. The
     budget clock starts once the simulator is built (its kernels compiled), and the first
     attempt always runs, however small the budget.
     """
@@ -330,7 +332,7 @@ def plan(problem: Problem, search: Search | str = "default", *, progress=None) -
                 "max_seconds": settings.budgets.max_seconds,
             }
             return followed
-    best, total = None, 0
+    best, best_trail, total = None, None, 0
     budgets = settings.budgets
     for attempt in range(settings.attempts):
         left = settings.attempts - attempt
@@ -348,11 +350,18 @@ def plan(problem: Problem, search: Search | str = "default", *, progress=None) -
             actions=dataclasses.replace(settings.actions, seed=settings.actions.seed + attempt),
         )
         state.reset(variant)
-        result = _plan_once(problem, state, share, progress, t0)
+        # every other attempt goes on from the keyframes the best attempt so far reached, the
+        # others replan from the start (an arrival can leave the next leg out of reach)
+        resume = best_trail if attempt % 2 == 1 and best_trail is not None and best_trail.reached_at else None
+        result, trail = _plan_once(problem, state, share, progress, t0, resume)
         total += result.stats["expansions"]
-        result.stats.update(attempts=attempt + 1, expansions_all_attempts=total)
+        result.stats.update(
+            attempts=attempt + 1,
+            expansions_all_attempts=total,
+            resumed_after=None if resume is None else problem.keyframes[len(resume.reached_at) - 1].name,
+        )
         if best is None or _progress(result) > _progress(best):
-            best = result
+            best, best_trail = result, trail
         if result.complete:
             break
     searched_effort, searched_duration = best.cost_terms["effort"], float(best.time[-1])
@@ -686,7 +695,19 @@ def _progress(result: Plan):
     return (reached, -error)
 
 
-def _plan_once(problem: Problem, search, budgets: _Share, progress, t0) -> Plan:
+@dataclasses.dataclass(frozen=True)
+class _Trail:
+    """The search nodes of an attempt up to the last keyframe it reached, and the interval count
+    at which it reached each keyframe up to that one (where a later attempt can go on from)."""
+
+    nodes: tuple
+    reached_at: tuple
+
+
+def _plan_once(problem: Problem, search, budgets: _Share, progress, t0, resume: _Trail | None = None):
+    """One attempt: the plan (complete or the best partial one) and its ``_Trail``. With
+    ``resume``, the keyframes that trail reached are kept as they were reached and the search
+    goes on from there."""
     t_start = lockstep.now()
     goals = _resolve(problem)
     state, path_nodes = problem.start, []
@@ -694,7 +715,13 @@ def _plan_once(problem: Problem, search, budgets: _Share, progress, t0) -> Plan:
     status, expansions = "found", 0
     settings = search.settings
     origin = problem.start.q
+    if resume is not None and resume.reached_at:
+        path_nodes, reached_at = list(resume.nodes), list(resume.reached_at)
+        state = path_nodes[-1].state if path_nodes else problem.start
+        origin = goals[len(reached_at) - 1].q
     for index, goal in enumerate(goals):
+        if index < len(reached_at):
+            continue  # reached on the trail this attempt resumes
         if search.is_goal(goal, state):
             reached_at.append(len(path_nodes))
             origin = goal.q
@@ -738,7 +765,10 @@ def _plan_once(problem: Problem, search, budgets: _Share, progress, t0) -> Plan:
         reached_at.append(len(path_nodes))
         origin = goal.q
     schedule = np.stack([n.info for n in path_nodes]) if path_nodes else np.zeros((0, problem.model.nmuscle))
-    return _assemble(problem, search, goals, schedule, reached_at, status, expansions, t0, budgets)
+    kept = [i for i, at in enumerate(reached_at) if at is not None]
+    last = kept[-1] + 1 if kept and kept == list(range(len(kept))) else 0
+    trail = _Trail(tuple(path_nodes[: reached_at[last - 1]] if last else ()), tuple(reached_at[:last]))
+    return _assemble(problem, search, goals, schedule, reached_at, status, expansions, t0, budgets), trail
 
 
 def _assemble(problem, search, goals, schedule, reached_at, status, expansions, t0, share=None):

@@ -7,6 +7,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -199,14 +200,22 @@ def test_sigkill_mid_batch_then_rerun_completes(trials_dir, tmp_path):
 
 
 def test_a_dead_local_worker_is_replaced_and_its_trial_retried(trials_dir, tmp_path, monkeypatch):
-    """A worker killed mid-trial: the pool starts another and the trial runs again."""
+    """A worker killed mid-trial: the pool starts another and the trial runs again; the killed
+    trial's temporary folder goes with the pool's when it closes."""
+    temp = tmp_path / "temp"
+    temp.mkdir()
+    monkeypatch.setenv("TMPDIR", str(temp))
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
     pool = batch.LocalPool(1)
     try:
         spec = batch._spec(batch.read_manifest(trials_dir / "manifest.csv")[0], "h", device="cpu", ship=False)
         pool.submit(spec)
         pool.wait(0.01)  # hands it to the worker
         victim = next(iter(pool._busy)).process
-        time.sleep(1.0)
+        deadline = time.time() + 60
+        while not list(temp.rglob("muscleplan-trial-*")) and time.time() < deadline:
+            time.sleep(0.05)  # until the trial has its folder: killed mid-trial
+        assert list(temp.rglob("muscleplan-trial-*"))
         os.kill(victim.pid, signal.SIGKILL)
         finished = []
         while not finished:
@@ -219,6 +228,7 @@ def test_a_dead_local_worker_is_replaced_and_its_trial_retried(trials_dir, tmp_p
         assert finished[0][1]["exit_code"] == 0 and "plan.json" in finished[0][1]["files"]
     finally:
         pool.close()
+    assert not list(temp.iterdir())
 
 
 # -- Ray, for real ------------------------------------------------------------------------------

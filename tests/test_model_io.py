@@ -27,33 +27,54 @@ def test_presets_load_with_sources():
     assert paper.body_inertia[paper.body_names.index("head")] == pytest.approx(0.4 * 3 * 0.1**2)
 
 
-def test_paper_adductor_magnus_against_opensims_rajagopal_paths():
-    """The lumped adductor magnus of ``paper`` (tools/adductor_magnus.py) against OpenSim's own
-    lengths and moment arms of Rajagopal 2016's four compartments (tests/data, sampled with
-    OpenSim): their mean, scaled to the paper's thigh, at every sampled degree of hip flexion;
-    an extensor from 15 deg of flexion on, with 30-40 mm at 60-100 deg."""
+@pytest.mark.parametrize(
+    ("name", "samples", "extends_from_deg", "arm_60_100_mm"),
+    [
+        ("adductor_magnus", "rajagopal_adductor_magnus.json", 15, (30, 40)),
+        ("gluteus_maximus", "laiuhlrich_gluteus_maximus.json", -30, (29, 46)),
+    ],
+)
+def test_paper_lumped_muscles_against_opensims_paths(name, samples, extends_from_deg, arm_60_100_mm):
+    """The lumped adductor magnus and gluteus maximus of ``paper`` (tools/lumped_muscles.py)
+    against OpenSim's own lengths and moment arms of their compartments (tests/data, sampled
+    with OpenSim from Rajagopal 2016 and LaiUhlrich2022): the F_max-weighted mean, scaled to the
+    paper's thigh, at every sampled degree of hip flexion; F_max, l_opt and the tendon slack
+    length likewise. Gluteus maximus: an extensor over the whole range, with 29-46 mm at
+    60-100 deg (Moco's glut_max2 alone: 28 mm at 90, 22 at 100); its fibres at 90 deg of flexion
+    1.1-1.35 optimal lengths long (Lai et al. 2017's tendons; with Moco's, 1.43)."""
     import json
     from pathlib import Path
 
     from muscleplan.sim import reference
 
-    data = json.loads((Path(__file__).parent / "data" / "rajagopal_adductor_magnus.json").read_text())
+    data = json.loads((Path(__file__).parent / "data" / samples).read_text())
     paper = sim.preset("paper")
-    i = paper.muscle_names.index("adductor_magnus")
+    i = paper.muscle_names.index(name)
     hip = np.radians(data["hip_flexion_deg"])
     q = np.zeros((len(hip), 4))
     q[:, 2] = hip
     length, arm = reference.muscle_geometry(paper, q)
     scale = 0.40 / 0.40796  # the paper's thigh / Rajagopal's (Moco's) hip-knee distance
-    theirs_length = scale * np.mean(list(data["length_m"].values()), axis=0)
-    theirs_arm = scale * np.mean(list(data["moment_arm_m"].values()), axis=0)
-    assert np.abs(length[:, i] - theirs_length).max() < 1e-5  # 0.01 mm
-    assert np.abs(arm[:, i, 2] - theirs_arm).max() < 2e-4  # 0.2 mm (OpenSim's own moment arms)
+    params = data["params"]
+    f = np.array([p["f_max_N"] for p in params.values()])
+    w = f / f.sum()
+    theirs_length = scale * (w @ np.array([data["length_m"][n] for n in params]))
+    theirs_arm = scale * (w @ np.array([data["moment_arm_m"][n] for n in params]))
+    assert np.abs(length[:, i] - theirs_length).max() < 1.5e-4  # 0.15 mm
+    assert np.abs(arm[:, i, 2] - theirs_arm).max() < 1e-3  # 1 mm (OpenSim's own moment arms)
     assert np.all(arm[:, i, :2] == 0.0) and np.all(arm[:, i, 3] == 0.0)  # the hip alone
     deg = np.asarray(data["hip_flexion_deg"])
-    assert np.all(arm[deg >= 15, i, 2] < 0)
-    assert np.all((-0.040 < arm[(deg >= 60) & (deg <= 100), i, 2]) & (arm[(deg >= 60) & (deg <= 100), i, 2] < -0.030))
-    assert paper.f_max[i] == pytest.approx(2 * sum(p["f_max_N"] for p in data["params"].values()), abs=0.1)
+    assert np.all(arm[deg >= extends_from_deg, i, 2] < 0)
+    low, high = (-1e-3 * v for v in arm_60_100_mm)
+    mid = (deg >= 60) & (deg <= 100)
+    assert np.all((high < arm[mid, i, 2]) & (arm[mid, i, 2] < low))
+    assert paper.f_max[i] == pytest.approx(2 * f.sum(), abs=0.1)
+    for ours, key in ((paper.l_opt, "l_opt_m"), (paper.l_tendon, "tendon_slack_m")):
+        assert ours[i] == pytest.approx(scale * (w @ np.array([p[key] for p in params.values()])), rel=1e-5)
+    if name == "gluteus_maximus":
+        at90 = int(np.argmin(np.abs(deg - 90)))
+        fibre = (length[at90, i] - paper.l_tendon[i]) / paper.l_opt[i]
+        assert 1.1 < fibre < 1.35
 
 
 def _load(mutate):

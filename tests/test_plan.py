@@ -181,3 +181,35 @@ def test_problem_validation(paper):
         plan.standing_start(paper, np.radians([30, 140, 20, 0]))
     with pytest.raises(ValueError, match="too many to enumerate"):
         plan.action_matrix(11, (0.02, 0.05), None, np.random.default_rng(0))
+
+
+def test_retries_go_on_from_the_keyframes_reached(paper, monkeypatch):
+    """Every second attempt keeps the keyframes the best attempt so far reached and searches on
+    from there; the others start again. A small bend passed through (reached) then a pose held
+    far off balance (never reached): the second attempt resumes after the bend, with the first
+    attempt's controls up to it, the third starts from standing."""
+    from muscleplan.plan import planner
+
+    calls = []
+    once = planner._plan_once
+
+    def spy(problem, search, budgets, progress, t0, resume=None):
+        result, trail = once(problem, search, budgets, progress, t0, resume)
+        calls.append((resume, result, trail))
+        return result, trail
+
+    monkeypatch.setattr(planner, "_plan_once", spy)
+    start = plan.standing_start(paper)
+    bend = plan.Keyframe(q=np.radians([8.0, 20.0, 15.0, 0.0]), angle_tol=math.radians(4.0), com_tol=0.1, name="bend")
+    lean = plan.Keyframe(q=np.radians([-25.0, 0.0, 0.0, 0.0]), qd=np.zeros(4), name="back")  # COM past the heel
+    problem = plan.Problem(model=paper, start=start, keyframes=(bend, lean))
+    result = plan.plan(problem, squat_search(budgets=plan.Budgets(max_expansions=600), attempts=3))
+    assert not result.complete and result.keyframes[0].reached
+    assert [c[0] is None for c in calls] == [True, False, True]
+    first, resumed = calls[0], calls[1]
+    assert first[2].reached_at and resumed[0] is first[2]
+    assert resumed[1].stats["resumed_after"] == "bend" and calls[2][1].stats["resumed_after"] is None
+    # the resumed attempt reaches the bend where and as the first did
+    n = first[2].reached_at[-1] * problem.control_steps
+    assert resumed[1].keyframes[0].time == first[1].keyframes[0].time
+    np.testing.assert_array_equal(resumed[1].activation[: n + 1], first[1].activation[: n + 1])

@@ -2,14 +2,15 @@
 
     python tools/paper_paths.py --shared ../shared
 
-Nine of the paper's leg muscles are those of Moco's ``squatToStand_3dof9musc`` (their F_max, fibre
+Eight of the paper's leg muscles are those of Moco's ``squatToStand_3dof9musc`` (their F_max, fibre
 and tendon numbers were already taken from it). This rewrites each of their [[muscle]] tables
 in ``sim/presets/paper.toml`` with the polynomial path Moco used
 (``reference/moco/squatToStand_FunctionBasedPathSet.xml``, converted to our angles), scaled to
 the paper's segment lengths (lengths and moment arms scale with the spanned segments, and so
 do l_opt and the tendon slack length), and its pennation angle, replacing the constant moment
-arms. The trunk muscles keep theirs; the adductor magnus keeps the path
-``tools/adductor_magnus.py`` wrote.
+arms. The trunk muscles keep theirs; the adductor magnus and the gluteus maximus (Moco's has one
+compartment of three, on Rajagopal's short tendon) keep the tables ``tools/lumped_muscles.py``
+wrote.
 
 Then, with the paper's Hill-Stroeve passive fibre curve, the passive strain at F_max (eps_0) of
 each leg muscle is raised (the curve softened) just enough that the passive joint moments at
@@ -50,8 +51,8 @@ SPANS = {  # segments whose length scales each muscle's path
 }
 
 
-CALIBRATED_ONLY = ("adductor_magnus",)
-"""Leg muscles whose paths come from elsewhere (``tools/adductor_magnus.py``) and whose passive
+CALIBRATED_ONLY = ("adductor_magnus", "gluteus_maximus")
+"""Leg muscles whose paths come from elsewhere (``tools/lumped_muscles.py``) and whose passive
 curve is calibrated here with the others."""
 
 OLD_STRAIN_COMMENTS = ("passive curve", "take all the stretch", "example turns the soleus")
@@ -203,7 +204,7 @@ def main():
     preset.write_text(rewrite(text, softer, fitted, params))
     print("passive curve softened x:", {k: round(v, 3) for k, v in softer.items() if v != 1.0})
     print(f"grid values outside the band: {left}")
-    print(f"wrote the paths of {len(moco_preset.OURS)} leg muscles into {preset}")
+    print(f"wrote the paths of {len(set(moco_preset.OURS) - set(CALIBRATED_ONLY))} leg muscles into {preset}")
 
 
 if __name__ == "__main__":
