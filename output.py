@@ -23,6 +23,24 @@ from pathlib import Path
 
 from muscleplan.errors import OutputError
 
+_INTERRUPTED = [False]
+"""Whether the command running in this process was sent SIGINT (``mark_interrupted``)."""
+
+
+def mark_interrupted(value: bool = True) -> None:
+    """Note (or, with False, forget) a SIGINT: ``cli.main``'s handler notes it as it raises
+    ``KeyboardInterrupt``, so that an interrupt that some code swallowed still stops the command
+    before it puts any output in place (``raise_if_interrupted``)."""
+    _INTERRUPTED[0] = value
+
+
+def raise_if_interrupted() -> None:
+    """``KeyboardInterrupt`` if a SIGINT was noted: outputs are complete or absent, never the
+    work of a command the user interrupted."""
+    if _INTERRUPTED[0]:
+        raise KeyboardInterrupt
+
+
 MARKER = ".muscleplan"
 """The marker file in every folder muscleplan writes: JSON with ``format`` = ``MARKER_FORMAT``."""
 MARKER_FORMAT = "muscleplan-output/1"
@@ -239,6 +257,7 @@ def atomic_directory(target, *, inputs=()):
     try:
         (tmp / MARKER).write_text(json.dumps({"format": MARKER_FORMAT}) + "\n")
         yield tmp
+        raise_if_interrupted()
         with _locked(parent):
             check_output_folder(target, inputs=inputs)
             old = None
@@ -263,6 +282,7 @@ def atomic_file(target, write, *, inputs=(), formats=()) -> None:
     try:
         write(Path(tmp))
         os.chmod(tmp, 0o666 & ~umask())
+        raise_if_interrupted()
         with _locked(target.parent):
             check_output_file(target, inputs=inputs, formats=formats)
             os.replace(tmp, target)

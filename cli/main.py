@@ -327,17 +327,15 @@ def _plan_and_write(args, problem, settings, targets, inputs: dict, input_files)
     """Plan, write the output folder atomically, print the summary; the exit code. The callers
     have checked ``--out`` before any work; ``atomic_directory`` checks it again under its lock."""
     from muscleplan import pipeline
-    from muscleplan.output import atomic_directory
+    from muscleplan.output import atomic_directory, raise_if_interrupted
     from muscleplan.plan import plan as run_plan
 
-    progress = None
     live = sys.stderr.isatty() and not args.quiet
-    if args.verbose or live:
-        names = [k.name for k in problem.keyframes]
+    names = [k.name for k in problem.keyframes]
 
-        def progress(keyframe, expansions, best):
-            if expansions % 50 >= settings.batch:
-                return
+    def progress(keyframe, expansions, best):
+        raise_if_interrupted()  # an interrupt some code swallowed stops the search here
+        if (args.verbose or live) and expansions % 50 < settings.batch:
             line = (
                 f"  planning {names[keyframe]!r} ({keyframe + 1}/{len(names)}): {expansions} expansions, "
                 f"{best.depth * problem.control_steps * problem.dt:.2f} s of motion, h = {best.h:.0f} J"
@@ -1098,17 +1096,31 @@ def _on_sigterm(signum, frame):
     raise _Terminated()
 
 
+def _on_sigint(signum, frame):
+    from muscleplan import output
+
+    output.mark_interrupted()  # remembered: code that swallows the KeyboardInterrupt cannot hide it
+    raise KeyboardInterrupt
+
+
 def main(argv=None) -> int:
     """Run one command; returns its exit code (see the module docstring)."""
     args = build_parser().parse_args(argv)
     name = f"muscleplan {args.command}"
-    previous = None
+    from muscleplan import output
+
+    previous = previous_int = None
+    output.mark_interrupted(False)
     try:
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
-    except ValueError:  # not the main thread: leave SIGTERM alone
+        if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # not where it is ignored
+            previous_int = signal.signal(signal.SIGINT, _on_sigint)
+    except ValueError:  # not the main thread: leave the signals alone
         pass
     try:
-        return args.func(args)
+        code = args.func(args)
+        output.raise_if_interrupted()  # a swallowed interrupt still ends the command as one
+        return code
     except MuscleplanError as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -1132,6 +1144,9 @@ def main(argv=None) -> int:
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+        if previous_int is not None:
+            signal.signal(signal.SIGINT, previous_int)
+        output.mark_interrupted(False)  # this command's interrupt: not the next one's (in-process callers)
 
 
 if __name__ == "__main__":

@@ -314,3 +314,29 @@ def test_tiny_budget_gives_partial_plan_exit_3(tmp_path):
     assert "search budget ran out (time" in result.stderr and "Traceback" not in result.stderr
     summary = json.loads((out / "plan.json").read_text())
     assert summary["complete"] is False and summary["format"] == "muscleplan-plan/1"
+
+
+def test_an_interrupt_that_code_swallowed_still_stops_the_command(tmp_path, monkeypatch):
+    """SIGINT while some code catches the KeyboardInterrupt it raises (a library's broad
+    ``except``, a destructor): the command still exits 130 and writes nothing. CI saw ``demo``
+    exit 0 with its output after a SIGINT, twice in five runs."""
+    import os
+    import time
+
+    from muscleplan import plan as plan_package
+    from muscleplan.cli.main import main
+
+    real = plan_package.plan
+
+    def swallowing(*args, **kwargs):
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(2.0)  # the KeyboardInterrupt is raised in here...
+        except KeyboardInterrupt:
+            pass  # ... and swallowed
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(plan_package, "plan", swallowing)
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--quiet"]) == 130
+    assert list(tmp_path.iterdir()) == []
