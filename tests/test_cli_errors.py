@@ -281,6 +281,9 @@ def test_signals_exit_cleanly_without_output(tmp_path, sig, code):
         stderr=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,
+        # SIGINT as a terminal delivers it: a runner started in the background by a script has it
+        # ignored, its children inherit that, and the demo then (rightly) ignores it too
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     # into the kernel compile or the search: once it says it is planning (a fixed sleep raced a
     # fast machine, where the whole demo had finished before the signal)
@@ -317,9 +320,9 @@ def test_tiny_budget_gives_partial_plan_exit_3(tmp_path):
 
 
 def test_an_interrupt_that_code_swallowed_still_stops_the_command(tmp_path, monkeypatch):
-    """SIGINT while some code catches the KeyboardInterrupt it raises (a library's broad
-    ``except``, a destructor): the command still exits 130 and writes nothing. CI saw ``demo``
-    exit 0 with its output after a SIGINT, twice in five runs."""
+    """SIGINT while some code catches the KeyboardInterrupt it raises (a broad ``except``; Python
+    itself drops one raised in a destructor or at thread shutdown): the command still exits 130
+    and writes nothing."""
     import os
     import time
 
@@ -337,6 +340,10 @@ def test_an_interrupt_that_code_swallowed_still_stops_the_command(tmp_path, monk
         return real(*args, **kwargs)
 
     monkeypatch.setattr(plan_package, "plan", swallowing)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # not ignored (see above)
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--quiet"]) == 130
+    try:
+        assert main(["demo", "--out", str(out), "--quiet"]) == 130
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert list(tmp_path.iterdir()) == []
