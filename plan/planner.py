@@ -765,8 +765,7 @@ def _plan_once(problem: Problem, search, budgets: _Share, progress, t0, resume: 
         reached_at.append(len(path_nodes))
         origin = goal.q
     schedule = np.stack([n.info for n in path_nodes]) if path_nodes else np.zeros((0, problem.model.nmuscle))
-    kept = [i for i, at in enumerate(reached_at) if at is not None]
-    last = kept[-1] + 1 if kept and kept == list(range(len(kept))) else 0
+    last = len(reached_at) - (bool(reached_at) and reached_at[-1] is None)  # only the last can be None
     trail = _Trail(tuple(path_nodes[: reached_at[last - 1]] if last else ()), tuple(reached_at[:last]))
     return _assemble(problem, search, goals, schedule, reached_at, status, expansions, t0, budgets), trail
 
