@@ -14,14 +14,13 @@ bottom, 34.5 / 104 / 103.5 / 28 deg, has it 15 cm in front); at 25 deg of dorsif
 1.5 cm behind, and holding it took the tibialis anterior (26% of the rise's effort). More
 dorsiflexion still (30 deg: 4 cm in front) and the search alone no longer finds the rise in its
 budget (``tests/test_plan.py``)."""
-STANCE_DEG = np.array([0.0, 0.0, 0.0, 0.0])
-"""The demo expert's stance [deg]: upright, every joint at zero, the whole-body COM 0.6 cm in front
-of the ankle. Holding it takes the tibialis anterior (0.12: gravity asks almost nothing of the
-ankle, so the dorsiflexor holds the calf's passive plantarflexing moment). People stand with the
-COM 3-6 cm in front (Winter 1995, Gait Posture 3:193): at 2 deg of dorsiflexion (3.6 cm) the hold
-is at the floor. Standing so, the ``--cost paper`` search found neither the squat nor the return
-to standing within its budget (from 1 deg and from 2 deg; from zero it finds both in 1,666
-expansions), so the demo stands upright. ``expert_squat(stance_deg=...)`` makes the other."""
+STANCE_DEG = np.array([2.0, 0.0, 0.0, 0.0])
+"""The demo expert's stance [deg]: upright with the shank 2 deg forward, which puts the whole-body
+COM 3.6 cm in front of the ankle, where people stand (3-6 cm, Winter 1995, Gait Posture 3:193),
+and the hold is at the model's floor in every muscle but the back extensors (0.021) and the
+tibialis anterior (0.020). Upright with every joint at zero the COM is only 0.6 cm in front: gravity
+asks almost nothing of the ankle and the tibialis anterior held the calf's passive plantarflexing
+moment at 0.12 from start to end (``tests/test_cli_demo.py`` checks the demo's end hold)."""
 
 
 def expert_squat(duration: float = 3.0, rate: float = 100.0, depth_deg=SQUAT_DEG, stance_deg=STANCE_DEG):
@@ -29,9 +28,10 @@ def expert_squat(duration: float = 3.0, rate: float = 100.0, depth_deg=SQUAT_DEG
     sampled at ``rate`` [Hz].
 
     Cosine profile in every joint; on the way down and up the hip flexes a little more (0.1 rad at
-    mid-depth: the trunk leans forward to keep the whole-body COM 0.6-1.8 cm in front of the
-    ankle, where a plain joint-space blend passes 1.4 cm behind it on the way down, and the
-    tibialis anterior led the descent: 41% of its effort, now 25%). Returns time [s] (T,),
+    mid-depth: the trunk leans forward to keep the whole-body COM in front of the ankle, 1.5-3.6 cm
+    from the default stance, where a plain joint-space blend passes 0.3 cm behind it on the way
+    down (from an upright stance with every joint at zero: 0.6-1.8 cm, and 1.4 cm behind; the
+    tibialis anterior then led the descent, 41% of its effort, 25% with the lean). Returns time [s] (T,),
     q [rad] (T, 4), qd [rad/s].
     """
     t = np.arange(0.0, duration + 1e-9, 1.0 / rate)
@@ -104,20 +104,20 @@ def user_keyframes(user: sim.Model, expert_body: sim.Model, t, q):
     return tuple(keyframes), adapted.changes
 
 
-def demo_problem(model: sim.Model, *, expert_body=None):
-    """Standing -> the expert's squat -> standing on ``model`` (plan it with the ``"default"``
-    search preset).
+def demo_problem(model: sim.Model, *, expert_body=None, stance_deg=STANCE_DEG):
+    """Standing (``stance_deg``) -> the expert's squat -> standing on ``model`` (plan it with the
+    ``"default"`` search preset).
 
     With ``expert_body`` (the body the expert motion was recorded on) the keyframes are
     retargeted to ``model``; returns (problem, (t, q) of the expert, changes made)."""
-    t, q, qd = expert_squat()
+    t, q, qd = expert_squat(stance_deg=stance_deg)
     changes = ()
     keyframes = squat_keyframes(t, q, qd)
     if expert_body is not None:
         keyframes, changes = user_keyframes(model, expert_body, t, q)
     from muscleplan.pipeline import expert_reference
 
-    start = plan.standing_start(model, np.radians(STANCE_DEG))
+    start = plan.standing_start(model, np.radians(np.asarray(stance_deg, float)))
     reference = expert_reference(t, q, 0.0, [(0.0, start.q), *((k.time, k.q) for k in keyframes)])
     problem = plan.Problem(model=model, start=start, keyframes=keyframes, reference=reference)
     return problem, (t, q), changes

@@ -27,7 +27,7 @@ Cases:
 
 Per case: ``plan.fidelity.metrics`` (effort, duration against the expert's, angle RMS against
 the time-aligned expert, keyframe time errors, per-phase effort shares, end activation excess
-over the minimum-effort hold, ground-reaction roughness), the rise's share of the extensors
+over the minimum-effort hold, ground-reaction roughness, the friction the feet need), the rise's share of the extensors
 (vasti + gluteus maximus + hamstrings; ``_with_adductor``: and adductor magnus; ``_legs``: of the
 leg muscles' effort alone, as in Moco's model, which has no trunk muscles) and of rectus femoris
 + tibialis anterior, the planning
@@ -342,6 +342,7 @@ def main(argv=None) -> int:
         ("seat_off_s", "{:.2f}"),
         ("expert_seat_off_s", "{:.2f}"),
         ("grf_roughness_N_per_s", "{:.0f}"),
+        ("foot_friction_required", "{:.2f}"),
         ("activation_reversals_per_s", "{:.1f}"),
         ("plan_seconds", "{:.1f}"),
     ]

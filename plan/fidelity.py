@@ -7,8 +7,11 @@ slower shows it; ``angle_rms_shape_deg``: aligned through every keyframe, the sh
 time against the expert's, each muscle's share of the effort in each phase (between
 consecutive keyframes), how far the end activations lie above the minimum-effort hold of the
 end pose, the roughness of the ground reaction (RMS of its rate of change), how often the
-activations reverse (``activation_reversals_per_s``: flicker shows there) and, with a seat,
-when the plan leaves it (``seat_off_s``) against the expert's seat-off keyframe.
+activations reverse (``activation_reversals_per_s``: flicker shows there), the friction the
+feet need (``foot_friction_required``: the largest ratio of the floor's horizontal to its
+vertical force, the required coefficient of friction of slip studies; the model welds the foot
+to the floor, so nothing in the plan stops it above what a shoe on a floor gives, about 0.4-0.8)
+and, with a seat, when the plan leaves it (``seat_off_s``) against the expert's seat-off keyframe.
 """
 
 from __future__ import annotations
@@ -105,6 +108,7 @@ def metrics(problem: Problem, result: Plan) -> dict:
     out["activation_reversals_per_s"] = activation_reversals(result.activation[:: problem.control_steps]) / max(
         duration, 1e-9
     )
+    out["foot_friction_required"], out["foot_friction_required_at_s"] = required_friction(problem.model, result)
     if result.seat_force is not None:
         # seat-off: the first time the seat carries nothing after it carried the body
         on = result.seat_force[:, 1] > 0.0
@@ -145,6 +149,23 @@ def activation_reversals(activation) -> int:
         signs = np.sign(column[np.abs(column) >= REVERSAL_STEP])
         total += int(np.count_nonzero(signs[1:] != signs[:-1]))
     return total
+
+
+FRICTION_LOAD_SHARE = 0.1
+"""[-] Share of the body weight the floor must carry for a sample to count in
+``required_friction`` (while a seat carries the body, the feet's few newtons make any ratio)."""
+
+
+def required_friction(model, result: Plan) -> tuple[float, float | None]:
+    """The largest |F_x| / F_y of the floor's reaction over the samples where F_y is at least
+    ``FRICTION_LOAD_SHARE`` of the body weight, and its time [s]; (0.0, None) if there are none."""
+    fx, fy = result.grf[:, 0], result.grf[:, 1]
+    loaded = fy >= FRICTION_LOAD_SHARE * model.total_mass * model.gravity
+    if not loaded.any():
+        return 0.0, None
+    ratio = np.where(loaded, np.abs(fx) / np.where(loaded, fy, 1.0), 0.0)
+    peak = int(np.argmax(ratio))
+    return float(ratio[peak]), float(result.time[peak])
 
 
 def group_share(shares: dict, names, *, among=None) -> float:

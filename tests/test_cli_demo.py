@@ -51,6 +51,26 @@ def test_demo_writes_every_file(demo_out):
     assert not list(out.parent.glob(".out.*"))  # no temporary folder left behind
 
 
+def test_the_demo_stands_relaxed_at_both_ends(demo_out):
+    """The demo expert stands as people do, the whole-body COM a few cm in front of the ankle, so
+    that the start and the end are held with every muscle near its floor: no muscle above 0.05
+    (upright with every joint at zero the tibialis anterior held the calf's passive moment at
+    0.12 throughout), and the end within 0.05 of the start's minimum-effort hold."""
+    import pandas as pd
+    from muscleplan import demo, plan, sim
+
+    _, out = demo_out
+    model = sim.preset("paper")
+    stance = np.radians(demo.STANCE_DEG)
+    com = sim.whole_body_com(model, stance)[0]
+    assert 0.03 <= com[0] <= 0.06, com  # in front of the ankle (Winter 1995: 3-6 cm)
+    acts = pd.read_csv(out / "activations.csv").iloc[:, 1:].to_numpy()
+    hold = plan.minimum_effort_hold(model, stance)
+    assert hold.max() <= 0.05, dict(zip(model.muscle_names, hold.round(3)))
+    np.testing.assert_allclose(acts[0], hold, atol=1e-4)
+    assert np.max(acts[-1] - hold) <= 0.05
+
+
 def test_demo_video(demo_out):
     import cv2
 
@@ -105,7 +125,7 @@ def test_demo_with_a_cubic_effort(tmp_path):
     """--cost effort-cubic: the plan minimises sum a^3 dt, says so in plan.json and reports that
     sum beside sum a^2 dt; the start already holds with the cubic's activations."""
     import pandas as pd
-    from muscleplan import plan, sim
+    from muscleplan import demo, plan, sim
 
     out = tmp_path / "cubic"
     assert main(["demo", "--out", str(out), "--cost", "effort-cubic", "--quiet"]) == 0
@@ -118,12 +138,12 @@ def test_demo_with_a_cubic_effort(tmp_path):
     terms = summary["cost_terms"]
     assert terms["effort_objective_s"] == pytest.approx(np.sum(a**3) * dt, rel=2e-3)
     assert terms["effort_s"] == pytest.approx(np.sum(a**2) * dt, rel=2e-3)
-    model = sim.preset("paper")
-    cubic_hold = plan.minimum_effort_hold(model, np.zeros(4), plan.COST_PRESETS["effort-cubic"].refine_settings())
-    np.testing.assert_allclose(acts.iloc[0, 1:].to_numpy(), cubic_hold, atol=1e-4)
-    # the check above tells the two holds apart: standing with the knee on its capsule, most
-    # muscles are at their floor in both, and the rest differ by several times its tolerance
-    assert np.abs(cubic_hold - plan.minimum_effort_hold(model, np.zeros(4))).max() > 5e-4
+    model, stance = sim.preset("paper"), np.radians(demo.STANCE_DEG)
+    cubic_hold = plan.minimum_effort_hold(model, stance, plan.COST_PRESETS["effort-cubic"].refine_settings())
+    np.testing.assert_allclose(acts.iloc[0, 1:].to_numpy(), cubic_hold, atol=2e-5)  # the CSV's 5 decimals
+    # the check above tells the two holds apart: standing relaxed, most muscles are at their
+    # floor in both, and the rest (gluteus maximus, hamstrings) differ by 15 times its tolerance
+    assert np.abs(cubic_hold - plan.minimum_effort_hold(model, stance)).max() > 3e-4
     assert "effort minimised (Σ activation³ over time)" in (out / "report.html").read_text(encoding="utf-8")
 
 

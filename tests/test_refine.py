@@ -311,9 +311,10 @@ def test_nominal_easing_starts_from_rest_and_keeps_the_timing():
 
 
 def test_balanced_nominal_keeps_its_cop_inside(paper):
-    """The demo's expert squat needs a COP behind the heel on this body (the descent); the
-    balanced nominal does not, and keeps its start, end and keyframe poses."""
-    problem, _, _ = demo.demo_problem(paper)
+    """The demo's expert squat from an upright stance (every joint at zero, the COM 0.6 cm in
+    front of the ankle) needs a COP behind the heel on this body (the descent); the balanced
+    nominal does not, and keeps its start, end and keyframe poses."""
+    problem, _, _ = demo.demo_problem(paper, stance_deg=np.zeros(4))
     nominal, times = planner._expert_nominal(problem)
     smooth = nominal.smoothed(2.5)
     before = refine.nominal_cop(paper, smooth, smooth.time)
@@ -476,6 +477,22 @@ def test_activation_reversals_count_changes_of_direction():
     assert fidelity.activation_reversals(np.column_stack([rise_fall, flicker])) == 50
 
 
+def test_required_friction_is_the_largest_ratio_where_the_feet_carry_load(paper):
+    """|F_x| / F_y at its largest, over the samples where the floor carries at least
+    FRICTION_LOAD_SHARE of the weight: a large ratio under a nearly unloaded foot (seated) does
+    not count; the sign of F_x does not matter; no loaded sample gives (0, None)."""
+    import types
+
+    weight = paper.total_mass * paper.gravity
+    time = np.array([0.0, 0.1, 0.2, 0.3])
+    grf = np.array([[30.0, 0.05 * weight], [-0.3 * weight, weight], [0.2 * weight, 0.5 * weight], [0.0, weight]])
+    plan_like = types.SimpleNamespace(time=time, grf=grf)
+    mu, at = fidelity.required_friction(paper, plan_like)
+    assert mu == pytest.approx(0.4) and at == pytest.approx(0.2)
+    seated = types.SimpleNamespace(time=time, grf=grf * [1.0, 0.0] + [0.0, 0.05 * weight])
+    assert fidelity.required_friction(paper, seated) == (0.0, None)
+
+
 def _real_squat(tmp_path, rep=None):
     """The OpenCap marker-mocap squat (5 repetitions) as `muscleplan run squat.mot` plans it:
     written as an OpenSim .mot, read back, auto keyframes, the first repetition (or ``rep``)."""
@@ -586,8 +603,9 @@ def test_keyframe_is_reached_at_the_nominals_time(tmp_path):
 def test_refinement_lowers_the_effort_of_a_searched_plan(paper):
     """With a free tempo the search plans; refinement keeps its motion and keyframes but
     replaces the co-contraction with least-effort activations (the end relaxed too)."""
+    stance = np.radians(demo.STANCE_DEG)
     problem = plan.Problem(
-        model=paper, start=plan.standing_start(paper), keyframes=demo.squat_keyframes(*demo.expert_squat())
+        model=paper, start=plan.standing_start(paper, stance), keyframes=demo.squat_keyframes(*demo.expert_squat())
     )
     search = plan.search_preset("default")
     searched = plan.plan(problem, dataclasses.replace(search, refine=plan.Refine(enabled=False)))
