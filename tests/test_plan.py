@@ -15,7 +15,9 @@ def squat_keyframes():
 
 
 def squat_problem(model, **changes):
-    return plan.Problem(model=model, start=plan.standing_start(model), keyframes=squat_keyframes(), **changes)
+    """The demo expert's squat from its own stance (``demo.STANCE_DEG``), to which it returns."""
+    start = plan.standing_start(model, np.radians(demo.STANCE_DEG))
+    return plan.Problem(model=model, start=start, keyframes=squat_keyframes(), **changes)
 
 
 def squat_search(**changes):

@@ -637,7 +637,8 @@ def test_keyframes_alone_are_followed_at_the_natural_pace(paper):
     less effort than the searched one (``--tempo free``) and reaches each keyframe near its
     paced time."""
     keyframes = demo.squat_keyframes(*demo.expert_squat())
-    problem = plan.Problem(model=paper, start=plan.standing_start(paper), keyframes=keyframes)
+    start = plan.standing_start(paper, np.radians(demo.STANCE_DEG))
+    problem = plan.Problem(model=paper, start=start, keyframes=keyframes)
     result = plan.plan(problem, "default")
     assert result.complete and result.feasible, result.diagnosis
     assert result.stats["expansions"] == 0 and result.stats["search_status"].startswith("skipped")
