@@ -79,6 +79,11 @@ def plan_status(summary: dict) -> str:
     return "ok" if summary.get("complete") and summary.get("feasible") else "incomplete"
 
 
+SHOE_FRICTION = 0.8
+"""[-] About the most friction a shoe on a dry floor gives (the ratio of horizontal to vertical
+force); ``plain_words`` warns of a plan that needs more (``fidelity.foot_friction_required``)."""
+
+
 def plain_words(summary: dict) -> str:
     """What the plan says, in a few sentences a coach or a physiotherapist reads."""
     fidelity = summary.get("fidelity") or {}
@@ -92,6 +97,11 @@ def plain_words(summary: dict) -> str:
             f"The plan reaches all {len(keyframes)} keyframes and keeps its balance throughout"
             + (f" (the centre of pressure stays at least {100 * margin:.1f} cm inside {where})." if margin else ".")
         )
+    else:
+        parts.append(
+            f"The plan is incomplete: {reached} of {len(keyframes)} keyframes reached. "
+            f"Why: {summary.get('diagnosis') or 'no diagnosis recorded'}."
+        )
     seat = (summary.get("inputs") or {}).get("seat")
     if seat:
         off, expert_off = fidelity.get("seat_off_s"), fidelity.get("expert_seat_off_s")
@@ -99,10 +109,12 @@ def plain_words(summary: dict) -> str:
         if off is not None:
             text += f", leaving it at {off:.2f} s" + (f" (the expert at {expert_off:.2f} s)" if expert_off else "")
         parts.append(text + "; while seated, balance counts the seat with the feet.")
-    else:
+    friction, at = fidelity.get("foot_friction_required"), fidelity.get("foot_friction_required_at_s")
+    if friction is not None and at is not None and friction > SHOE_FRICTION:
         parts.append(
-            f"The plan is incomplete: {reached} of {len(keyframes)} keyframes reached. "
-            f"Why: {summary.get('diagnosis') or 'no diagnosis recorded'}."
+            f"At {at:.2f} s it needs a horizontal force from the floor {friction:.1f} times the vertical one, "
+            f"more than a shoe on a dry floor gives (about {SHOE_FRICTION:g} at most): a real foot would slip there "
+            "(the model holds the foot on the floor)."
         )
     duration, expert = summary.get("duration_s"), fidelity.get("expert_duration_s")
     if duration is not None and expert:

@@ -111,3 +111,24 @@ def test_motion_mp4_is_h264(plan_folder):
         assert stream.codec_context.name == "h264" and stream.codec_context.pix_fmt == "yuv420p"
         frame = next(container.decode(stream)).to_ndarray(format="bgr24")
     assert frame.shape == (540, 960, 3) and np.mean(frame) > 200  # white background, figures drawn
+
+
+def test_plain_words_say_complete_or_incomplete_and_warn_of_a_slipping_foot(plan_folder):
+    """The report's first sentences: a complete plan is never called incomplete (it was, for
+    every plan without a seat: the 'incomplete' sentence hung on the seat's test); an incomplete
+    one says how many keyframes and why; a plan that needs more friction than a shoe gives says
+    when and how much, and one that needs less says nothing of it."""
+    summary = json.loads((plan_folder / "plan.json").read_text())
+    words = pages.plain_words(summary)
+    assert summary["complete"] and "incomplete" not in words and "reaches all 2 keyframes" in words
+    assert "slip" not in words and summary["fidelity"]["foot_friction_required"] < pages.SHOE_FRICTION
+    assert "The plan is incomplete" not in (plan_folder / "report.html").read_text(encoding="utf-8")
+    partial = {**summary, "complete": False, "diagnosis": "keyframe 'stand' not reached (budget)"}
+    partial["keyframes"] = [dict(summary["keyframes"][0]), {**summary["keyframes"][1], "reached": False}]
+    words = pages.plain_words(partial)
+    assert "The plan is incomplete: 1 of 2 keyframes reached. Why: keyframe 'stand' not reached (budget)." in words
+    assert "reaches all" not in words
+    slipping = {**summary, "fidelity": {**summary["fidelity"], "foot_friction_required": 4.02,
+                                        "foot_friction_required_at_s": 0.49}}  # fmt: skip
+    words = pages.plain_words(slipping)
+    assert "At 0.49 s it needs a horizontal force from the floor 4.0 times the vertical one" in words
