@@ -879,7 +879,11 @@ def _diagnose(problem, search, results, act, status, expansions, t0, share=None)
         reason = (
             f"search budget ran out ({which}: this attempt used {expansions} expansions and the plan "
             f"{spent:.1f} s, of {budgets.max_expansions} expansions and {budgets.max_seconds:g} s in all"
-            + ("; raise --max-seconds)" if which == "time" else "; each attempt gets its share of the expansions)")
+            + (
+                "; raise --max-seconds)"
+                if which == "time"
+                else "; each attempt gets its share of the expansions: raise --max-expansions)"
+            )
         )
     else:
         reason = "no feasible successor left"

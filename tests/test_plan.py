@@ -108,6 +108,7 @@ def test_small_budget_gives_partial_plan_with_diagnosis(paper):
     assert not result.complete and not result.feasible
     assert result.stats["expansions"] <= 5 + 4  # one batch may finish past the budget
     assert "keyframe 'squat' not reached" in result.diagnosis and "budget" in result.diagnosis
+    assert "(expansions:" in result.diagnosis and "raise --max-expansions" in result.diagnosis
     assert not result.keyframes[0].reached and len(result.time) > 1
 
 
