@@ -9,10 +9,17 @@ least |dE_trans|. Hence h = (w_T + w_M) |dE| + w_N |dE_trans| <= g. (Tested on s
 
 ``paper_estimate`` is the seed paper's gravity-and-inertia estimate, not admissible: torque
 terms |T_j| |dtheta_j| with T_j from gravity at the state and the goal, segment terms
-m_b g |dy_b| plus the kinetic-energy change of each segment, and [beyond the paper] a
+m_b g |dp_b| plus the kinetic-energy change of each segment, and [beyond the paper] a
 braking term: a joint whose stopping distance at ``brake_accel`` exceeds the distance left
 (or that moves away from the goal) must travel the excess out and back, so the plan that
 arrives too fast pays for it before it overshoots (method.md section 6, "Overshoot").
+
+The segment term [beyond] counts each segment COM's distance |dp_b| from the goal's, what the
+goal test checks, where the paper counts its height |dy_b| (the potential energy). With the
+height alone a pose off horizontally by several tolerances looked nearly arrived: the demo
+squat as markers with the paper's cost came back to standing with the knee 3.3 deg bent (the
+head 6.2 cm off), scored about 1 J, and all 8 attempts of weighted A* spent their expansions
+there (16,000 in all); with the distance the first attempt finds it (1,244 expansions).
 """
 
 from __future__ import annotations
@@ -110,7 +117,10 @@ def paper_estimate(
     target_vel = (
         0.0 if goal.qd is None else np.einsum("bcj,j->bc", sim.kinematics(model, goal.q[None]).jacobian[0], goal.qd)
     )
-    h_segment = model.gravity * np.abs(kin.body_pos[..., 1] - goal.com[None, :, 1]) @ model.body_mass
+    # m_b g times each segment COM's distance from the goal's: its height alone (the paper's
+    # potential-energy change) left a pose off horizontally by several tolerances nearly arrived
+    distance = np.linalg.norm(kin.body_pos - goal.com[None], axis=-1)
+    h_segment = model.gravity * distance @ model.body_mass
     h_segment += 0.5 * np.einsum("b,nbc->n", model.body_mass, (vel - target_vel) ** 2)
     h_brake = 0.0
     if goal.qd is not None:  # a goal that fixes velocity must be arrived at, not run through

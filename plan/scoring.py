@@ -119,14 +119,15 @@ def _score(
             vy = vy + jac_y[j] * qd[n, j]
         ex = vx - target_vel[b, 0]
         ey = vy - target_vel[b, 1]
-        h_segment = h_segment + gravity * m * wp.abs(py - goal_com[b, 1]) + half * m * (ex * ex + ey * ey)
+        gx = px - goal_com[b, 0]
+        gy = py - goal_com[b, 1]
+        distance = wp.sqrt(gx * gx + gy * gy)
+        h_segment = h_segment + gravity * m * distance + half * m * (ex * ex + ey * ey)
         mass = mass + m
         com_x = com_x + m * px
         com_y = com_y + m * py
         vcom_x = vcom_x + m * vx
-        gx = px - goal_com[b, 0]
-        gy = py - goal_com[b, 1]
-        if wp.sqrt(gx * gx + gy * gy) > com_tol[b]:
+        if distance > com_tol[b]:
             com_ok = wp.int32(0)
     h_torque = zero
     h_brake = zero

@@ -28,8 +28,8 @@ EXPECTED = {
 }
 
 
-def _squat_csv(path: Path, *, stretch: float = 1.0, stance_deg=demo.STANCE_DEG) -> Path:
-    t, q, _ = demo.expert_squat(stance_deg=stance_deg)
+def _squat_csv(path: Path, *, stretch: float = 1.0) -> Path:
+    t, q, _ = demo.expert_squat()
     write_csv(path, t * stretch, marker_table(sim.preset("paper"), q, facing=-1.0, scale=1000.0),
               header_comment="# units: mm")  # fmt: skip
     return path
@@ -42,10 +42,6 @@ def trials_dir(tmp_path_factory):
     folder = tmp_path_factory.mktemp("trials")
     _squat_csv(folder / "squat.csv")
     _squat_csv(folder / "slow.csv", stretch=1.3)
-    # the paper's cost from an upright stance: from the demo's (the COM 3.6 cm in front of the
-    # ankle) its search needs about three times the default budget to come back to standing
-    # (the knee stays 3.3 deg bent; 48,000 expansions found it), and a batch test is not the place
-    _squat_csv(folder / "upright.csv", stance_deg=(0.0, 0.0, 0.0, 0.0))
     (folder / "garbage.csv").write_text("time,ankle_x\n0,zero\n")
     (folder / "profiles").mkdir()
     (folder / "profiles" / "weak.toml").write_text(
@@ -54,7 +50,7 @@ def trials_dir(tmp_path_factory):
     (folder / "manifest.csv").write_text(
         "input,id,user,cost,max_expansions\n"
         "squat.csv,,,,\n"
-        "upright.csv,squat-paper,,paper,\n"
+        "squat.csv,squat-paper,,paper,\n"
         "slow.csv,,,,\n"
         "missing.csv,,,,\n"
         "garbage.csv,,,,\n"

@@ -170,6 +170,31 @@ def test_paper_heuristic_can_overestimate(paper, rng):
     assert max(ratios) > 1.0
 
 
+def test_paper_heuristic_counts_how_far_each_segment_is_from_the_goal(paper):
+    """The segment term is m_b g times each segment COM's distance from the goal's, not its
+    height difference alone: the pose the search used to stop in on its way back to the demo's
+    stance (the knee 3.3 deg bent, the body leaning back: the head 6 cm off, mostly
+    horizontally) scores at least sum m_b g |dp_b|, several times what its heights give, and a
+    pose off only vertically scores the same either way."""
+    stance = np.radians(demo.STANCE_DEG)
+    goal = plan.planner._resolve(
+        dataclasses.replace(squat_problem(paper), keyframes=(plan.Keyframe(q=stance, qd=np.zeros(4)),))
+    )[0]
+    bent = stance + np.radians([0.0, 3.3, 0.0, 0.0])
+    pos = sim.kinematics(paper, bent[None]).body_pos[0]
+    offset = pos - goal.com
+    assert np.abs(offset[:, 0]).max() > 5 * np.abs(offset[:, 1]).max()  # off horizontally
+    distance = paper.gravity * np.linalg.norm(offset, axis=1) @ paper.body_mass
+    height = paper.gravity * np.abs(offset[:, 1]) @ paper.body_mass
+    weights = plan.CostWeights(torque=0.0, segment=1.0, muscle=0.0)  # the segment term alone
+    h = heuristics.paper_estimate(paper, weights, goal, bent[None], np.zeros((1, 4)), balance_gain=0.0)[0]
+    assert h == pytest.approx(distance, rel=1e-9) and h > 5 * height
+    from muscleplan.plan import scoring
+
+    h_kernel, _ = scoring.score(paper, goal, weights, bent[None], np.zeros((1, 4)), balance_gain=0.0)
+    assert h_kernel[0] == pytest.approx(h, rel=1e-12)
+
+
 def test_problem_validation(paper):
     start = plan.standing_start(paper)
     with pytest.raises(ValueError, match="heuristic"):
