@@ -159,13 +159,12 @@ FRICTION_LOAD_SHARE = 0.1
 def required_friction(model, result: Plan) -> tuple[float, float | None]:
     """The largest |F_x| / F_y of the floor's reaction over the samples where F_y is at least
     ``FRICTION_LOAD_SHARE`` of the body weight, and its time [s]; (0.0, None) if there are none."""
-    fx, fy = result.grf[:, 0], result.grf[:, 1]
-    loaded = fy >= FRICTION_LOAD_SHARE * model.total_mass * model.gravity
-    if not loaded.any():
+    loaded = np.flatnonzero(result.grf[:, 1] >= FRICTION_LOAD_SHARE * model.total_mass * model.gravity)
+    if not loaded.size:
         return 0.0, None
-    ratio = np.where(loaded, np.abs(fx) / np.where(loaded, fy, 1.0), 0.0)
+    ratio = np.abs(result.grf[loaded, 0]) / result.grf[loaded, 1]
     peak = int(np.argmax(ratio))
-    return float(ratio[peak]), float(result.time[peak])
+    return float(ratio[peak]), float(result.time[loaded[peak]])
 
 
 def group_share(shares: dict, names, *, among=None) -> float:

@@ -715,7 +715,7 @@ def _plan_once(problem: Problem, search, budgets: _Share, progress, t0, resume: 
     status, expansions = "found", 0
     settings = search.settings
     origin = problem.start.q
-    if resume is not None and resume.reached_at:
+    if resume is not None:  # ``plan`` passes only trails that reached a keyframe
         path_nodes, reached_at = list(resume.nodes), list(resume.reached_at)
         state = path_nodes[-1].state if path_nodes else problem.start
         origin = goals[len(reached_at) - 1].q

@@ -174,8 +174,8 @@ def test_paper_heuristic_counts_how_far_each_segment_is_from_the_goal(paper):
     """The segment term is m_b g times each segment COM's distance from the goal's, not its
     height difference alone: the pose the search used to stop in on its way back to the demo's
     stance (the knee 3.3 deg bent, the body leaning back: the head 6 cm off, mostly
-    horizontally) scores at least sum m_b g |dp_b|, several times what its heights give, and a
-    pose off only vertically scores the same either way."""
+    horizontally) scores sum m_b g |dp_b|, several times what its heights give, in NumPy and in
+    the search's Warp kernel alike."""
     stance = np.radians(demo.STANCE_DEG)
     goal = plan.planner._resolve(
         dataclasses.replace(squat_problem(paper), keyframes=(plan.Keyframe(q=stance, qd=np.zeros(4)),))
