@@ -7,7 +7,10 @@ Cases:
 - demo-squat: the built-in expert squat on ``paper`` (what ``muscleplan demo`` plans);
 - opencap-squat: the first repetition of the real squats in ``../shared/data/opencap-squat``
   (marker-mocap joint angles, right side) on ``paper``, through the same pipeline as
-  ``muscleplan run`` (auto keyframes: repetitions found from the whole-body COM height);
+  ``muscleplan run`` (auto keyframes: repetitions found from the whole-body COM height), written
+  as OpenCap's IK .mot would be, with ``pelvis_tilt`` (the chain anchored on the pelvis);
+- opencap-squat-foot: the same without ``pelvis_tilt`` (the chain summed from the recorded
+  ankle angle, as before the pelvis anchoring);
 - opencap-video (not run unless named in ``--cases``: the video stage takes about a minute on
   2 cores and needs the pose model, ``muscleplan models``): the same first repetition from the
   oblique phone video of those squats, as ``muscleplan run video.mp4 --expert-height 1.65``
@@ -149,26 +152,31 @@ def moco_problem(solution: dict, *, with_reference: bool, refine=None) -> plan.P
     return plan.Problem(model=model, start=start, keyframes=(end,), balance=False, reference=reference)
 
 
-def opencap_problem() -> plan.Problem:
-    """The real squat through the pipeline: angles -> targets (auto keyframes) -> problem."""
+def opencap_problem(*, pelvis: bool = True) -> plan.Problem:
+    """The real squat through the pipeline: angles -> targets (auto keyframes) -> problem. As
+    OpenCap's IK .mot carries it, with ``pelvis_tilt`` (the pelvis's tilt from the vertical: the
+    torso's lean less the lumbar flexion; ``capture.read_mot`` then anchors the chain on it);
+    ``pelvis=False``: without it, the chain summed from the recorded ankle angle."""
     from muscleplan import capture
 
     table = np.genfromtxt(SHARED / "data" / "opencap-squat" / "mocap_angles.csv", delimiter=",", names=True)
+    columns = {
+        "ankle_angle_r": table["ankle_dorsiflexion_r_deg"],
+        "knee_angle_r": table["knee_flexion_r_deg"],
+        "hip_flexion_r": table["hip_flexion_r_deg"],
+        "lumbar_extension": -table["lumbar_flexion_deg"],
+    }
+    if pelvis:
+        columns["pelvis_tilt"] = -(table["trunk_lean_deg"] - table["lumbar_flexion_deg"])  # + backward
     with tempfile.TemporaryDirectory() as tmp:
         mot = Path(tmp) / "opencap_squat.mot"
-        rows = "\n".join(
-            "\t".join(f"{v:.4f}" for v in row)
-            for row in zip(
-                table["time_s"],
-                table["ankle_dorsiflexion_r_deg"],
-                table["knee_flexion_r_deg"],
-                table["hip_flexion_r_deg"],
-                -table["lumbar_flexion_deg"],
-            )
-        )
+        rows = "\n".join("\t".join(f"{v:.4f}" for v in row) for row in zip(table["time_s"], *columns.values()))
         mot.write_text(
             "opencap squat (mocap, right side)\nversion=1\ninDegrees=yes\nendheader\n"
-            "time\tankle_angle_r\tknee_angle_r\thip_flexion_r\tlumbar_extension\n" + rows + "\n"
+            + "\t".join(["time", *columns])
+            + "\n"
+            + rows
+            + "\n"
         )
         kin = capture.read_kinematics(mot)
         targets = pipeline.retarget_kinematics(kin, source=str(mot), keyframes="auto")
@@ -209,6 +217,7 @@ def _refine_for(name: str) -> plan.Refine:
 CASES = {
     "demo-squat": lambda moco: (demo_problem(), None),
     "opencap-squat": lambda moco: (opencap_problem(), None),
+    "opencap-squat-foot": lambda moco: (opencap_problem(pelvis=False), None),
     "opencap-video": lambda moco: (opencap_video_problem(), None),
     "moco-rise": lambda moco: (moco_problem(moco, with_reference=True), moco),
     "moco-rise-poses": lambda moco: (moco_problem(moco, with_reference=False), moco),
@@ -223,7 +232,7 @@ CASES = {
     ),
     "sit-to-stand": lambda moco: (sit_to_stand_problem(), None),
 }
-DEFAULT_CASES = ["demo-squat", "opencap-squat", "moco-rise", "moco-rise-poses", "sit-to-stand"]
+DEFAULT_CASES = ["demo-squat", "opencap-squat", "opencap-squat-foot", "moco-rise", "moco-rise-poses", "sit-to-stand"]
 """What runs without ``--cases``; the cubic and volume-weighted rises need ``--moco-python``."""
 
 

@@ -266,14 +266,31 @@ MOT_NAMES = {  # column -> (joint index, sign to our convention)
 }
 
 
+PELVIS_TILT = "pelvis_tilt"
+"""OpenSim's pelvis rotation about the ground's medio-lateral (z, rightward) axis: positive tilts
+the pelvis back (right-hand rule: a point above it moves backwards), so the planar chain's pelvis
+angle (ankle - knee + hip: forward +) is its negative."""
+
+
 def read_mot(path: str | Path):
     """Joint angles from an OpenSim .mot/.sto file (degrees or radians as its header says).
 
     Understands our own columns (ankle_dorsiflexion, knee_flexion, hip_flexion,
     lumbar_flexion) and OpenSim's gait/Rajagopal names (ankle_angle_r, knee_angle_r,
     hip_flexion_r, lumbar_extension). Models whose chain runs from the foot (like Moco's
-    squatToStand) store flexion as negative: if the knee is mostly negative, hip, knee and
-    ankle are negated and a note says so. Returns (time [s], q [rad] (T, 4), notes).
+    squatToStand) store flexion as negative: if the knee and the hip are mostly negative, hip,
+    knee and ankle are negated; if only the knee is (gait2392's knee_angle), the knee alone; a
+    note says which.
+
+    With ``pelvis_tilt`` (an IK result: OpenCap, gait2392, Rajagopal), the chain is anchored on
+    the pelvis, the root of OpenSim's tree and the segment whose orientation is measured
+    directly: the ankle becomes the shank's inclination over a flat foot that puts the pelvis at
+    its recorded tilt (-pelvis_tilt + knee - hip). Summed from the foot instead, the recorded
+    ankle_angle (the calcaneus relative to the tibia, with the model's neutral offset of about
+    5 deg, about an axis turned out with the foot) and the 3D hip and knee angles leaned the real
+    squat's trunk 6.4 deg further forward than the recording's own torso at the deepest pose,
+    its COM past the toe. A note gives how far the recorded ankle_angle is from the chain's.
+    Returns (time [s], q [rad] (T, 4), notes).
     """
     path = Path(path)
     lines = read_text(path, "motion file").splitlines()
@@ -304,22 +321,29 @@ def read_mot(path: str | Path):
     )
     time = data[:, 0]
     _check_time(path, time)
+
+    def angle(c, name):
+        values = data[:, c]
+        if degrees == "no" and np.abs(values).max() > 2 * math.pi:
+            raise InputError(
+                f"{path}: column {name!r} reaches {np.abs(values).max():.1f}, but the header says "
+                "inDegrees=no (radians): these look like degrees. Fix the header to inDegrees=yes"
+            )
+        if degrees == "yes" and np.abs(values).max() > 360:
+            raise InputError(f"{path}: column {name!r} reaches {np.abs(values).max():.1f} deg: beyond a full turn")
+        return np.radians(values) if degrees == "yes" else values
+
     q = np.zeros((len(time), 4))
     found = set()
+    tilt = None
     for c, name in enumerate(columns[1:], start=1):
-        if name in MOT_NAMES:
+        if name == PELVIS_TILT:
+            tilt = angle(c, name)
+        elif name in MOT_NAMES:
             j, sign = MOT_NAMES[name]
             if j in found:
                 continue  # keep the first side given
-            values = data[:, c]
-            if degrees == "no" and np.abs(values).max() > 2 * math.pi:
-                raise InputError(
-                    f"{path}: column {name!r} reaches {np.abs(values).max():.1f}, but the header says "
-                    "inDegrees=no (radians): these look like degrees. Fix the header to inDegrees=yes"
-                )
-            if degrees == "yes" and np.abs(values).max() > 360:
-                raise InputError(f"{path}: column {name!r} reaches {np.abs(values).max():.1f} deg: beyond a full turn")
-            q[:, j] = sign * (np.radians(values) if degrees == "yes" else values)
+            q[:, j] = sign * angle(c, name)
             found.add(j)
     notes = [f"angles in {'degrees' if degrees == 'yes' else 'radians'} (header)"]
     for j, joint in ((1, "knee"), (2, "hip")):
@@ -328,11 +352,27 @@ def read_mot(path: str | Path):
                 f"{path}: no {joint} angle column; expected one of {[n for n, (k, _) in MOT_NAMES.items() if k == j]}"
             )
     if np.median(q[:, 1]) < -math.radians(5):
-        q[:, :3] *= -1.0
-        notes.append(
-            "knee mostly negative: model chain runs from the foot (e.g. Moco squatToStand); "
-            "hip, knee and ankle negated to flexion-positive"
-        )
+        if np.median(q[:, 2]) < -math.radians(5):
+            q[:, :3] *= -1.0
+            notes.append(
+                "knee and hip mostly negative: model chain runs from the foot (e.g. Moco squatToStand); "
+                "hip, knee and ankle negated to flexion-positive"
+            )
+        else:
+            q[:, 1] *= -1.0
+            notes.append("knee mostly negative, hip not (gait2392's knee_angle): the knee negated to flexion-positive")
+    if tilt is not None:
+        chain = -tilt + q[:, 1] - q[:, 2]  # the shank's inclination that gives the pelvis its tilt
+        if 0 in found:
+            gap = np.degrees(chain - q[:, 0])
+            notes.append(
+                f"ankle from {PELVIS_TILT} (the chain anchored on the pelvis): the recorded ankle angle differs "
+                f"by {np.sqrt(np.mean(gap**2)):.1f} deg RMS, {gap[np.argmax(np.abs(gap))]:+.1f} deg at most"
+            )
+        else:
+            notes.append(f"ankle from {PELVIS_TILT} (the chain anchored on the pelvis; no ankle column)")
+        q[:, 0] = chain
+        found.add(0)
     if 3 not in found:
         notes.append("no lumbar column: lumbar flexion set to 0")
     return time, q, notes

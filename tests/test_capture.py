@@ -122,6 +122,43 @@ def test_trc_and_mot_readers(tmp_path, paper, squat):
     moco = capture.read_kinematics(tmp_path / "moco.sto")
     np.testing.assert_allclose(moco.q[:, :3], q[:, :3], atol=1e-7)
     assert any("negated" in n for n in moco.notes)
+    # gait2392 stores knee flexion negative, hip flexion positive: the knee alone is negated
+    rows = "\n".join(f"{ti:.4f}\t{a:.8f}\t{-k:.8f}\t{h:.8f}" for ti, (a, k, h, _) in zip(t, deg))
+    (tmp_path / "gait2392.mot").write_text(
+        header.replace("nColumns=5", "nColumns=4") + "time\tankle_angle_r\tknee_angle_r\thip_flexion_r\n" + rows
+    )
+    gait = capture.read_kinematics(tmp_path / "gait2392.mot")
+    np.testing.assert_allclose(gait.q[:, :3], q[:, :3], atol=1e-7)
+    assert any("knee negated" in n for n in gait.notes)
+
+
+def test_mot_with_pelvis_tilt_is_anchored_on_the_pelvis(tmp_path, squat):
+    """An IK result with ``pelvis_tilt`` (+ backward, OpenSim's right-hand turn about the
+    rightward axis): the ankle is the shank's inclination that gives the pelvis its recorded tilt
+    over a flat foot, -pelvis_tilt + knee - hip, whatever the recorded ankle angle says (here 5 deg
+    of neutral offset plus up to 6 deg more at depth, as the real squat's), and a note says by
+    how much they differ; without an ankle column the ankle comes from the tilt alone."""
+    t, q = squat
+    deg = np.degrees(q)
+    forward = deg[:, 0] - deg[:, 1] + deg[:, 2]  # the pelvis link's lean: what its tilt records
+    recorded_ankle = deg[:, 0] + 5.0 + 6.0 * deg[:, 1] / deg[:, 1].max()
+    header = "squat\nversion=1\ninDegrees=yes\nendheader\n"
+    rows = zip(t, -forward, recorded_ankle, deg[:, 1], deg[:, 2], -deg[:, 3])
+    (tmp_path / "ik.mot").write_text(
+        header
+        + "time\tpelvis_tilt\tankle_angle_r\tknee_angle_r\thip_flexion_r\tlumbar_extension\n"
+        + "".join("\t".join(f"{v:.8f}" for v in row) + "\n" for row in rows)
+    )
+    kin = capture.read_kinematics(tmp_path / "ik.mot")
+    np.testing.assert_allclose(kin.q, q, atol=1e-9)
+    note = next(n for n in kin.notes if "pelvis_tilt" in n)
+    assert "differs by" in note and "-11.0 deg at most" in note, note
+    (tmp_path / "no_ankle.mot").write_text(
+        header
+        + "time\tpelvis_tilt\tknee_angle_r\thip_flexion_r\n"
+        + "".join(f"{ti:.4f}\t{-f:.8f}\t{k:.8f}\t{h:.8f}\n" for ti, f, k, h in zip(t, forward, deg[:, 1], deg[:, 2]))
+    )
+    np.testing.assert_allclose(capture.read_kinematics(tmp_path / "no_ankle.mot").q[:, :3], q[:, :3], atol=1e-7)
 
 
 def _csv(tmp_path, text, name="bad.csv"):

@@ -77,6 +77,13 @@ def test_plan_folder_has_the_motion_activations_and_forces_in_rajagopals_names(p
     forward = row["ankle_angle_r"] - row["knee_angle_r"] + row["hip_flexion_r"]  # the pelvis link's lean
     assert row["pelvis_tilt"] == pytest.approx(-forward, abs=1e-3) and row["pelvis_tilt"] < -10
     assert row["pelvis_ty"] < motion["pelvis_ty"][0] - 0.2  # the hips go down in a squat
+    # read back as an input (the chain anchored on its pelvis_tilt): the plan's own angles
+    from muscleplan import capture
+
+    _, again, notes = capture.read_mot(plan_folder / "rajagopal2016.mot")
+    columns = ["ankle_dorsiflexion_deg", "knee_flexion_deg", "hip_flexion_deg", "lumbar_flexion_deg"]
+    np.testing.assert_allclose(np.degrees(again), ours[columns].to_numpy(), atol=2e-3)
+    assert any("differs by 0.0 deg RMS" in n for n in notes), notes
     acts = _storage(plan_folder / "rajagopal2016_activations.sto")
     labels = [c.removeprefix("/forceset/").removesuffix("/activation") for c in acts.columns[1:]]
     assert set(labels) <= muscles and {"vasint_r", "vaslat_l", "recfem_r", "soleus_l"} <= set(labels)

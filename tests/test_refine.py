@@ -493,18 +493,25 @@ def test_required_friction_is_the_largest_ratio_where_the_feet_carry_load(paper)
     assert fidelity.required_friction(paper, seated) == (0.0, None)
 
 
-def _real_squat(tmp_path, rep=None):
+def _real_squat(tmp_path, rep=None, *, pelvis=False):
     """The OpenCap marker-mocap squat (5 repetitions) as `muscleplan run squat.mot` plans it:
-    written as an OpenSim .mot, read back, auto keyframes, the first repetition (or ``rep``)."""
+    written as an OpenSim .mot, read back, auto keyframes, the first repetition (or ``rep``).
+    ``pelvis``: with the pelvis's tilt (the torso's lean less the lumbar flexion) as
+    ``pelvis_tilt``, as OpenCap's IK .mot carries it (the chain then anchored on the pelvis)."""
     from muscleplan import capture, pipeline
 
     table = pd.read_csv(Path(__file__).parent / "data" / "opencap-squat" / "mocap_angles.csv")
     columns = ["time_s", "ankle_dorsiflexion_r_deg", "knee_flexion_r_deg", "hip_flexion_r_deg", "lumbar_flexion_deg"]
     values = table[columns].to_numpy() * [1.0, 1.0, 1.0, 1.0, -1.0]  # lumbar flexion -> OpenSim's extension
+    names = "time\tankle_angle_r\tknee_angle_r\thip_flexion_r\tlumbar_extension"
+    if pelvis:
+        tilt = -(table["trunk_lean_deg"] - table["lumbar_flexion_deg"]).to_numpy()  # + backward
+        values, names = np.column_stack([values, tilt]), names + "\tpelvis_tilt"
     mot = tmp_path / "squat.mot"
     mot.write_text(
         "opencap squat (mocap, right side)\nversion=1\ninDegrees=yes\nendheader\n"
-        "time\tankle_angle_r\tknee_angle_r\thip_flexion_r\tlumbar_extension\n"
+        + names
+        + "\n"
         + "".join("\t".join(f"{v:.4f}" for v in row) + "\n" for row in values)
     )
     extra = {} if rep is None else {"rep": rep}
@@ -545,6 +552,35 @@ def test_real_squat_activations_do_not_flicker(tmp_path):
     assert cop_rate <= 0.6, cop_rate
     rise = list(m["activation_share"].values())[-1]
     assert fidelity.group_share(rise, EXTENSORS_PAPER) >= 0.5, rise
+
+
+def test_real_squat_anchored_on_its_pelvis_balances_mid_foot(tmp_path):
+    """The real squat with its pelvis tilt (as OpenCap's .mot has it): the chain is anchored on
+    the pelvis, not summed from the recorded ankle angle, so the trunk leans as the recording's
+    torso does (within 1 deg; summed from the foot: 6.4 deg further forward at the deepest pose),
+    and at the bottom the plan's COP is mid-foot instead of on the band at the toe that the
+    balance correction leaves (measured: 7.2 cm in front of the ankle against 17.0 cm), for
+    less effort (0.62 against 0.99) and less correction of the expert's poses."""
+    table = pd.read_csv(Path(__file__).parent / "data" / "opencap-squat" / "mocap_angles.csv")
+    plans = {}
+    for pelvis in (True, False):
+        problem = _real_squat(tmp_path, pelvis=pelvis)
+        result = plan.plan(problem, "default")
+        assert result.complete and result.feasible, result.diagnosis
+        plans[pelvis] = problem, result
+    problem, result = plans[True]
+    ref = problem.reference
+    trunk = np.degrees(ref.q @ [1.0, -1.0, 1.0, 1.0])
+    lean = np.interp(ref.time, table["time_s"], table["trunk_lean_deg"])
+    assert np.abs(trunk - lean).max() < 1.0
+    bottom = {k: int(np.argmax(r.q[:, 1])) for k, (_, r) in plans.items()}
+    cop = {k: float(r.cop[bottom[k]]) for k, (_, r) in plans.items()}
+    toe = problem.model.toe_x
+    assert cop[True] < toe - 0.1 < cop[False], cop
+    effort = {k: fidelity.metrics(p, r)["effort"] for k, (p, r) in plans.items()}
+    assert effort[True] < 0.8 * effort[False], effort
+    change = {k: r.stats["refinement"]["tried"][-1]["balance_change_deg"] for k, (_, r) in plans.items()}
+    assert change[True] < change[False], change
 
 
 def test_balanced_smooths_the_com_path_of_a_real_recording(tmp_path):
