@@ -268,8 +268,25 @@ MOT_NAMES = {  # column -> (joint index, sign to our convention)
 
 PELVIS_TILT = "pelvis_tilt"
 """OpenSim's pelvis rotation about the ground's medio-lateral (z, rightward) axis: positive tilts
-the pelvis back (right-hand rule: a point above it moves backwards), so the planar chain's pelvis
-angle (ankle - knee + hip: forward +) is its negative."""
+the pelvis back (right-hand rule: a point above it moves backwards), so with the subject facing
++x the planar chain's pelvis angle (ankle - knee + hip: forward +) is its negative."""
+PELVIS_ANGLES = (PELVIS_TILT, "pelvis_list", "pelvis_rotation")
+"""The pelvis's ground joint in OpenSim's full-body models (gait2392, Rajagopal, OpenCap's
+LaiUhlrich2022): body-fixed turns about z (tilt), x (list), y (rotation: the heading)."""
+
+
+def pelvis_lean(tilt, pelvis_list=0.0, rotation=0.0) -> np.ndarray:
+    """The pelvis's forward lean [rad] in the subject's own sagittal plane (its up axis's angle
+    from the vertical towards its heading, the horizontal part of its forward axis) from
+    OpenSim's pelvis angles [rad]: R = R_z(tilt) R_x(list) R_y(rotation), up = R e_y, forward =
+    R e_x. -tilt when the subject faces +x; a subject facing another way leans in list too."""
+    t, a, r = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in (tilt, pelvis_list, rotation)))
+    up = np.stack([-np.sin(t) * np.cos(a), np.cos(t) * np.cos(a), np.sin(a)], -1)
+    forward_x = np.cos(t) * np.cos(r) - np.sin(t) * np.sin(a) * np.sin(r)
+    forward_z = -np.cos(a) * np.sin(r)
+    heading = np.hypot(forward_x, forward_z)
+    along = (up[..., 0] * forward_x + up[..., 2] * forward_z) / np.maximum(heading, 1e-12)
+    return np.arctan2(along, up[..., 1])
 
 
 def read_mot(path: str | Path):
@@ -285,7 +302,8 @@ def read_mot(path: str | Path):
     With ``pelvis_tilt`` (an IK result: OpenCap, gait2392, Rajagopal), the chain is anchored on
     the pelvis, the root of OpenSim's tree and the segment whose orientation is measured
     directly: the ankle becomes the shank's inclination over a flat foot that puts the pelvis at
-    its recorded tilt (-pelvis_tilt + knee - hip). Summed from the foot instead, the recorded
+    its recorded lean (``pelvis_lean``, with ``pelvis_list`` and ``pelvis_rotation`` where
+    given: -pelvis_tilt for a subject facing +x; + knee - hip). Summed from the foot instead, the recorded
     ankle_angle (the calcaneus relative to the tibia, with the model's neutral offset of about
     5 deg, about an axis turned out with the foot) and the 3D hip and knee angles leaned the real
     squat's trunk 6.4 deg further forward than the recording's own torso at the deepest pose,
@@ -335,10 +353,10 @@ def read_mot(path: str | Path):
 
     q = np.zeros((len(time), 4))
     found = set()
-    tilt = None
+    pelvis = {}
     for c, name in enumerate(columns[1:], start=1):
-        if name == PELVIS_TILT:
-            tilt = angle(c, name)
+        if name in PELVIS_ANGLES:
+            pelvis[name] = angle(c, name)
         elif name in MOT_NAMES:
             j, sign = MOT_NAMES[name]
             if j in found:
@@ -361,8 +379,9 @@ def read_mot(path: str | Path):
         else:
             q[:, 1] *= -1.0
             notes.append("knee mostly negative, hip not (gait2392's knee_angle): the knee negated to flexion-positive")
-    if tilt is not None:
-        chain = -tilt + q[:, 1] - q[:, 2]  # the shank's inclination that gives the pelvis its tilt
+    if PELVIS_TILT in pelvis:
+        lean = pelvis_lean(*(pelvis.get(n, 0.0) for n in PELVIS_ANGLES))
+        chain = lean + q[:, 1] - q[:, 2]  # the shank's inclination that gives the pelvis its lean
         if 0 in found:
             gap = np.degrees(chain - q[:, 0])
             notes.append(

@@ -159,6 +159,31 @@ def test_mot_with_pelvis_tilt_is_anchored_on_the_pelvis(tmp_path, squat):
         + "".join(f"{ti:.4f}\t{-f:.8f}\t{k:.8f}\t{h:.8f}\n" for ti, f, k, h in zip(t, forward, deg[:, 1], deg[:, 2]))
     )
     np.testing.assert_allclose(capture.read_kinematics(tmp_path / "no_ankle.mot").q[:, :3], q[:, :3], atol=1e-7)
+    # a subject facing the lab's -z (pelvis_rotation 90 deg) leans forward in pelvis_list
+    (tmp_path / "turned.mot").write_text(
+        header
+        + "time\tpelvis_tilt\tpelvis_list\tpelvis_rotation\tknee_angle_r\thip_flexion_r\n"
+        + "".join(f"{ti:.4f}\t0\t{-f:.8f}\t90\t{k:.8f}\t{h:.8f}\n" for ti, f, k, h in zip(t, forward, *deg[:, 1:3].T))
+    )
+    np.testing.assert_allclose(capture.read_kinematics(tmp_path / "turned.mot").q[:, :3], q[:, :3], atol=1e-7)
+
+
+def test_pelvis_lean_agrees_with_opensims_pelvis_joint():
+    """``pelvis_lean`` against the pelvis's up and forward axes in the ground frame that OpenSim
+    4.6 gives for LaiUhlrich2022 (OpenCap's model) at three sets of pelvis angles (tilt, list,
+    rotation [rad]): the lean is the up axis's angle from the vertical towards the heading."""
+    from muscleplan.capture.readers import pelvis_lean
+
+    opensim = {  # (tilt, list, rotation): (up, forward) from Body.findStationLocationInGround
+        (0.3, 0.0, 0.0): ((-0.2955, 0.9553, 0.0), (0.9553, 0.2955, 0.0)),
+        (0.2, 0.1, 1.2): ((-0.1977, 0.9752, 0.0998), (0.3366, 0.1632, -0.9274)),
+        (-0.5, 0.2, -2.0): ((0.4699, 0.8601, 0.1987), (-0.4518, 0.041, 0.8912)),
+    }
+    for angles, (up, forward) in opensim.items():
+        heading = np.array([forward[0], forward[2]]) / np.hypot(forward[0], forward[2])
+        lean = np.arctan2(up[0] * heading[0] + up[2] * heading[1], up[1])
+        assert float(pelvis_lean(*angles)) == pytest.approx(lean, abs=2e-4), angles
+    assert float(pelvis_lean(0.3)) == pytest.approx(-0.3)
 
 
 def _csv(tmp_path, text, name="bad.csv"):
