@@ -11,6 +11,8 @@ Cases:
   as OpenCap's IK .mot would be, with ``pelvis_tilt`` (the chain anchored on the pelvis);
 - opencap-squat-foot: the same without ``pelvis_tilt`` (the chain summed from the recorded
   ankle angle, as before the pelvis anchoring);
+- opencap-squats1, opencap-squats1-foot: another real trial, five squats as OpenCap's own IK
+  .mot (``tests/data/opencap-squats1``), with and without its pelvis columns;
 - opencap-video (not run unless named in ``--cases``: the video stage takes about a minute on
   2 cores and needs the pose model, ``muscleplan models``): the same first repetition from the
   oblique phone video of those squats, as ``muscleplan run video.mp4 --expert-height 1.65``
@@ -183,6 +185,31 @@ def opencap_problem(*, pelvis: bool = True) -> plan.Problem:
     return targets.problem()
 
 
+SQUATS1 = Path(__file__).resolve().parents[1] / "tests" / "data" / "opencap-squats1" / "squats1_videoAndMocap.mot"
+"""A real OpenCap IK result (tests/data/opencap-squats1/README.md)."""
+
+
+def squats1_problem(*, pelvis: bool = True) -> plan.Problem:
+    """The real OpenCap squat trial ``SQUATS1`` as ``muscleplan run squats1.mot`` plans it (auto
+    keyframes, the first repetition); ``pelvis=False``: with its pelvis columns left out (the
+    chain summed from the recorded ankle angle)."""
+    from muscleplan import capture
+
+    path = SQUATS1
+    with tempfile.TemporaryDirectory() as tmp:
+        if not pelvis:
+            lines = SQUATS1.read_text().splitlines()
+            end = next(i for i, line in enumerate(lines) if line.strip() == "endheader")
+            names = lines[end + 1].split()
+            keep = [i for i, n in enumerate(names) if not n.startswith("pelvis_")]
+            body = [[row.split()[i] for i in keep] for row in lines[end + 1 :] if row.strip()]
+            path = Path(tmp) / "squats1_foot.mot"
+            path.write_text("\n".join(lines[: end + 1] + ["\t".join(r) for r in body]) + "\n")
+        kin = capture.read_kinematics(path)
+        targets = pipeline.retarget_kinematics(kin, source=str(path), keyframes="auto")
+    return targets.problem()
+
+
 def opencap_video_problem() -> plan.Problem:
     """The same squats from the phone video (``video.mp4``, oblique), through capture as
     ``muscleplan run video.mp4 --expert-height 1.65`` does it (BlazePose: ``muscleplan models``
@@ -218,6 +245,8 @@ CASES = {
     "demo-squat": lambda moco: (demo_problem(), None),
     "opencap-squat": lambda moco: (opencap_problem(), None),
     "opencap-squat-foot": lambda moco: (opencap_problem(pelvis=False), None),
+    "opencap-squats1": lambda moco: (squats1_problem(), None),
+    "opencap-squats1-foot": lambda moco: (squats1_problem(pelvis=False), None),
     "opencap-video": lambda moco: (opencap_video_problem(), None),
     "moco-rise": lambda moco: (moco_problem(moco, with_reference=True), moco),
     "moco-rise-poses": lambda moco: (moco_problem(moco, with_reference=False), moco),
@@ -232,7 +261,16 @@ CASES = {
     ),
     "sit-to-stand": lambda moco: (sit_to_stand_problem(), None),
 }
-DEFAULT_CASES = ["demo-squat", "opencap-squat", "opencap-squat-foot", "moco-rise", "moco-rise-poses", "sit-to-stand"]
+DEFAULT_CASES = [
+    "demo-squat",
+    "opencap-squat",
+    "opencap-squat-foot",
+    "opencap-squats1",
+    "opencap-squats1-foot",
+    "moco-rise",
+    "moco-rise-poses",
+    "sit-to-stand",
+]
 """What runs without ``--cases``; the cubic and volume-weighted rises need ``--moco-python``."""
 
 

@@ -47,6 +47,26 @@ def test_run_on_mot_with_keyframe_times(tmp_path):
     assert knee == pytest.approx(100.0, abs=1.5)
 
 
+def test_run_on_a_real_opencap_ik_result(tmp_path):
+    """OpenCap's own IK .mot of five squats (tests/data/opencap-squats1): the chain is anchored on
+    its pelvis_tilt (a capture note says how far the recorded ankle angle is from the chain's:
+    5.3 deg RMS), and the first repetition plans completely at the expert's pace (1.78 s against
+    1.53 s, the end at rest and relaxed). Summed from the recorded ankle (its pelvis columns left
+    out), the same repetition lost its balance at every pace and the search ran out of
+    expansions (bench/plan_fidelity.py, opencap-squats1-foot)."""
+    from pathlib import Path
+
+    mot = Path(__file__).parent / "data" / "opencap-squats1" / "squats1_videoAndMocap.mot"
+    out = tmp_path / "plan"
+    assert main(["run", str(mot), "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "plan.json").read_text())
+    assert summary["complete"] and summary["feasible"]
+    assert summary["search"]["refinement"]["nominal"] == "expert"
+    assert any("ankle from pelvis_tilt" in n for n in summary["inputs"]["capture_notes"])
+    fid = summary["fidelity"]
+    assert fid["duration_s"] <= 1.2 * fid["expert_duration_s"] and fid["end_activation_excess"] <= 0.05
+
+
 def test_run_bad_inputs_exit_2(tmp_path, marker_csv, capsys):
     video = tmp_path / "clip.mp4"
     video.write_bytes(b"not a video")
