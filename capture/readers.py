@@ -275,6 +275,12 @@ PELVIS_ANGLES = (PELVIS_TILT, "pelvis_list", "pelvis_rotation")
 LaiUhlrich2022): body-fixed turns about z (tilt), x (list), y (rotation: the heading)."""
 
 
+FLAT_FOOT_GAP_DEG = 10.0
+"""[deg] RMS difference between the recorded ankle angle and the pelvis-anchored chain's above which
+the capture note says the feet were likely not flat (the two real squat recordings: 5.3 and 3.9 deg; a walking
+trial's IK, its feet in swing half the time: 26.9 deg)."""
+
+
 def pelvis_lean(tilt, pelvis_list=0.0, rotation=0.0) -> np.ndarray:
     """The pelvis's forward lean [rad] in the subject's own sagittal plane (its up axis's angle
     from the vertical towards its heading, the horizontal part of its forward axis) from
@@ -384,9 +390,16 @@ def read_mot(path: str | Path):
         chain = lean + q[:, 1] - q[:, 2]  # the shank's inclination that gives the pelvis its lean
         if 0 in found:
             gap = np.degrees(chain - q[:, 0])
+            rms = float(np.sqrt(np.mean(gap**2)))
             notes.append(
                 f"ankle from {PELVIS_TILT} (the chain anchored on the pelvis): the recorded ankle angle differs "
-                f"by {np.sqrt(np.mean(gap**2)):.1f} deg RMS, {gap[np.argmax(np.abs(gap))]:+.1f} deg at most"
+                f"by {rms:.1f} deg RMS, {gap[np.argmax(np.abs(gap))]:+.1f} deg at most"
+                + (
+                    f"; more than {FLAT_FOOT_GAP_DEG:g} deg: the feet were likely not flat on the floor (walking, "
+                    "heels raised), which the planar chain cannot show"
+                    if rms > FLAT_FOOT_GAP_DEG
+                    else ""
+                )
             )
         else:
             notes.append(f"ankle from {PELVIS_TILT} (the chain anchored on the pelvis; no ankle column)")

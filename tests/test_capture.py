@@ -166,6 +166,18 @@ def test_mot_with_pelvis_tilt_is_anchored_on_the_pelvis(tmp_path, squat):
         + "".join(f"{ti:.4f}\t0\t{-f:.8f}\t90\t{k:.8f}\t{h:.8f}\n" for ti, f, k, h in zip(t, forward, *deg[:, 1:3].T))
     )
     np.testing.assert_allclose(capture.read_kinematics(tmp_path / "turned.mot").q[:, :3], q[:, :3], atol=1e-7)
+    assert "not flat" not in note
+    # a recorded ankle far from the chain's (feet off the floor: walking, heels raised) is said to be
+    lifted = (
+        header
+        + "time\tpelvis_tilt\tankle_angle_r\tknee_angle_r\thip_flexion_r\n"
+        + "".join(
+            f"{ti:.4f}\t{-f:.8f}\t{a - 25.0 * np.sin(ti * 6.0):.8f}\t{k:.8f}\t{h:.8f}\n"
+            for ti, f, a, k, h in zip(t, forward, deg[:, 0], deg[:, 1], deg[:, 2])
+        )
+    )
+    (tmp_path / "lifted.mot").write_text(lifted)
+    assert any("not flat on the floor" in n for n in capture.read_kinematics(tmp_path / "lifted.mot").notes)
 
 
 def test_pelvis_lean_agrees_with_opensims_pelvis_joint():
