@@ -133,12 +133,25 @@ def _units(origin, declared, points2d) -> tuple[float, str]:
 
 
 def _to_sagittal(raw3: dict) -> tuple[dict, str]:
-    """(T, 3) x, y(up), z -> (T, 2) horizontal-of-motion, y."""
-    knee, ankle = raw3["knee"], raw3["ankle"]
-    spread_x = np.nanstd(knee[:, 0] - ankle[:, 0])
-    spread_z = np.nanstd(knee[:, 2] - ankle[:, 2])
-    axis = 2 if spread_z > spread_x else 0
-    return {k: v[:, [axis, 1]] for k, v in raw3.items()}, f"3D: sagittal plane = ({'xz'[axis // 2]}, y)"
+    """(T, 3) x, y(up), z -> (T, 2) horizontal-of-motion, y: the horizontal direction along which
+    the knee and the hip move most about the ankle (their principal axis in the floor's plane),
+    so a subject standing at any angle to the lab's axes is seen from the side. (Picking the
+    lab's x or z, whichever the knee moved more along, shrank the motion of a subject turned 35
+    deg: the built-in squat's knee came out 8 deg short at its deepest, 9 deg at worst.)"""
+    ankle = raw3["ankle"][:, [0, 2]]
+    moves = [raw3[k][:, [0, 2]] - ankle for k in ("knee", "hip") if k in raw3]
+    rows = np.vstack([m - np.nanmean(m, axis=0) for m in moves])
+    rows = rows[np.all(np.isfinite(rows), axis=1)]
+    if len(rows) < 2:
+        direction = np.array([1.0, 0.0])
+    else:
+        direction = np.linalg.eigh(rows.T @ rows)[1][:, -1]
+    if direction[np.argmax(np.abs(direction))] < 0:  # the lab axis it is nearest to, + (the facing is found later)
+        direction = -direction
+    out = {k: np.column_stack([v[:, [0, 2]] @ direction, v[:, 1]]) for k, v in raw3.items()}
+    angle = math.degrees(math.atan2(direction[1], direction[0]))
+    note = f"3D: sagittal plane along the knee and hip's motion about the ankle, {angle:.0f} deg from x toward z"
+    return out, note
 
 
 def read_markers_csv(path: str | Path, *, units: str | None = None):

@@ -1,5 +1,7 @@
 """capture: markers made by forward kinematics of a known body come back as its angles."""
 
+import math
+
 import numpy as np
 import pytest
 from muscleplan import capture, demo, sim
@@ -85,22 +87,28 @@ def test_facing_left_equals_right_and_mm_equals_m(tmp_path, paper, squat):
     assert frame["knee_flexion_deg"].max() == pytest.approx(100.0, abs=1e-4)
 
 
-def test_trc_and_mot_readers(tmp_path, paper, squat):
-    t, q = squat
-    pts = marker_table(paper, q, scale=1000.0)
-    names = list(pts)
+def _write_trc(path, t, points, *, turn_deg: float = 0.0):
+    """A TRC file (mm) of sagittal ``points`` {name: (T, 2) x forward, y up}, the subject turned
+    ``turn_deg`` about the vertical from the lab's x toward its z."""
+    names = list(points)
+    c, s = math.cos(math.radians(turn_deg)), math.sin(math.radians(turn_deg))
     lines = [
-        "PathFileType\t4\t(X/Y/Z)\tsquat.trc",
+        f"PathFileType\t4\t(X/Y/Z)\t{path.name}",
         "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
         f"100\t100\t{len(t)}\t{len(names)}\tmm\t100\t1\t{len(t)}",
         "Frame#\tTime\t" + "\t\t\t".join(f"R.{n}" for n in names),
         "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(len(names))),
     ]
     for i, ti in enumerate(t):
-        lines.append(
-            f"{i + 1}\t{ti:.5f}\t" + "\t".join(f"{pts[n][i, 0]:.6f}\t{pts[n][i, 1]:.6f}\t0.000000" for n in names)
-        )
-    (tmp_path / "m.trc").write_text("\n".join(lines) + "\n")
+        cells = (f"{p[i, 0] * c:.6f}\t{p[i, 1]:.6f}\t{p[i, 0] * s:.6f}" for p in points.values())
+        lines.append(f"{i + 1}\t{ti:.5f}\t" + "\t".join(cells))
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_trc_and_mot_readers(tmp_path, paper, squat):
+    t, q = squat
+    pts = marker_table(paper, q, scale=1000.0)
+    _write_trc(tmp_path / "m.trc", t, pts)
     kin = capture.read_kinematics(tmp_path / "m.trc", cutoff_hz=None)
     np.testing.assert_allclose(kin.q, q, atol=1e-6)
     # OpenSim angles: Rajagopal names in degrees, lumbar_extension negative = flexion
@@ -130,6 +138,22 @@ def test_trc_and_mot_readers(tmp_path, paper, squat):
     gait = capture.read_kinematics(tmp_path / "gait2392.mot")
     np.testing.assert_allclose(gait.q[:, :3], q[:, :3], atol=1e-7)
     assert any("knee negated" in n for n in gait.notes)
+
+
+def test_trc_of_a_subject_turned_to_the_lab_axes(tmp_path, paper, squat):
+    """3D markers of a subject turned 35 deg (and 120 deg) about the vertical from the lab's x:
+    the sagittal plane is the knee and hip's horizontal motion about the ankle, so the angles are
+    those of the subject seen from the side. (Projected on the lab's x, the axis the knee moved
+    more along, the knee came out 8 deg short at the deepest pose turned 35 deg, 6 deg turned 120.)"""
+    t, q = squat
+    pts = marker_table(paper, q, scale=1000.0)
+    for turn in (35.0, 120.0):
+        path = tmp_path / f"turned{turn:.0f}.trc"
+        _write_trc(path, t, pts, turn_deg=turn)
+        kin = capture.read_kinematics(path, cutoff_hz=None)
+        np.testing.assert_allclose(kin.q, q, atol=1e-5)
+        said = {f"{turn:.0f} deg from x toward z", f"{turn - 180:.0f} deg from x toward z"}
+        assert any(w in n for n in kin.notes for w in said), kin.notes
 
 
 def test_mot_with_pelvis_tilt_is_anchored_on_the_pelvis(tmp_path, squat):
