@@ -32,18 +32,32 @@ SYNONYMS = {
     "hip": ("hip", "greater_trochanter", "trochanter", "gtr", "hjc"),
     "shoulder": ("shoulder", "acromion", "sho", "acr"),
     "lumbar": ("lumbar", "l5", "l3", "l5s1", "sacrum"),
-    "heel": ("heel", "calcaneus", "hee", "cal"),
+    "heel": ("heel", "calcaneus", "hee", "cal", "calc"),
     "toe": ("toe", "big_toe", "bigtoe", "mtp", "toe_tip", "mt5", "mt1"),
     "ear": ("ear", "head", "tragus"),
 }
 REQUIRED = ("ankle", "knee", "hip", "shoulder")
 _SIDES = re.compile(r"^(r|l|right|left)[_.\s-]+|[_.\s-]+(r|l|right|left)$")
+_CAMEL_SIDE = re.compile(r"^([RL])(?=[A-Z])")
+"""OpenPose's and OpenCap's video keypoints: RKnee, LAnkle, RBigToe, RHJC (a capital R or L
+before the capitalised name)."""
+_STUDY = re.compile(r"[_.]study$", re.IGNORECASE)
+"""OpenCap's augmented marker set ends every name in _study (r_knee_study, RHJC_study)."""
 UNIT_SCALE = {"m": 1.0, "mm": 1e-3, "cm": 1e-2}
 
 
 def _canonical(name: str):
     """(landmark, side) for a marker name, or (None, None)."""
-    low = name.strip().lower()
+    name = _STUDY.sub("", name.strip())
+    found = _landmark(name)
+    camel = _CAMEL_SIDE.match(name)
+    if found[0] is None and camel:  # RKnee, LHJC: the side glued to the name
+        found = _landmark(f"{camel.group(1)}_{name[1:]}")
+    return found
+
+
+def _landmark(name: str):
+    low = name.lower()
     side = None
     match = _SIDES.search(low)
     if match:

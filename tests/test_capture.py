@@ -88,15 +88,15 @@ def test_facing_left_equals_right_and_mm_equals_m(tmp_path, paper, squat):
 
 
 def _write_trc(path, t, points, *, turn_deg: float = 0.0):
-    """A TRC file (mm) of sagittal ``points`` {name: (T, 2) x forward, y up}, the subject turned
-    ``turn_deg`` about the vertical from the lab's x toward its z."""
+    """A TRC file (mm) of sagittal ``points`` {marker name: (T, 2) x forward, y up}, the subject
+    turned ``turn_deg`` about the vertical from the lab's x toward its z."""
     names = list(points)
     c, s = math.cos(math.radians(turn_deg)), math.sin(math.radians(turn_deg))
     lines = [
         f"PathFileType\t4\t(X/Y/Z)\t{path.name}",
         "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
         f"100\t100\t{len(t)}\t{len(names)}\tmm\t100\t1\t{len(t)}",
-        "Frame#\tTime\t" + "\t\t\t".join(f"R.{n}" for n in names),
+        "Frame#\tTime\t" + "\t\t\t".join(names),
         "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(len(names))),
     ]
     for i, ti in enumerate(t):
@@ -107,7 +107,7 @@ def _write_trc(path, t, points, *, turn_deg: float = 0.0):
 
 def test_trc_and_mot_readers(tmp_path, paper, squat):
     t, q = squat
-    pts = marker_table(paper, q, scale=1000.0)
+    pts = {f"R.{n}": p for n, p in marker_table(paper, q, scale=1000.0).items()}
     _write_trc(tmp_path / "m.trc", t, pts)
     kin = capture.read_kinematics(tmp_path / "m.trc", cutoff_hz=None)
     np.testing.assert_allclose(kin.q, q, atol=1e-6)
@@ -146,7 +146,7 @@ def test_trc_of_a_subject_turned_to_the_lab_axes(tmp_path, paper, squat):
     those of the subject seen from the side. (Projected on the lab's x, the axis the knee moved
     more along, the knee came out 8 deg short at the deepest pose turned 35 deg, 6 deg turned 120.)"""
     t, q = squat
-    pts = marker_table(paper, q, scale=1000.0)
+    pts = {f"R.{n}": p for n, p in marker_table(paper, q, scale=1000.0).items()}
     for turn in (35.0, 120.0):
         path = tmp_path / f"turned{turn:.0f}.trc"
         _write_trc(path, t, pts, turn_deg=turn)
@@ -154,6 +154,26 @@ def test_trc_of_a_subject_turned_to_the_lab_axes(tmp_path, paper, squat):
         np.testing.assert_allclose(kin.q, q, atol=1e-5)
         said = {f"{turn:.0f} deg from x toward z", f"{turn - 180:.0f} deg from x toward z"}
         assert any(w in n for n in kin.notes for w in said), kin.notes
+
+
+def test_opencap_and_openpose_marker_names(tmp_path, paper, squat):
+    """OpenCap's augmented markers (r_knee_study, r_ankle_study, RHJC_study, r_calc_study, ...,
+    with markers we do not use beside them) and OpenPose's video keypoints (RKnee, LAnkle,
+    RBigToe: the side glued to the name) are read as our landmarks; a name that is a landmark
+    whole (LUMBAR, L5) keeps its meaning."""
+    t, q = squat
+    pts = marker_table(paper, q, scale=1000.0)
+    opencap = {"ankle": "r_ankle_study", "knee": "r_knee_study", "hip": "RHJC_study", "lumbar": "L5",
+               "shoulder": "r_shoulder_study", "heel": "r_calc_study", "toe": "r_toe_study"}  # fmt: skip
+    named = {opencap[k]: v for k, v in pts.items()}
+    named["r_mknee_study"] = pts["knee"] + [0.0, 1.0]  # the medial knee and the pelvis: not ours
+    named["r.ASIS_study"] = pts["hip"] + [80.0, 90.0]
+    _write_trc(tmp_path / "opencap.trc", t, named)
+    np.testing.assert_allclose(capture.read_kinematics(tmp_path / "opencap.trc", cutoff_hz=None).q, q, atol=1e-6)
+    openpose = {"ankle": "RAnkle", "knee": "RKnee", "hip": "RHip", "lumbar": "LUMBAR", "shoulder": "RShoulder",
+                "heel": "RHeel", "toe": "RBigToe"}  # fmt: skip
+    write_csv(tmp_path / "openpose.csv", t, {openpose[k]: v for k, v in pts.items()}, header_comment="# units: mm")
+    np.testing.assert_allclose(capture.read_kinematics(tmp_path / "openpose.csv", cutoff_hz=None).q, q, atol=1e-6)
 
 
 def test_mot_with_pelvis_tilt_is_anchored_on_the_pelvis(tmp_path, squat):
