@@ -61,6 +61,17 @@ def lowpass(values: np.ndarray, rate_hz: float, cutoff_hz: float | None):
     return scipy.signal.filtfilt(b, a, values, axis=0, padlen=min(3 * max(len(a), len(b)), len(values) - 1))
 
 
+ASIS_PSIS_DEG = math.degrees(math.atan2(0.0180816 - 0.035, 0.00953047 + 0.155))
+"""[deg] The ASIS-PSIS line's angle in OpenSim's pelvis frame (x forward, y up), from the RASI and
+RPSI markers of Rajagopal2016.osim (the base of OpenCap's LaiUhlrich2022): -5.9, the ASIS lower.
+With ASIS and PSIS markers the pelvis's forward lean is this less the line's angle in the world,
+so that hip and lumbar flexion are OpenSim's (femur and torso relative to that pelvis frame)."""
+PELVIS_SHARE = 0.20 / 0.85
+"""Where the lumbar joint is placed on the pelvis's axis when only ASIS and PSIS mark the pelvis:
+this share of the hip-shoulder distance above the hip (the paper's trunk: 0.20 m of pelvis below
+0.65 m of chest)."""
+
+
 def _tilt(lower, upper):
     """Angle of the vector lower -> upper from vertical, positive leaning forward (+x) [rad]."""
     d = upper - lower
@@ -205,6 +216,16 @@ def kinematics_from_points(
             "(the foot stays on the floor), so keyframes far from the mean foot position will be adapted"
         )
     pts = {k: v - origin for k, v in filled.items()}
+    if "lumbar" not in pts and "asis" in pts and "psis" in pts:
+        # the pelvis marked: its lean from the ASIS-PSIS line, the lumbar joint on its axis
+        line = pts["asis"] - pts["psis"]
+        lean = np.radians(ASIS_PSIS_DEG) - np.arctan2(line[:, 1], line[:, 0])
+        reach = PELVIS_SHARE * float(np.median(np.linalg.norm(pts["shoulder"] - pts["hip"], axis=1)))
+        pts["lumbar"] = pts["hip"] + reach * np.column_stack([np.sin(lean), np.cos(lean)])
+        notes.append(
+            "pelvis from its ASIS and PSIS markers (their line at "
+            f"{ASIS_PSIS_DEG:.1f} deg in OpenSim's pelvis frame), the lumbar joint on its axis"
+        )
     shank = _tilt(pts["ankle"], pts["knee"])
     thigh = _tilt(pts["knee"], pts["hip"])
     if "lumbar" in pts:

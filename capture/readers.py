@@ -35,6 +35,8 @@ SYNONYMS = {
     "heel": ("heel", "calcaneus", "hee", "cal", "calc"),
     "toe": ("toe", "big_toe", "bigtoe", "mtp", "toe_tip", "mt5", "mt1"),
     "ear": ("ear", "head", "tragus"),
+    "asis": ("asis", "asi", "anterior_superior_iliac_spine"),
+    "psis": ("psis", "psi", "posterior_superior_iliac_spine"),
 }
 REQUIRED = ("ankle", "knee", "hip", "shoulder")
 _SIDES = re.compile(r"^(r|l|right|left)[_.\s-]+|[_.\s-]+(r|l|right|left)$")

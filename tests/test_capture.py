@@ -176,6 +176,35 @@ def test_opencap_and_openpose_marker_names(tmp_path, paper, squat):
     np.testing.assert_allclose(capture.read_kinematics(tmp_path / "openpose.csv", cutoff_hz=None).q, q, atol=1e-6)
 
 
+def test_pelvis_markers_split_the_trunk(tmp_path, paper, squat):
+    """ASIS and PSIS markers instead of a lumbar one (OpenCap's r.ASIS_study, Plug-in Gait's RASI
+    and RPSI): the pelvis leans as their line does, set in OpenSim's pelvis frame (Rajagopal2016's
+    RASI and RPSI about its hip centre: the line 5.9 deg below level, ASIS lower, at zero tilt),
+    so hip and lumbar flexion are the pose's own, not the 1:3 rhythm's split."""
+    from muscleplan.capture.kinematics import ASIS_PSIS_DEG
+
+    assert ASIS_PSIS_DEG == pytest.approx(-5.87, abs=0.01)
+    t, q = squat
+    q = q.copy()
+    bump = np.sin(np.pi * t / t[-1])
+    q[:, 2] -= np.radians(20.0) * bump  # a trunk flexed more at the lumbar joint than the rhythm's 1:3
+    q[:, 3] += np.radians(30.0) * bump
+    pts = marker_table(paper, q, scale=1000.0)
+    pelvis = q @ [1.0, -1.0, 1.0, 0.0]  # the pelvis link's lean
+    c, s = np.cos(pelvis)[:, None], np.sin(pelvis)[:, None]
+    for name, (fwd, up) in {"r.ASIS_study": (65.8, 96.6), "r.PSIS_study": (-98.7, 113.5)}.items():
+        pts[name] = pts["hip"] + np.hstack([fwd * c + up * s, -fwd * s + up * c])  # mm, about the hip centre
+    del pts["lumbar"]
+    write_csv(tmp_path / "pelvis.csv", t, pts, header_comment="# units: mm")
+    kin = capture.read_kinematics(tmp_path / "pelvis.csv", cutoff_hz=None)
+    np.testing.assert_allclose(kin.q, q, atol=np.radians(0.3))  # the lumbar joint placed at PELVIS_SHARE
+    assert any("ASIS and PSIS" in n for n in kin.notes)
+    del pts["r.ASIS_study"], pts["r.PSIS_study"]
+    write_csv(tmp_path / "none.csv", t, pts, header_comment="# units: mm")
+    rhythm = capture.read_kinematics(tmp_path / "none.csv", cutoff_hz=None)
+    assert np.abs(rhythm.q[:, 3] - q[:, 3]).max() > np.radians(5.0)  # what the markers are for
+
+
 def test_mot_with_pelvis_tilt_is_anchored_on_the_pelvis(tmp_path, squat):
     """An IK result with ``pelvis_tilt`` (+ backward, OpenSim's right-hand turn about the
     rightward axis): the ankle is the shank's inclination that gives the pelvis its recorded tilt
