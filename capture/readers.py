@@ -433,7 +433,6 @@ def read_mot(path: str | Path):
         else:
             notes.append(f"ankle from {PELVIS_TILT} (the chain anchored on the pelvis; no ankle column)")
         q[:, 0] = chain
-        found.add(0)
     if 3 not in found:
         notes.append("no lumbar column: lumbar flexion set to 0")
     return time, q, notes
