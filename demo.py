@@ -42,12 +42,15 @@ def expert_squat(duration: float = 3.0, rate: float = 100.0, depth_deg=SQUAT_DEG
     return t, q, np.gradient(q, t, axis=0)
 
 
-SEATED_DEG = np.array([15.0, 105.0, 90.0, 0.0])
-"""Sitting pose of the demo sit-to-stand: feet drawn back (shank 15 deg forward), thigh level,
+SEATED_DEG = np.array([20.0, 110.0, 90.0, 0.0])
+"""Sitting pose of the demo sit-to-stand: feet drawn back (shank 20 deg forward), thigh level,
 trunk upright [deg]."""
 LEAN_DEG = np.array([20.0, 110.0, 108.0, 35.0])
-"""Its pose at seat-off: shank forward (knee flexed with it, thigh still level), trunk leaning
-forward [deg]."""
+"""Its pose at seat-off: the trunk leaning forward over still legs (Schenkman et al. 1990,
+Phys Ther 70:638: in the flexion-momentum phase the trunk flexes while knees and ankles keep
+still until the thighs leave the seat) [deg]. (Until this round the shank tilted 5 deg forward
+during the lean, from 15 deg: that carried the hip 2.9 cm forward over the seat, a slide the
+seat's static friction does not allow.)"""
 
 
 def expert_sit_to_stand(
@@ -58,19 +61,22 @@ def expert_sit_to_stand(
     rise_s: float = 1.4,
     overlap_s: float = 0.35,
     lag_s: float = 0.15,
+    seated_deg=SEATED_DEG,
+    lean_deg=LEAN_DEG,
 ):
     """A smooth expert sit-to-stand sampled at ``rate`` [Hz]: seated still for ``sit_s``, the trunk
     leans forward over ``lean_s``, the body rises to standing over ``rise_s`` from ``overlap_s``
     before the lean ends (the trunk's forward momentum carries the body off the seat; hip and
     trunk ``lag_s`` behind the knee), then stands still (``STANCE_DEG``) for 0.8 s. Minimum-jerk
-    profiles. Returns time [s] (T,), q [rad] (T, 4), qd [rad/s]."""
+    profiles; ``seated_deg`` and ``lean_deg`` the sitting and seat-off poses [deg]. Returns time
+    [s] (T,), q [rad] (T, 4), qd [rad/s]."""
     t = np.arange(0.0, sit_s + lean_s - overlap_s + rise_s + 0.9 + 1e-9, 1.0 / rate)
 
     def smooth(x):
         x = np.clip(x, 0.0, 1.0)
         return x**3 * (10.0 - 15.0 * x + 6.0 * x * x)
 
-    seated, lean = np.radians(SEATED_DEG), np.radians(LEAN_DEG)
+    seated, lean = np.radians(seated_deg), np.radians(lean_deg)
     leaning = smooth((t - sit_s) / lean_s)[:, None]
     rising = smooth((t[:, None] - sit_s - lean_s + overlap_s - np.array([0.0, 0.0, lag_s, lag_s])) / rise_s)
     q = seated + (lean - seated) * leaning + (np.radians(STANCE_DEG) - lean) * rising

@@ -24,6 +24,8 @@ import numpy as np
 from muscleplan import plan, retarget, sim
 from muscleplan.errors import InputError
 from muscleplan.output import write_json
+from muscleplan.plan.planner import touch_down_index
+from muscleplan.retarget.adapt import com_lead, over_the_foot
 
 TARGETS_FORMAT = "muscleplan-targets/1"
 PLAN_FORMAT = "muscleplan-plan/1"
@@ -91,6 +93,8 @@ class Targets:
         reference = None
         if len(anchors) == len(self.keyframes):
             reference = expert_reference(self.expert.time, self.expert.q, self.keyframes[0].time, anchors)
+            if model.has_seat:
+                reference = thighs_held(model, reference, self.keyframes)
         steps = SEATED_CONTROL_STEPS if model.has_seat else plan.Problem.control_steps
         return plan.Problem(model=model, start=start, keyframes=goals, reference=reference, control_steps=steps)
 
@@ -420,6 +424,12 @@ def retarget_kinematics(
         for i in seated[1:]:
             keyframes[i], settled = seated_again(user, first, keyframes[seated[0]], keyframes[i], seat_doc["sink_m"])
             changes += settled
+            keyframes[i], landed = seated_where_it_landed(user, kin.time, q, keyframes[i - 1], keyframes[i])
+            changes += landed
+        for i in seated:  # the pose that leaves the seat: where the thighs sat
+            if i + 1 < len(keyframes) and keyframes[i + 1].seat == "off":
+                keyframes[i + 1], kept = seat_off_in_place(user, keyframes[i], keyframes[i + 1])
+                changes += kept
     return Targets(
         source=source,
         base_preset=base_name,
@@ -476,6 +486,111 @@ def seated_again(
     keyframe was never reached)."""
     pose = np.clip(target.q + (settled.q - first.q), model.joint_min, model.joint_max)
     return _settled(model, target, pose, sink, " again, as on the first sitting")
+
+
+SEAT_SLIP_M = 0.005
+"""A seat-off pose whose hip lies more than this [m] forward or back of where it sat is moved
+back over the seat (``seat_off_in_place``)."""
+
+
+def seat_off_in_place(model: sim.Model, seated: retarget.Target, target: retarget.Target):
+    """The seat-off keyframe ``target`` with its hip over the spot where it sat (``seated``, as
+    it rests on the seat): the seat's static friction holds the thighs until they leave it, so a
+    recording whose hip moved over the seat meanwhile (markers on the skin, a body of other
+    proportions, a scoot) asks for a slide the body would need its feet to push for (friction
+    of 2-4 against the floor, where a shoe gives about 0.8). The ankle and knee move the hip
+    back (``_hip_to``), then the trunk leans to keep the COM over the foot
+    (``retarget.adapt.over_the_foot``). Returns the target and the changes (none when its hip
+    is within ``SEAT_SLIP_M`` of the spot)."""
+    spot = sim.kinematics(model, seated.q[None]).joint_pos[0, 2, 0]
+    q, moved = _hip_to(model, target.q, spot)
+    if abs(moved) <= SEAT_SLIP_M:
+        return target, []
+    words = (
+        f"seat-off over the seat: the thighs do not slide (the recording's hip moved {1000 * moved:+.0f} mm "
+        "while seated)"
+    )
+    changes = _changes(target, q, words)
+    lead = com_lead(model, q, target.qd)
+    q, leaned = over_the_foot(model, target.name, q, lead, np.ones(4, bool), seat_off=True)
+    return dataclasses.replace(target, q=q, com=sim.kinematics(model, q[None]).body_pos[0]), changes + leaned
+
+
+def seated_where_it_landed(model: sim.Model, time, q, before: retarget.Target, target: retarget.Target):
+    """A seated keyframe ``target`` after a sit-down (from ``before``) with its hip where the
+    recording's thighs touched the seat (``plan.planner.touch_down_index``): the seat's static
+    friction holds them from there, so the slide back over the seat that a recording may show after touching down
+    is not made (tracked, the body sat 2.7 cm further forward than that pose and lost its
+    balance rising from it). Returns the target and the changes."""
+    time, q = np.asarray(time, float), np.asarray(q, float)
+    span = (time >= before.time - 1e-9) & (time <= target.time + 1e-9)
+    if span.sum() < 2:
+        return target, []
+    hips = sim.kinematics(model, q[span]).joint_pos[:, 2]
+    landed = touch_down_index(hips[:, 1])
+    spot = hips[landed, 0]
+    moved_q, moved = _hip_to(model, target.q, spot, keep_height=True)
+    if abs(moved) <= SEAT_SLIP_M:
+        return target, []
+    words = (
+        "seated where it sat down: the thighs do not slide over the seat (the recording's hip moved "
+        f"{-1000 * moved:+.0f} mm after touching it)"
+    )
+    com = sim.kinematics(model, moved_q[None]).body_pos[0]
+    return dataclasses.replace(target, q=moved_q, com=com), _changes(target, moved_q, words)
+
+
+def thighs_held(model: sim.Model, reference: plan.Reference, keyframes) -> plan.Reference:
+    """The expert's motion with the thighs held where they sit from each sitting (the start,
+    or the touch-down of a sit-down: ``plan.planner.touch_down_index``) to the seat-off that
+    follows: each pose there with its hip at the spot (``_hip_to``, keeping its height), as the
+    seat's static friction holds them. The seated and seat-off keyframes were moved so
+    (``seated_where_it_landed``, ``seat_off_in_place``), so the motion stays continuous."""
+    time, q = reference.time, reference.q.copy()
+    for k, target in enumerate(keyframes):
+        if target.seat != "off" or k == 0 or keyframes[k - 1].seat != "on":
+            continue
+        seated = keyframes[k - 1]
+        begin = time[0] if k - 1 == 0 else None
+        if begin is None:  # after a sit-down: from where it touched the seat
+            span = (time >= keyframes[k - 2].time - 1e-9) & (time <= seated.time + 1e-9)
+            if span.sum() < 2:
+                continue
+            hips = sim.kinematics(model, q[span]).joint_pos[:, 2, 1]
+            begin = time[span][touch_down_index(hips)]
+        inside = (time >= begin - 1e-9) & (time <= target.time + 1e-9)
+        first = int(np.flatnonzero(inside)[0])
+        spot = sim.kinematics(model, q[first][None]).joint_pos[0, 2, 0]
+        for i in np.flatnonzero(inside):
+            q[i] = _hip_to(model, q[i], spot, keep_height=True)[0]
+    return plan.Reference(time, q)
+
+
+def _hip_to(model: sim.Model, q, x: float, *, keep_height: bool = False):
+    """Pose q with its ankle and knee changed so that the hip centre lies at x [m] (Newton's
+    method; nearly linear over a few degrees), within the joint ranges: the least change, or
+    with ``keep_height`` along the direction that keeps the hip's height (a seated pose keeps its
+    sink into the seat). Returns the pose and how far the hip was from x [m] (positive: ahead)."""
+    q = np.asarray(q, float).copy()
+    start = None
+    for _ in range(8):
+        kin = sim.kinematics(model, q[None])
+        off = kin.joint_pos[0, 2, 0] - x
+        start = off if start is None else start
+        if abs(off) <= 1e-4:
+            break
+        jac = kin.joint_jacobian[0, 2]  # (2, 4): d hip / d q
+        slide = np.array([jac[1, 1], -jac[1, 0], 0.0, 0.0] if keep_height else [*jac[0, :2], 0.0, 0.0])
+        q -= slide * (off / (jac[0] @ slide))
+    return np.clip(q, model.joint_min, model.joint_max), float(start)
+
+
+def _changes(target: retarget.Target, q, reason: str) -> list:
+    return [
+        retarget.Change(target.name, sim.JOINT_NAMES[j], float(target.q[j]), float(q[j]), reason)
+        for j in range(4)
+        if abs(q[j] - target.q[j]) > 1e-6
+    ]
 
 
 def video_block(kin, start_time: float) -> dict:

@@ -31,7 +31,10 @@ Cases:
   the same form (its MocoControlGoal's exponent and weights set in a copy of the script);
 - sit-to-stand: the built-in synthetic rise from a chair (``demo.expert_sit_to_stand``) as
   joint angles on ``paper``: seated -> seat-off -> standing from a seat under the seated pose
-  (``seat_off_s`` against ``expert_seat_off_s``).
+  (``seat_off_s`` against ``expert_seat_off_s``); sit-to-stand-sliding: the same rise from feet
+  placed 5 deg further forward, so that the shank tilts forward during the lean and the recorded
+  hip slides 2.9 cm over the seat before seat-off (the built-in rise until this round; the
+  seat's static friction holds the thighs, and retarget takes the slide out).
 
 Per case: ``plan.fidelity.metrics`` (effort, duration against the expert's, angle RMS against
 the time-aligned expert, keyframe time errors, per-phase effort shares, end activation excess
@@ -239,12 +242,17 @@ def demo_problem() -> plan.Problem:
     return demo.demo_problem(sim.preset("paper"))[0]
 
 
-def sit_to_stand_problem() -> plan.Problem:
+SLIDING_SEATED_DEG = (15.0, 105.0, 90.0, 0.0)
+"""The sitting pose of ``sit-to-stand-sliding`` (the built-in rise's until this round)."""
+
+
+def sit_to_stand_problem(*, sliding: bool = False) -> plan.Problem:
     """The built-in sit-to-stand (``demo.expert_sit_to_stand``) as joint angles through the
-    pipeline: a rise found, a seat under the seated pose, seated -> seat-off -> standing."""
+    pipeline: a rise found, a seat under the seated pose, seated -> seat-off -> standing;
+    ``sliding``: from ``SLIDING_SEATED_DEG``."""
     from muscleplan import capture
 
-    t, q, _ = demo.expert_sit_to_stand()
+    t, q, _ = demo.expert_sit_to_stand(**({"seated_deg": np.array(SLIDING_SEATED_DEG)} if sliding else {}))
     kin = capture.kinematics_from_angles(t, q, sim.preset("paper"), source="sit_to_stand.mot")
     return pipeline.retarget_kinematics(kin, source="sit_to_stand.mot").problem()
 
@@ -276,6 +284,7 @@ CASES = {
         moco,
     ),
     "sit-to-stand": lambda moco: (sit_to_stand_problem(), None),
+    "sit-to-stand-sliding": lambda moco: (sit_to_stand_problem(sliding=True), None),
 }
 DEFAULT_CASES = [
     "demo-squat",
@@ -288,6 +297,7 @@ DEFAULT_CASES = [
     "moco-rise",
     "moco-rise-poses",
     "sit-to-stand",
+    "sit-to-stand-sliding",
 ]
 """What runs without ``--cases``; the cubic and volume-weighted rises need ``--moco-python``."""
 

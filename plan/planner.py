@@ -672,10 +672,16 @@ def _touch_down(model, nominal, begin: float, seated: float, rate: float = 100.0
     it gets until ``seated``; ``seated`` itself if it never was."""
     spline, _ = nominal.spline()
     t = np.linspace(begin, seated, max(int(round((seated - begin) * rate)), 1) + 1)
-    hip = sim.kinematics(model, spline(t)).joint_pos[:, 2, 1]
-    lowest_after = np.minimum.accumulate(hip[::-1])[::-1]
-    above = np.flatnonzero(hip > lowest_after + TOUCH_DOWN_DROP)
-    return float(t[min(above[-1] + 1, len(t) - 1)]) if above.size else float(seated)
+    return float(t[touch_down_index(sim.kinematics(model, spline(t)).joint_pos[:, 2, 1])])
+
+
+def touch_down_index(height) -> int:
+    """The sample where a hip sitting down (heights [m], in time order) lands on the seat: the
+    first after it was last ``TOUCH_DOWN_DROP`` above the lowest it gets; the last if never."""
+    height = np.asarray(height, float)
+    lowest_after = np.minimum.accumulate(height[::-1])[::-1]
+    above = np.flatnonzero(height > lowest_after + TOUCH_DOWN_DROP)
+    return int(min(above[-1] + 1, len(height) - 1)) if above.size else len(height) - 1
 
 
 @dataclasses.dataclass(frozen=True)

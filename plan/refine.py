@@ -11,13 +11,16 @@ for every control interval, from the simulated state at its start,
 1. desired accelerations: the nominal's, plus a critically damped correction of the tracking
    error (``Refine.bandwidth_hz``): qdd* = qdd_n + w^2 (q_n - q) + 2 zeta w (qd_n - qd), then
    changed the least (mass-matrix metric) that keeps the COP ``Refine.cop_margin`` inside the
-   foot (the COP is affine in qdd: ``_cop_rows``) and every joint inside its range;
+   foot (the COP is affine in qdd: ``_cop_rows``) and every joint inside its range; while a
+   seat carries the body, with no part that would slide the thighs over it (``_held``: the
+   seat's static friction holds them, and the error along the slip is not corrected);
 2. the joint torques that give qdd* at the interval's midpoint (inverse dynamics of the chain,
    float64 ``sim.reference``), less the joint-limit and damping torques;
 3. static optimisation: activations a in [floor, 1] minimising
    ``sum w_i a_i^p + s^2 |a - a_prev|^2 + w^2 |tau(a) - tau*|^2`` with the muscles' own
    force-length and force-velocity curves at that state, linearised in a (exactly linear for
-   DeGroote-Fregly, about the previous activations for Hill-Stroeve); floor:
+   DeGroote-Fregly, about the previous activations for Hill-Stroeve), and while seated the
+   seat's friction force with them (``_seat_friction_box``); floor:
    ``activation_floor``; the effort's form from ``Refine.effort_exponent`` (p = 2, Moco's
    default, or 3) and ``Refine.effort_weights`` (equal, or by muscle volume): a cubic is solved
    as a sequence of quadratic models about the last solution;
@@ -49,6 +52,7 @@ from muscleplan.errors import InputError
 from muscleplan.plan import lockstep
 from muscleplan.sim import reference
 from muscleplan.sim.statics import SEAT_FOOT_SHARE
+from muscleplan.sim.types import SEAT_STICK_TIME
 
 EFFORT_EXPONENTS = (2, 3)
 EFFORT_WEIGHTS = ("equal", "volume")
@@ -146,6 +150,10 @@ class Refine:
     effort_weights: str = "equal"
     """w_i: 'equal' (1 each, Moco's default) or 'volume' (each muscle's volume, F_max l_opt, over
     the mean: a muscle lumped from several heads then costs what its heads would)."""
+    foot_friction: float = 0.5
+    """While a seat carries the body, the most friction the plan asks of the feet, |F_x| / F_y
+    (a shoe on a dry floor gives about 0.4-0.8): the seat's static friction takes the rest of the
+    horizontal load, within its own mu N (``_seat_friction_box``)."""
 
     def __post_init__(self):
         if self.tempo not in ("expert", "free"):
@@ -162,6 +170,7 @@ class Refine:
             "settle_seconds",
             "relax_tol",
             "cop_margin",
+            "foot_friction",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -313,9 +322,33 @@ def _muscle_map(model, q, qd, a):
     return base @ arm[0], (arm[0] * gain[:, None]).T
 
 
-def _solve(model, q, qd, need, a_prev, settings: Refine, *, smooth=None, floor: float = 0.0):
+def _solve(model, q, qd, need, a_prev, settings: Refine, *, smooth=None, floor: float = 0.0, friction=None):
     """Least-effort activations for joint torques ``need`` at (q, qd) (see the module text), each
-    at least ``floor`` (the model's minimum activation where activation dynamics keep them there)."""
+    at least ``floor`` (the model's minimum activation where activation dynamics keep them there).
+
+    ``friction``: (row (4,), lo, hi, preferred) while a seat carries the body: its friction force
+    F [N] in [lo, hi] is then one more unknown, with joint torques row F (``sim.reference.
+    SeatReaction.row``; ``need`` without it), and a weak pull (``FRICTION_PULL`` per newton of
+    the box) towards ``preferred``. Returns the activations, or (activations, F) with ``friction``."""
+    if friction is not None:
+        row, lo, hi, preferred = friction
+        width = hi - lo
+        if width < 1e-6:  # nothing to choose
+            return _solve(model, q, qd, need - row * lo, a_prev, settings, smooth=smooth, floor=floor), lo
+        extra = (row * width, FRICTION_PULL, (preferred - lo) / width)
+        b = _solve_rows(model, q, qd, need - row * lo, a_prev, settings, smooth, floor, extra)
+        return b[:-1], lo + width * b[-1]
+    return _solve_rows(model, q, qd, need, a_prev, settings, smooth, floor, None)
+
+
+FRICTION_PULL = 1e-3
+"""Weight of the seat friction's pull towards its preferred force in ``_solve`` (per box width;
+an activation's effort weighs 1): it only decides among equally cheap forces."""
+
+
+def _solve_rows(model, q, qd, need, a_prev, settings: Refine, smooth, floor, extra):
+    """``_solve``'s least squares; ``extra`` = (torque column (4,), pull weight, preferred value
+    in [0, 1]): one more unknown in [0, 1] after the activations (returned last)."""
     free = ~model.joint_locked
     nm = model.nmuscle
     a_lin = np.maximum(a_prev, floor)
@@ -323,6 +356,7 @@ def _solve(model, q, qd, need, a_prev, settings: Refine, *, smooth=None, floor: 
     weights = effort_weights(model, settings.effort_weights)
     cubic = settings.effort_exponent == 3
     passes = 1 if model.muscle_model == "degroote-fregly" else 2
+    y = None  # the extra unknown's last value
     # a cubic effort: sequential quadratic models about the last solution (``_effort_rows``)
     for iteration in range(CUBIC_ITERATIONS if cubic else passes):
         if iteration < passes:  # the muscles' map, about the current activations for Hill-Stroeve
@@ -337,13 +371,23 @@ def _solve(model, q, qd, need, a_prev, settings: Refine, *, smooth=None, floor: 
         if smooth > 0:
             rows.append(smooth * span * np.eye(nm))
             rhs.append(smooth * (a_prev - floor))
-        b = box_least_squares(np.vstack(rows), np.concatenate(rhs), (a_lin - floor) / span)
+        start = (a_lin - floor) / span
+        if extra is not None:
+            column, pull, preferred = extra
+            rows = [np.hstack([r, np.zeros((len(r), 1))]) for r in rows]
+            rows[0][:, -1] = w * column[free]
+            rows.append(np.eye(1, nm + 1, nm) * pull)
+            rhs.append(np.array([pull * preferred]))
+            start = np.append(start, preferred if y is None else y)
+        b = box_least_squares(np.vstack(rows), np.concatenate(rhs), start)
+        if extra is not None:
+            b, y = b[:-1], b[-1]
         a_new = floor + span * b
         moved = float(np.max(np.abs(a_new - a_lin)))
         a_lin = a_new
         if cubic and iteration + 1 >= passes and moved < 1e-5:
             break
-    return a_lin
+    return a_lin if extra is None else np.append(a_lin, y)
 
 
 def box_least_squares(matrix, rhs, start=None, *, iterations: int = 200) -> np.ndarray:
@@ -431,7 +475,7 @@ def _cop_rows_batch(model, q, qd, kin=None):
     rot = reference._S[model.body_link]  # d phidd_b / d qdd
     m0 = np.sum(pos[..., 0] * fy0 - pos[..., 1] * fx0, axis=1) + model.foot_com[0] * foot
     m1 = (pos[..., 0, None] * fy1 - pos[..., 1, None] * fx1).sum(1) - model.body_inertia @ rot
-    if model.has_seat:  # the seat's push depends on the state only: the foot carries the rest
+    if model.has_seat:  # the seat's normal push depends on the state only (its friction: none here)
         seat = reference.seat_reaction(model, q, qd)
         g0, m0 = g0 - seat.total[:, 1], m0 - seat.moment
     return g0, g1, m0, m1
@@ -486,6 +530,62 @@ def _pressed(model, q, qd, qdd, share: float = SEAT_FOOT_SHARE):
     return _least_change(reference.mass_matrix(model, q, kin)[0][np.ix_(free, free)], row, value, qdd, free)
 
 
+def _slide_direction(model, seat):
+    """The ankle-and-knee direction that moves the thighs' centre of pressure along the seat and
+    not into it (zero at the hip and lumbar: only the legs move the thigh), and the slip's rate
+    of change along it (r . d, r = ``seat.row``); None where the legs cannot slide it."""
+    lift = seat.lift[0]
+    slide = np.array([lift[1], -lift[0], 0.0, 0.0])  # lift . slide = 0
+    slide[model.joint_locked] = 0.0
+    gain = float(seat.row[0] @ slide)
+    return (slide, gain) if abs(gain) > 1e-9 else None
+
+
+def _without_slip(model, seat, vector):
+    """A joint-space vector (an angle or velocity error) less its part that would slide the
+    thighs over the seat: v - d (r . v) / (r . d) (``_slide_direction``). The tracking does not
+    correct what the seat's friction holds (in the mass-matrix metric the correction moved the
+    hip and lumbar too, and the tracked trunk drifted 20 deg in 0.4 s)."""
+    vector = np.asarray(vector, float)
+    found = _slide_direction(model, seat)
+    if found is None:
+        return vector
+    slide, gain = found
+    return vector - slide * (seat.row[0] @ vector / gain)
+
+
+def _held(model, seat, qdd):
+    """Joint accelerations qdd changed along ``_slide_direction`` so that the thighs' slip over
+    the seat decays as its static friction makes it (r . qdd + slip_bias = -slip /
+    SEAT_STICK_TIME): the simulator's friction then gives the force the muscles were solved
+    with (``_seat_friction_box``)."""
+    found = _slide_direction(model, seat)
+    if found is None:
+        return qdd
+    slide, gain = found
+    asked = seat.row[0] @ qdd + seat.slip_bias[0] + seat.slip[0] / SEAT_STICK_TIME
+    return qdd - slide * (asked / gain)
+
+
+def _seat_friction_box(model, q, qd, qdd, seat, foot_friction: float):
+    """The seat friction forces F [N] a plan may use at (q, qd, qdd) while seated, (lo, hi,
+    preferred): within the seat's mu N and, where it can, within the feet's ``foot_friction``
+    (the floor's horizontal push P_x - F, with P = sum_b m_b (pddot_b - g), at most that times
+    the feet's vertical load); preferred: the seat taking all of P_x that it can. (Keeping the
+    feet's own COP inside the foot as well, which F moves by its height times F over their small
+    load, made the box push the thighs forward at the start: friction 1.42 on the built-in rise.)"""
+    kin = reference.kinematics(model, q, qd)
+    accel = np.einsum("nbcj,j->nbc", kin.jacobian, qdd)[0] + kin.bias_accel[0]
+    push = model.body_mass @ accel
+    limit = float(seat.limit[0])
+    g0, g1, _, _ = _cop_rows(model, q, qd, kin)
+    load = max(float(g0 + g1 @ qdd), 0.0)  # the feet's vertical share
+    lo, hi = max(-limit, push[0] - foot_friction * load), min(limit, push[0] + foot_friction * load)
+    if lo > hi:  # the feet would slip whatever the seat does: the seat does what it can
+        lo = hi = float(np.clip(push[0], -limit, limit))
+    return lo, hi, float(np.clip(push[0], lo, hi))
+
+
 def track(
     problem, simulator, goals, nominal: Nominal, settings: Refine, *, is_goal, balance_tol, times=None
 ) -> Tracked:
@@ -527,7 +627,11 @@ def track(
     for k in range(limit):
         qn, qdn, qddn = nominal_q[k], nominal_qd[k], nominal_qdd[k]
         # state at the interval's midpoint if the desired acceleration held from its start
-        qdd = qddn + kp * (qn - (q + 0.5 * interval * qd)) + kd * (qdn - qd)
+        error, rate = qn - (q + 0.5 * interval * qd), qdn - qd
+        seated = reference.seat_reaction(model, q[None], qd[None]) if model.has_seat else None
+        if seated is not None and seated.limit[0] > 0.0:  # its friction holds the thighs: no slip is asked for
+            error, rate = _without_slip(model, seated, error), _without_slip(model, seated, rate)
+        qdd = qddn + kp * error + kd * rate
         qdd = np.where(free, qdd, 0.0)
         # never aim past a joint's range: at most the acceleration that ends the interval inside it
         edge = math.radians(0.05)
@@ -537,17 +641,28 @@ def track(
             2.0 * (model.joint_min + edge - drift) / interval**2,
             2.0 * (model.joint_max - edge - drift) / interval**2,
         )
+        middle = (q + 0.5 * interval * qd)[None]
+        seat = reference.seat_reaction(model, middle, qd[None]) if model.has_seat else None
+        on = seat is not None and seat.limit[0] > 0.0
         if problem.balance:
-            middle = (q + 0.5 * interval * qd)[None]
-            on = model.has_seat and reference.seat_reaction(model, middle, qd[None]).total[0, 1] > 0.0
             for _ in range(3 if on else 1):
                 if on:  # the feet take their share of the load, with their COP in the foot
                     qdd = _pressed(model, middle, qd[None], qdd)
                 qdd = _balanced(model, middle, qd[None], qdd, settings.cop_margin)
+                if on:  # the thighs stay where they sit
+                    qdd = _held(model, seat, qdd)
+        elif on:
+            qdd = _held(model, seat, qdd)
         q_mid = q + 0.5 * interval * qd + 0.125 * interval**2 * qdd
         qd_mid = qd + 0.5 * interval * qdd
         need = _torque_needed(model, q_mid[None], qd_mid[None], qdd)
-        a_new = _solve(model, q_mid[None], qd_mid[None], need, a, settings, floor=floor)
+        if on:  # the seat's friction force is the muscles' to choose, within its cone and the feet's
+            seat = reference.seat_reaction(model, q_mid[None], qd_mid[None])
+            box = _seat_friction_box(model, q_mid[None], qd_mid[None], qdd, seat, settings.foot_friction)
+            friction = (seat.row[0], *box)
+            a_new, _ = _solve(model, q_mid[None], qd_mid[None], need, a, settings, floor=floor, friction=friction)
+        else:
+            a_new = _solve(model, q_mid[None], qd_mid[None], need, a, settings, floor=floor)
         # with activation dynamics: the excitation that brings the activation to a_new 3/4 into
         # the interval. Aimed at its end the motion lagged (the built-in sit-to-stand as markers
         # passed seat-off 1.01-1.17 times its velocity tolerance off, and failed); aimed at its
@@ -757,6 +872,8 @@ def balanced(
         cop = nominal_cop(model, current, t)
         excess = np.where(cop < lo, lo - cop, np.where(cop > hi, hi - cop, 0.0))
         excess[on_seat] = 0.0  # the seat carries the body there
+        if model.has_seat:  # and wherever the thighs press on it (its friction is the plan's to choose)
+            excess[reference.seat_reaction(model, q, np.gradient(q, t, axis=0)).limit > 0.0] = 0.0
         if np.abs(excess).max() < 1e-3:
             break
         com = sim.whole_body_com(model, q)

@@ -27,11 +27,12 @@ def adapt(
        ``expert`` body): where step 1 changed a keyframe, the other joints move as little as
        possible so that the user's change of potential energy from standing, relative to
        standing (COM height drop / standing COM height), equals the expert's.
-    3. If the whole-body COM, extrapolated for its speed at the target (``_com_lead``; the COM
+    3. If the whole-body COM, extrapolated for its speed at the target (``com_lead``; the COM
        itself at the first and the last target, where the plan is at rest), is then not over
        the foot (heel + margin .. toe - margin), the other joints move as little as possible
        (least squares in angle) to bring it back (not for a seated target, ``seat`` "on": the
-       seat carries it).
+       seat carries it; at seat-off, ``seat`` "off", the hip and lumbar alone where they can, so
+       that the thighs stay where they sat).
        The 4 cm default margin leaves room to arrive at the pose: a keyframe at rest right at
        the heel is reachable in statics but hardly in dynamics (planning failed far more often).
     Segment COMs are recomputed on the user's body. Every change is recorded with its reason.
@@ -60,7 +61,7 @@ def adapt(
         qd = target.qd.copy()
         qd[clamped] = 0.0
         # the plan starts and ends at rest: only the keyframes between are passed moving
-        lead = _com_lead(user, q, qd) if 0 < index < len(targets) - 1 else 0.0
+        lead = com_lead(user, q, qd) if 0 < index < len(targets) - 1 else 0.0
         if energy_ratio and clamped.any():
             before = q.copy()
             free = ~clamped & ~user.joint_locked
@@ -73,26 +74,54 @@ def adapt(
                 q,
                 f"energy ratio: COM height drop matched to the expert's {100 * ratio:.1f}% of standing COM height",
             )
-        com_x = whole_body_com(user, q[None])[0, 0]
-        if target.seat != "on" and not lo_x <= com_x + lead <= hi_x:  # a seat carries a seated pose
-            fixed = q.copy()
-            q = sim.rebalance_pose(user, q, ~clamped & ~user.joint_locked, lo_x - lead, hi_x - lead)
-            new_x = whole_body_com(user, q[None])[0, 0]
-            moving = f" (extrapolated by {lead:+.3f} m for its speed)" if abs(lead) > 1e-4 else ""
-            _record(
-                changes,
-                target.name,
-                fixed,
-                q,
-                f"balance: whole-body COM{moving} at x = {com_x + lead:+.3f} m was not over the foot "
-                f"({lo_x:+.3f}..{hi_x:+.3f} m); now {new_x + lead:+.3f} m",
-            )
+        if target.seat != "on":  # a seat carries a seated pose
+            q, moved = over_the_foot(user, target.name, q, lead, ~clamped, seat_off=target.seat == "off",
+                                     balance_margin=balance_margin)  # fmt: skip
+            changes += moved
         com = sim.kinematics(user, q[None]).body_pos[0]
         out.append(dataclasses.replace(target, q=q, qd=qd, com=com))
     return Retargeted(tuple(out), tuple(changes))
 
 
-def _com_lead(model: sim.Model, q, qd) -> float:
+TRUNK_JOINTS = np.array([False, False, True, True])
+"""Hip and lumbar: the joints that lean the trunk over the thighs."""
+
+
+def over_the_foot(
+    user: sim.Model, name: str, q, lead: float, free, *, seat_off: bool = False, balance_margin: float = 0.04
+) -> tuple[np.ndarray, list]:
+    """Pose q (target ``name``) with its whole-body COM, extrapolated by ``lead`` [m]
+    (``com_lead``), over the foot (heel + margin .. toe - margin): the ``free`` joints move as
+    little as possible (``sim.rebalance_pose``); with ``seat_off`` (a pose leaving a seat) the
+    hip and lumbar alone where they can, so that the thighs stay where they sat. Returns the
+    pose and the changes (none when it already is)."""
+    lo_x, hi_x = user.heel_x + balance_margin, user.toe_x - balance_margin
+    com_x = whole_body_com(user, q[None])[0, 0]
+    if lo_x <= com_x + lead <= hi_x:
+        return q, []
+    free = np.asarray(free, bool) & ~user.joint_locked
+    if seat_off:
+        try:
+            after = sim.rebalance_pose(user, q, free & TRUNK_JOINTS, lo_x - lead, hi_x - lead)
+        except ValueError:  # the trunk alone cannot: the legs too
+            after = sim.rebalance_pose(user, q, free, lo_x - lead, hi_x - lead)
+    else:
+        after = sim.rebalance_pose(user, q, free, lo_x - lead, hi_x - lead)
+    new_x = whole_body_com(user, after[None])[0, 0]
+    moving = f" (extrapolated by {lead:+.3f} m for its speed)" if abs(lead) > 1e-4 else ""
+    changes = []
+    _record(
+        changes,
+        name,
+        q,
+        after,
+        f"balance: whole-body COM{moving} at x = {com_x + lead:+.3f} m was not over the foot "
+        f"({lo_x:+.3f}..{hi_x:+.3f} m); now {new_x + lead:+.3f} m",
+    )
+    return after, changes
+
+
+def com_lead(model: sim.Model, q, qd) -> float:
     """How far ahead of the whole-body COM its extrapolated position lies, v / omega_0 with
     omega_0 = sqrt(g / COM height) [m] (Hof et al. 2005, J Biomech 38:1): a body passing through a
     pose with the COM moving forward is balanced with the COM further back."""

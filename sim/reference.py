@@ -16,8 +16,8 @@ from muscleplan.sim.types import (
     FLAG_NONFINITE,
     JOINT_SIGN,
     NJOINT,
-    SEAT_FRICTION_DAMPING,
     SEAT_POINTS,
+    SEAT_STICK_TIME,
     Model,
     RolloutResult,
     Trajectory,
@@ -183,6 +183,8 @@ class Kinematics:
     """World vector of each link [m], (nbatch, 4, 2)."""
     slide: np.ndarray
     """d(knee centre) / d q_knee in the world [m/rad], (nbatch, 2) (zero for a hinge knee)."""
+    joint_bias: np.ndarray | None = None
+    """Joint position accelerations at qdd = 0 [m/s^2], (nbatch, 4, 2) (needs qd; zero if None)."""
 
     @property
     def joint_jacobian(self) -> np.ndarray:
@@ -235,6 +237,7 @@ def kinematics(model: Model, q, qd=None) -> Kinematics:
     above = (link >= 1)[None, :, None]
     jacobian[..., 1] += above * slide[:, None]
     bias = np.zeros((nbatch, model.nbody, 2))
+    joint_bias = np.zeros((nbatch, NJOINT, 2))
     if qd is not None:
         qd = np.asarray(qd, dtype=np.float64)
         phid = qd @ _S.T
@@ -242,37 +245,70 @@ def kinematics(model: Model, q, qd=None) -> Kinematics:
         knee_rate = qd[:, 1, None]
         centre = 2.0 * _perp(slide) * phid[:, 0, None] * knee_rate + _rotate(phi[:, 0], ddshift) * knee_rate**2
         bias += above * centre[:, None]
-    return Kinematics(phi, joint_pos, body_pos, jacobian, bias, seg, slide)
+        # a joint's: each link vector below it turning (-phid^2 w), and the knee centre's own
+        for k in range(1, NJOINT):
+            joint_bias[:, k] = joint_bias[:, k - 1] - seg[:, k - 1] * phid[:, k - 1, None] ** 2
+        joint_bias[:, 1:] += centre[:, None]
+    return Kinematics(phi, joint_pos, body_pos, jacobian, bias, seg, slide, joint_bias)
 
 
 @dataclasses.dataclass(frozen=True)
 class SeatReaction:
-    """The seat's push on the thigh at its contact points (``sim.types.SEAT_POINTS``)."""
+    """The seat's push on the thigh at its contact points (``sim.types.SEAT_POINTS``): the
+    normal forces, which depend on the state alone, and what the friction needs (``seat_friction``
+    finds its force, which depends on every other force on the body)."""
 
     point: np.ndarray
     """Contact points on the thigh's axis [m], (nbatch, npoint, 2)."""
     force: np.ndarray
-    """Force of the seat on each point [N], (nbatch, npoint, 2) (zero off the seat)."""
+    """Force of the seat on each point [N], (nbatch, npoint, 2) (zero off the seat); the
+    tangential part is the friction's share (zero as ``seat_reaction`` returns it)."""
     generalised: np.ndarray
     """Their joint-space force sum_p J_p^T F_p [N·m], (nbatch, 4)."""
     total: np.ndarray
     """Sum over the points [N], (nbatch, 2)."""
     moment: np.ndarray
     """Moment of the seat forces about the floor under the ankle [N·m], (nbatch,)."""
+    share: np.ndarray
+    """Each point's share of the normal force, N_p / sum N (zero off the seat), (nbatch, npoint):
+    the friction force F acts on the points in these shares, at their centre of pressure."""
+    row: np.ndarray
+    """d(slip) / d qd: the joint-space force of a unit friction force [m/rad], (nbatch, 4)."""
+    lift: np.ndarray
+    """The same for the centre of pressure's height: d(height) / dq [m/rad], (nbatch, 4)."""
+    slip: np.ndarray
+    """The thigh's forward speed over the seat at the centre of pressure [m/s], (nbatch,)."""
+    slip_bias: np.ndarray
+    """Its acceleration at qdd = 0 [m/s^2], (nbatch,)."""
+    limit: np.ndarray
+    """mu sum N [N], (nbatch,): the most the friction can give."""
+    lever: np.ndarray
+    """Height of the centre of pressure above the floor [m], (nbatch,)."""
+
+    def with_friction(self, friction) -> SeatReaction:
+        """The same reaction with the friction force ``friction`` [N] (nbatch,) on the points."""
+        friction = np.asarray(friction, dtype=np.float64)
+        force = self.force.copy()
+        force[..., 0] = self.share * friction[:, None]
+        total = force.sum(1)
+        moment = self.moment - self.lever * friction
+        generalised = self.generalised + self.row * friction[:, None]
+        return dataclasses.replace(self, force=force, total=total, moment=moment, generalised=generalised)
 
 
 def seat_reaction(model: Model, q, qd) -> SeatReaction:
     """Unilateral spring-damper seat (``Model.seat``): at each contact point on the thigh's axis,
     over the seat (front_x - depth <= x <= front_x) and sunk below height + tissue by pen > 0,
-    N = max(k pen - c v_y, 0) and a friction force -c_f v_x capped at mu N."""
+    N = max(k pen - c v_y, 0), straight up. No friction yet: ``seat_friction`` gives it."""
     q, qd = np.asarray(q, dtype=np.float64), np.asarray(qd, dtype=np.float64)
-    npoint = len(SEAT_POINTS)
+    npoint, nbatch = len(SEAT_POINTS), len(q)
     if not model.has_seat:  # nothing to touch: skip the kinematics (dynamics calls this every step)
-        zero = np.zeros((len(q), npoint, 2))
-        return SeatReaction(zero, zero, np.zeros_like(q), np.zeros((len(q), 2)), np.zeros(len(q)))
-    kin = kinematics(model, q)
+        zero, none = np.zeros((nbatch, npoint, 2)), np.zeros(nbatch)
+        return SeatReaction(zero, zero, np.zeros_like(q), np.zeros((nbatch, 2)), none, np.zeros((nbatch, npoint)),
+                            np.zeros_like(q), np.zeros_like(q), none, none, none, none)  # fmt: skip
+    kin = kinematics(model, q, qd)
     height, front, depth, tissue, stiffness, damping, friction = model.seat
-    points, forces, generalised = [], [], np.zeros_like(q)
+    points, forces, generalised, jacs, lifts, biases = [], [], np.zeros_like(q), [], [], []
     for share in SEAT_POINTS:
         point = kin.joint_pos[:, 1] + share * (kin.joint_pos[:, 2] - kin.joint_pos[:, 1])
         jac = kin.joint_jacobian[:, 1] + share * (kin.joint_jacobian[:, 2] - kin.joint_jacobian[:, 1])
@@ -280,14 +316,37 @@ def seat_reaction(model: Model, q, qd) -> SeatReaction:
         pen = height + tissue - point[:, 1]
         over = (pen > 0.0) & (point[:, 0] <= front) & (point[:, 0] >= front - depth)
         normal = np.where(over, np.maximum(stiffness * pen - damping * vel[:, 1], 0.0), 0.0)
-        limit = friction * normal
-        force = np.stack([np.clip(-SEAT_FRICTION_DAMPING * vel[:, 0], -limit, limit), normal], -1)
+        force = np.stack([np.zeros_like(normal), normal], -1)
         points.append(point)
         forces.append(force)
+        jacs.append(jac[:, 0])
+        lifts.append(jac[:, 1])
+        biases.append(kin.joint_bias[:, 1, 0] + share * (kin.joint_bias[:, 2, 0] - kin.joint_bias[:, 1, 0]))
         generalised += np.einsum("nc,ncj->nj", force, jac)
     point, force = np.stack(points, 1), np.stack(forces, 1)
     moment = (point[..., 0] * force[..., 1] - point[..., 1] * force[..., 0]).sum(1)
-    return SeatReaction(point, force, generalised, force.sum(1), moment)
+    normal = force[..., 1].sum(1)
+    share = np.divide(force[..., 1], normal[:, None], out=np.zeros((nbatch, npoint)), where=normal[:, None] > 0)
+    row = np.einsum("np,npj->nj", share, np.stack(jacs, 1))
+    lift = np.einsum("np,npj->nj", share, np.stack(lifts, 1))
+    slip_bias = (share * np.stack(biases, 1)).sum(1)
+    lever = (share * point[..., 1]).sum(1)
+    slip = np.einsum("nj,nj->n", row, qd)
+    return SeatReaction(point, force, generalised, force.sum(1), moment, share, row, lift, slip, slip_bias,
+                        friction * normal, lever)  # fmt: skip
+
+
+def seat_friction(seat: SeatReaction, qdd_free, response) -> np.ndarray:
+    """The seat's friction force [N] (nbatch,): static friction that holds the thigh where it
+    sits, within mu N. With accelerations qdd_free [rad/s^2] (nbatch, 4) under every other force
+    and response = M^-1 row (the accelerations per newton of friction), the friction F that
+    makes the slip decay as d(slip)/dt = -slip / ``SEAT_STICK_TIME`` (at rest: stays at rest),
+    clipped to +-mu N: the thigh then slides, the friction opposing it with mu N (Coulomb)."""
+    mobility = np.einsum("nj,nj->n", seat.row, response)
+    want = seat.slip / SEAT_STICK_TIME + np.einsum("nj,nj->n", seat.row, qdd_free) + seat.slip_bias
+    on = (seat.limit > 0.0) & (mobility > 0.0)
+    force = np.divide(-want, mobility, out=np.zeros_like(want), where=on)
+    return np.clip(force, -seat.limit, seat.limit)
 
 
 def mass_matrix(model: Model, q, kin: Kinematics | None = None) -> np.ndarray:
@@ -384,6 +443,14 @@ def dynamics(model: Model, q, qd, a) -> Dynamics:
     passive = limit_torque(model, q, qd)
     seat = seat_reaction(model, q, qd)
     qdd, kin = forward_dynamics(model, q, qd, torque + passive + seat.generalised)
+    if model.has_seat:  # the friction holds the thigh on the seat (seat_friction)
+        free = ~model.joint_locked
+        response = np.zeros_like(qdd)
+        mass = mass_matrix(model, q, kin)[:, free][:, :, free]
+        response[:, free] = np.linalg.solve(mass, seat.row[:, free, None])[..., 0]
+        friction = seat_friction(seat, qdd, response)
+        seat = seat.with_friction(friction)
+        qdd = qdd + response * friction[:, None]
     vel = np.einsum("nbcj,nj->nbc", kin.jacobian, qd)
     acc = np.einsum("nbcj,nj->nbc", kin.jacobian, qdd) + kin.bias_accel
     gravity = np.array([0.0, -model.gravity])

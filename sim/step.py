@@ -52,7 +52,7 @@ from muscleplan.sim.arrays import (
     vec_muscle_row,
 )
 from muscleplan.sim.ops import ops
-from muscleplan.sim.types import SEAT_FRICTION_DAMPING, SEAT_POINTS
+from muscleplan.sim.types import SEAT_POINTS, SEAT_STICK_TIME
 
 # DeGroote et al. (2016) curve constants, as OpenSim's DeGrooteFregly2016Muscle (sim.reference).
 _DGF_B = (
@@ -74,7 +74,8 @@ def stages(lanes: int, nmuscle: int, nbody: int, by_value: bool = False, variant
     vwhere, vfinite, vunbalanced, voutside, vnan_to = o.vwhere, o.vfinite, o.vunbalanced, o.voutside, o.vnan_to
     linear, dgf, pennated, shifting, seated = variant
     share0, share1 = float(SEAT_POINTS[0]), float(SEAT_POINTS[1])
-    friction_slope = -float(SEAT_FRICTION_DAMPING)
+    stick_rate = 1.0 / float(SEAT_STICK_TIME)
+    FRICTION_PROBE = 100.0  # N: large enough that the difference of two solves keeps float32's digits
     (b10, b11, b12, b13), (b20, b21, b22, b23), (b30, b31, b32, b33) = _DGF_B
     # Each build's functions are its own (module "unique"): variants never overwrite each other.
     # The per-muscle stages and small helpers are forced inline: called 9-16 times a step, clang
@@ -413,49 +414,75 @@ def stages(lanes: int, nmuscle: int, nbody: int, by_value: bool = False, variant
     # --- 4c. seat ----------------------------------------------------------------------------------
 
     @func
-    def seat_push(model: ModelArrays, px: T, py: T, vx: T, vy: T):
-        """The seat's force (F_x, F_y) [N] on a thigh point at (px, py) moving at (vx, vy): N =
+    def seat_push(model: ModelArrays, px: T, py: T, vy: T):
+        """The seat's normal force [N] on a thigh point at (px, py) moving up at vy: N =
         max(k pen - c v_y, 0) where the point is sunk pen > 0 below the contact level over the
-        seat, friction -c_f v_x within mu N."""
+        seat."""
         box, spring = model.seat_box, model.seat_spring
         zero = T(0.0)
         pen = T(box[0]) - py
         normal = wp.max(pen * spring[0] - vy * spring[1], zero)
-        normal = vwhere(pen, vwhere(T(box[1]) - px, vwhere(px - T(box[2]), normal, zero), zero), zero)
-        limit = normal * spring[2]
-        return wp.min(wp.max(vx * friction_slope, -limit), limit), normal
+        return vwhere(pen, vwhere(T(box[1]) - px, vwhere(px - T(box[2]), normal, zero), zero), zero)
 
     @func
     def seat_reaction(model: ModelArrays, qd: J, phid: J, wx: J, wy: J, shift: J):
-        """With ``seated``, the seat's push on two points of the thigh's axis: ``total`` = (F_x, F_y
-        [N], moment about the floor under the ankle [N·m], 0) and the link-angle forces J^T F
-        (links 0 and 1) [N·m], with dp/dphi_0 = perp(w_0), dp/dphi_1 = share perp(w_1) and the
-        knee's slide D along e_0 - e_1."""
+        """With ``seated``, the seat's normal push on two points of the thigh's axis: ``total`` =
+        (F_x, F_y [N], moment about the floor under the ankle [N·m], 0) and the link-angle forces
+        J^T F (links 0 and 1) [N·m], with dp/dphi_0 = perp(w_0), dp/dphi_1 = share perp(w_1) and
+        the knee's slide D along e_0 - e_1; and what its friction needs (``seat_friction``):
+        ``row``, the link-angle force of a unit friction force at the points' centre of pressure;
+        ``friction`` = (mu sum N [N], slip / SEAT_STICK_TIME + its acceleration at phidd = 0
+        [m/s^2], the centre of pressure's height [m], 0)."""
         total = J(0.0)
         generalised = J(0.0)
+        row = J(0.0)
+        friction = J(0.0)
         if wp.static(seated):
             slx, sly = shift[0], shift[1]
             kvx = vmul(wy[0], phid[0]) + vmul(slx, qd[1])
             kvy = vmul(sly, qd[1]) - vmul(wx[0], phid[0])
-            fx_sum, fy_sum, moment, gen0, gen1 = T(0.0), T(0.0), T(0.0), T(0.0), T(0.0)
+            fy_sum, moment, gen0, gen1 = T(0.0), T(0.0), T(0.0), T(0.0)
+            share_sum, height_sum = T(0.0), T(0.0)
             for p in range(2):
                 share = share0
                 if p == 1:
                     share = share1
                 px = wx[0] + wx[1] * share
                 py = T(model.ankle_height) + wy[0] + wy[1] * share
-                vx = kvx + vmul(wy[1], phid[1]) * share
                 vy = kvy - vmul(wx[1], phid[1]) * share
-                fx, fy = seat_push(model, px, py, vx, vy)
-                fx_sum += fx
+                fy = seat_push(model, px, py, vy)
                 fy_sum += fy
-                moment += cross(px, py, fx, fy)
-                along = dot(fx, fy, slx, sly)
-                gen0 += cross(fx, fy, wx[0], wy[0]) + along
-                gen1 += cross(fx, fy, wx[1], wy[1]) * share - along
-            total = pack(fx_sum, fy_sum, moment, T(0.0))
+                moment += vmul(px, fy)
+                along = vmul(fy, sly)
+                gen0 += vmul(fy, wx[0]) * (-1.0) + along
+                gen1 += vmul(fy, wx[1]) * (-share) - along
+                share_sum += fy * share
+                height_sum += vmul(fy, py)
+            total = pack(T(0.0), fy_sum, moment, T(0.0))
             generalised = pack(gen0, gen1, T(0.0), T(0.0))
-        return total, generalised
+            # the friction acts at the normal forces' centre: share s along the thigh, height h
+            s = vwhere(fy_sum, vdiv(share_sum, fy_sum), T(0.0))
+            h = vwhere(fy_sum, vdiv(height_sum, fy_sum), T(0.0))
+            r0, r1 = wy[0] + slx, vmul(s, wy[1]) - slx
+            slip = kvx + vmul(vmul(wy[1], phid[1]), s)
+            # its acceleration at phidd = 0: each link vector turning (-phid^2 w_x), the knee centre's own
+            bias = vmul(wx[0], vmul(phid[0], phid[0])) * (-1.0) + shift[2]
+            bias -= vmul(s, vmul(wx[1], vmul(phid[1], phid[1])))
+            on = vwhere(fy_sum, T(1.0), T(0.0))
+            row = pack(vmul(on, r0), vmul(on, r1), T(0.0), T(0.0))
+            friction = pack(fy_sum * model.seat_spring[2], vmul(on, slip * stick_rate + bias), h, T(0.0))
+        return total, generalised, row, friction
+
+    @func
+    def seat_friction(friction: J, row: J, pdd: J, response: J):
+        """The seat's static friction force [N] (``sim.reference.seat_friction``): the F within
+        mu N under which the slip decays as -slip / SEAT_STICK_TIME, given the link accelerations
+        pdd under every other force and response = M^-1 row (per newton)."""
+        limit = friction[0]
+        mobility = vmul(row[0], response[0]) + vmul(row[1], response[1])
+        want = friction[1] + vmul(row[0], pdd[0]) + vmul(row[1], pdd[1])
+        force = vwhere(limit, vdiv(want, vwhere(limit, mobility, T(1.0))) * (-1.0), T(0.0))
+        return wp.min(wp.max(force, T(0.0) - limit), limit)
 
     # --- 5. chain dynamics ----------------------------------------------------------------------
 
@@ -583,6 +610,39 @@ def stages(lanes: int, nmuscle: int, nbody: int, by_value: bool = False, variant
                 pdd[k] = pdd[k - 1]
         return pdd
 
+    @func
+    def seat_held(
+        model: ModelArrays,
+        tau: J,
+        phid: J,
+        wx: J,
+        wy: J,
+        ux: J,
+        uy: J,
+        shift: J,
+        grow: T,
+        seat: J,
+        seat_force: J,
+        row: J,
+        need: J,
+        pdd: J,
+    ):
+        """With ``seated``, the link accelerations pdd (under every force but the seat's friction)
+        and the seat's ``total`` with its static friction (``seat_friction``). The accelerations
+        are linear in the friction force: a second solve with FRICTION_PROBE newtons more gives
+        M^-1 row. Without a seat, pdd and seat as they came."""
+        out_pdd, out_seat = pdd, seat
+        if wp.static(seated):
+            pushed = seat_force + row * FRICTION_PROBE
+            probed = link_accelerations(model, tau, phid, wx, wy, ux, uy, shift, grow, pushed)
+            response = (probed - pdd) * (1.0 / FRICTION_PROBE)
+            force = seat_friction(need, row, pdd, response)
+            out_pdd = J(0.0)
+            for j in range(4):
+                out_pdd[j] = pdd[j] + vmul(response[j], force)
+            out_seat = pack(force, seat[1], seat[2] - vmul(need[2], force), T(0.0))
+        return out_pdd, out_seat
+
     # --- 6. ground reaction and balance -----------------------------------------------------------
 
     @func
@@ -689,8 +749,9 @@ def stages(lanes: int, nmuscle: int, nbody: int, by_value: bool = False, variant
         torque, act_next, effort, muscle_power = muscle_torques(model, q, qd, excitation, act, dynamics, dt)
         tau = torque + joint_passive(model, q, qd)
         cosp, sinp, phid, wx, wy, ux, uy, shift, grow = chain_kinematics(model, q, qd)
-        seat, seat_force = seat_reaction(model, qd, phid, wx, wy, shift)
+        seat, seat_force, seat_row, seat_need = seat_reaction(model, qd, phid, wx, wy, shift)
         pdd = link_accelerations(model, tau, phid, wx, wy, ux, uy, shift, grow, seat_force)
+        pdd, seat = seat_held(model, tau, phid, wx, wy, ux, uy, shift, grow, seat, seat_force, seat_row, seat_need, pdd)
         grf_x, grf_y, moment = ground_reaction(model, tau, phid, pdd, ux, uy, shift, seat)
         inside = support_margin(model, moment, grf_y, seat)
         power = wp.abs(vmul(torque[0], qd[0])) + wp.abs(vmul(torque[1], qd[1]))

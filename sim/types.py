@@ -34,8 +34,11 @@ NJOINT = 4
 SEAT_POINTS: tuple[float, ...] = (1.0, 0.5)
 """Where the seat touches the thigh: fractions of the knee-to-hip vector from the knee (the hip
 centre, over the ischial tuberosities, and mid-thigh)."""
-SEAT_FRICTION_DAMPING = 2000.0
-"""Slope of the regularised seat friction [N·s/m]: the tangential force is -c v, capped at mu N."""
+SEAT_STICK_TIME = 0.01
+"""Time constant [s] of the seat's static friction: it gives the force (within mu N) under which
+the thigh's slip over the seat decays as d(slip)/dt = -slip / SEAT_STICK_TIME, so a thigh at rest
+on the seat stays there under any load the friction can bear (``sim.reference.seat_friction``).
+At least the largest time step (0.01 s), so the step never overshoots."""
 
 FLAG_BALANCE = 1
 """Centre of pressure left the foot (heel..toe) or the vertical ground reaction went negative."""
@@ -184,7 +187,8 @@ class Model:
     relative to the ankle [m] and its depth behind that edge [m]; the soft tissue between the
     thigh's axis and the seat [m]; a unilateral spring-damper [N/m, N·s/m] at two contact points
     on the thigh's axis (the hip centre and mid-thigh, ``SEAT_POINTS``); Coulomb friction
-    coefficient [-] (regularised: viscous up to mu times the normal force)."""
+    coefficient [-] (static friction up to mu times the normal force, then sliding at mu N:
+    ``SEAT_STICK_TIME``)."""
 
     sources: dict = dataclasses.field(default_factory=dict, compare=False)
     """Citation of every number, keyed like the model file ("muscle.vasti", "segment.head")."""

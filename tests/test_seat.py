@@ -25,13 +25,18 @@ SLUMPED = np.radians([0.0, 90.0, 70.0, 30.0])
 
 
 def _relaxed_sitting(model):
-    """The pose where gravity, the passive tissues and the seat balance with every muscle off,
-    the trunk slumped forward (Levenberg-Marquardt from ``SLUMPED``: Powell's hybrid method
+    """The pose where gravity, the passive tissues and the seat balance with every muscle off and
+    no friction, the trunk slumped forward (Levenberg-Marquardt from ``SLUMPED``: Powell's hybrid method
     wanders off on the seat's kinks, depending on the last bit of rounding; from an upright
     trunk the search may instead find the body lying back past the seat, hip near 0)."""
     off = np.zeros((1, model.nmuscle))
+    # the one that needs no friction: the seat's static friction would hold a whole family of them
+    frictionless = dataclasses.replace(model, seat=model.seat * [1, 1, 1, 1, 1, 1, 0])
     solution = scipy.optimize.root(
-        lambda x: reference.dynamics(model, x[None], np.zeros((1, 4)), off).qdd[0], SLUMPED, method="lm", tol=1e-12
+        lambda x: reference.dynamics(frictionless, x[None], np.zeros((1, 4)), off).qdd[0],
+        SLUMPED,
+        method="lm",
+        tol=1e-12,
     )
     assert solution.success and np.degrees(solution.x[2]) > 30.0  # sitting, trunk over the thighs
     return solution.x[None]
@@ -111,6 +116,33 @@ def test_seat_carries_a_relaxed_body_at_rest():
     assert free.flags[0] != 0 or np.abs(free.q - q).max() > np.radians(5)
 
 
+@pytest.mark.parametrize("lanes", [1, None])
+def test_seat_friction_holds_the_thigh_until_mu_n(lanes):
+    """Static friction: from relaxed sitting, hamstrings at 0.08 pull the thigh forward over the
+    seat with about 93 N. At mu = 0.6 the friction holds it (the hip moves < 0.1 mm in 0.3 s;
+    a viscous friction of 2 x 2000 N s/m let it creep 7 mm); at mu = 0.05 (2.3 % of the load
+    it can bear) the thigh slides (> 2 cm) with the friction at mu N against it. Both kernels
+    as the reference."""
+    model = _seated()
+    q = _relaxed_sitting(model)
+    act = np.zeros((1, model.nmuscle))
+    act[0, model.muscle_index("hamstrings")] = 0.08
+    for mu, moved in ((0.6, lambda dx: abs(dx) < 1e-4), (0.05, lambda dx: dx > 0.02)):
+        slippery = dataclasses.replace(model, seat=model.seat * [1, 1, 1, 1, 1, 1, 0] + [0, 0, 0, 0, 0, 0, mu])
+        got = sim.Simulator(slippery, lanes=lanes).rollout(q, np.zeros((1, 4)), act, act, 300)
+        ref = reference.rollout(slippery, q, np.zeros((1, 4)), act, act, 300)
+        np.testing.assert_allclose(got.q, ref.q, atol=2e-5)
+        assert got.flags[0] == 0 and got.seat_force[0] > 0
+        hip = [reference.kinematics(slippery, x).joint_pos[0, 2, 0] for x in (q, got.q)]
+        assert moved(hip[1] - hip[0]), (mu, hip[1] - hip[0])
+        dyn = reference.dynamics(slippery, got.q, got.qd, act)
+        friction, normal = dyn.seat_force[0]
+        if mu < 0.1:
+            assert friction == pytest.approx(-mu * normal, rel=1e-6)  # sliding forward: mu N backwards
+        else:
+            assert -mu * normal < friction < -50.0  # holding the pull, inside the cone
+
+
 def test_seat_releases_at_seat_off():
     """From relaxed sitting, the vasti at 0.8 (open loop: no forward lean, so the body then tips
     backwards) lift the thighs off the seat: the seat force falls to zero and stays there while
@@ -158,8 +190,8 @@ def test_seat_in_model_files():
 
 def test_statics_and_refinement_see_the_seat():
     """The hold solve and the planner's inverse dynamics and COP rows include the seat: relaxed
-    sitting needs only the passive fibres' torque, and the COP rows give the foot's COP of
-    sim.evaluate."""
+    sitting needs only the passive fibres' torque, and the COP rows with the seat's friction
+    give the feet's COP of the dynamics."""
     from muscleplan.plan import refine
 
     model = _seated()
@@ -175,9 +207,13 @@ def test_statics_and_refinement_see_the_seat():
     qd = rng.normal(0.0, 0.3, (6, 4))
     a = rng.uniform(0.0, 0.3, (6, model.nmuscle))
     dyn = reference.dynamics(model, qs, qd, a)
+    # the rows and the torques leave out the seat's friction F (the plan chooses it): F at the
+    # seat's height h moves the feet's COP by h F / load and adds row F to the joint torques
+    seat, friction = reference.seat_reaction(model, qs, qd), dyn.seat_force[:, 0]
     g0, g1, m0, m1 = refine._cop_rows_batch(model, qs, qd)
-    cop = (m0 + np.einsum("nj,nj->n", m1, dyn.qdd)) / (g0 + np.einsum("nj,nj->n", g1, dyn.qdd))
-    np.testing.assert_allclose(cop, dyn.cop, atol=1e-9)
+    moment = m0 + np.einsum("nj,nj->n", m1, dyn.qdd) + seat.lever * friction
+    np.testing.assert_allclose(moment / (g0 + np.einsum("nj,nj->n", g1, dyn.qdd)), dyn.cop, atol=1e-9)
     muscle = reference.muscle_torque(model, qs, reference.muscle_force(model, qs, qd, a))
-    np.testing.assert_allclose(refine._torques_needed(model, qs, qd, dyn.qdd), muscle, atol=1e-8)
-    assert (dyn.seat_force[:, 1] > 0).sum() >= 3
+    needed = refine._torques_needed(model, qs, qd, dyn.qdd) - seat.row * friction[:, None]
+    np.testing.assert_allclose(needed, muscle, atol=1e-8)
+    assert (dyn.seat_force[:, 1] > 0).sum() >= 3 and np.abs(friction).max() > 10.0

@@ -6,9 +6,10 @@ import json
 
 import numpy as np
 import pytest
-from muscleplan import capture, demo, pipeline, plan, retarget, sim
+from muscleplan import capture, demo, pages, pipeline, plan, retarget, sim
 from muscleplan.cli.main import main
 from muscleplan.plan import fidelity
+from muscleplan.plan.planner import touch_down_index
 from muscleplan.sim import reference
 from muscleplan.sim.statics import SEAT_COP_MARGIN, SEAT_FOOT_SHARE
 
@@ -102,13 +103,12 @@ def test_support_while_seated_is_feet_and_seat_together(paper):
     a = np.zeros((3, model.nmuscle))
     a[1, model.muscle_index("tibialis_anterior")] = 0.6  # pulls the feet's COP behind the heel
     dyn = reference.dynamics(model, q, np.zeros((3, 4)), a)
-    seat = reference.seat_reaction(model, q, np.zeros((3, 4)))
-    both = (dyn.cop * dyn.grf[:, 1] + seat.moment) / (dyn.grf[:, 1] + seat.total[:, 1])
+    both = (dyn.cop * dyn.grf[:, 1] + dyn.seat_moment) / (dyn.grf[:, 1] + dyn.seat_force[:, 1])
     rear = model.seat[1] - model.seat[2]
     margin = dyn.support_margin(model)
     np.testing.assert_allclose(margin[:2], np.minimum(both - rear, model.toe_x - both)[:2])
     assert dyn.cop[1] < model.heel_x and margin[1] > 0  # balanced on the seat
-    assert seat.total[2, 1] == 0 and margin[2] == pytest.approx(
+    assert dyn.seat_force[2, 1] == 0 and margin[2] == pytest.approx(
         min(dyn.cop[2] - model.heel_x, model.toe_x - dyn.cop[2])
     )
     for lanes in (1, None):
@@ -131,7 +131,7 @@ def test_seated_keyframes_not_rebalanced_and_moving_ones_judged_by_the_extrapola
     com_x = sim.whole_body_com(body, np.stack([k.q for k in found]))[:, 0]
     assert com_x[0] < body.heel_x and com_x[1] < body.heel_x + 0.04  # within the 4 cm margin
     moved = retarget.adapt(found, body).changes
-    assert {c.target for c in moved} <= {"seat-off"} and all(abs(c.after - c.before) < np.radians(0.5) for c in moved)
+    assert {c.target for c in moved} <= {"seat-off"} and all(abs(c.after - c.before) < np.radians(1.0) for c in moved)
     still = [dataclasses.replace(k, qd=np.zeros(4)) for k in found]
     at_rest = retarget.adapt(still, body).changes
     assert {c.target for c in at_rest} == {"seat-off"} and max(abs(c.after - c.before) for c in at_rest) > np.radians(2)
@@ -283,3 +283,60 @@ def test_two_rises_with_a_sit_down_between_are_planned(paper):
     m = fidelity.metrics(problem, result)
     assert all(abs(e) <= 0.05 for name, e in m["keyframe_time_error_s"].items() if name != "end"), m
     assert m["angle_rms_deg"] <= 3.0 and m["end_activation_excess"] <= 0.05
+
+
+SLIDING_SEATED_DEG = np.array([15.0, 105.0, 90.0, 0.0])
+"""A sitting pose whose shank then tilts 5 deg forward during the lean to ``demo.LEAN_DEG``
+(thigh level): the recording carries the hip 2.9 cm forward over the seat before seat-off."""
+
+
+def test_a_recording_that_slides_on_the_seat_is_planned_with_the_thighs_held(paper):
+    """The seat's static friction holds the thighs, so a recording whose hip slides over the seat
+    is retargeted without the slide (its seat-off pose moved back, with the reason; the motion's
+    hip held over the spot from the start to seat-off) and planned so: while the seat carries the
+    body the planned hip moves < 3 mm, the seat's friction takes the horizontal load the lean
+    needs (the feet need less than a shoe's friction: 4.0 before static friction, 2.2 with it but
+    the plan not choosing the force), and the plan follows the recording (angle RMS <= 3 deg)."""
+    t, q, _ = demo.expert_sit_to_stand(seated_deg=SLIDING_SEATED_DEG)
+    kin = capture.kinematics_from_angles(t, q, paper, source="slides.mot")
+    targets = pipeline.retarget_kinematics(kin, source="slides.mot")
+    moved = [c for c in targets.changes if c.target == "seat-off" and "do not slide" in c.reason]
+    assert moved and "+29 mm" in moved[0].reason
+    problem = targets.problem()
+    seat_off = problem.keyframes[0].time - targets.keyframes[0].time
+    ref = problem.reference
+    hips = sim.kinematics(problem.model, ref.q[ref.time - ref.time[0] <= seat_off]).joint_pos[:, 2, 0]
+    assert np.ptp(hips) < 1e-3  # the recording's hip moved 29 mm there
+    result = plan.plan(problem, "default")
+    assert result.complete and result.feasible, result.diagnosis
+    on = result.seat_force[:, 1] > 0.0
+    planned = sim.kinematics(problem.model, result.q[on]).joint_pos[:, 2, 0]
+    assert np.ptp(planned) < 3e-3
+    friction, _ = fidelity.required_friction(problem.model, result)
+    assert friction < pages.SHOE_FRICTION, friction
+    assert fidelity.metrics(problem, result)["angle_rms_deg"] <= 3.0
+
+
+def test_a_sit_down_that_slides_after_touching_the_seat_sits_where_it_landed(paper):
+    """Two rises with a sit-down between, recorded with the hip sliding over the seat: the
+    second seated keyframe is moved to where the sit-down touched the seat (its hip within 1 mm
+    of the recording's there), with the reason, and the motion holds it there until seat-off."""
+    t, q, _ = demo.expert_sit_to_stand(seated_deg=SLIDING_SEATED_DEG)
+    twice = np.vstack([q, q[::-1][1:], q[1:]])
+    time = np.arange(len(twice)) / 100.0
+    kin = capture.kinematics_from_angles(time, twice, paper, source="twice.mot")
+    targets = pipeline.retarget_kinematics(kin, source="twice.mot", rep="all")
+    model = targets.user_model()
+    seated = next(k for k in targets.keyframes if k.name == "seated 2")
+    landed = [c for c in targets.changes if c.target == "seated 2" and "where it sat down" in c.reason]
+    assert landed
+    before = next(k for k in targets.keyframes if k.name == "standing 1")
+    span = (time >= before.time) & (time <= seated.time)
+    hips = sim.kinematics(model, kin.q[span]).joint_pos[:, 2]
+    touch = hips[touch_down_index(hips[:, 1]), 0]
+    assert sim.kinematics(model, seated.q[None]).joint_pos[0, 2, 0] == pytest.approx(touch, abs=1e-3)
+    assert hips[-1, 0] < touch - 0.02  # the recording slid back 2.9 cm after touching down
+    ref = targets.problem().reference
+    second_off = next(k for k in targets.keyframes if k.name == "seat-off 2").time
+    held = (ref.time >= seated.time) & (ref.time <= second_off)
+    assert np.ptp(sim.kinematics(model, ref.q[held]).joint_pos[:, 2, 0]) < 1e-3

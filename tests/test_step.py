@@ -13,6 +13,7 @@ import pytest
 import warp as wp
 from muscleplan import sim
 from muscleplan.sim import arrays, ops, paths, reference, step
+from muscleplan.sim.types import SEAT_STICK_TIME
 
 from tests.conftest import random_states
 
@@ -32,8 +33,9 @@ def _pulleys(model):
 def _columns(nm):
     """The probe's output row: each output's column slice, and the row's width."""
     names = [("along", nm), ("arm", 4 * nm), ("force", nm), ("torque", 4), ("effort", 1), ("power", 1),
-             ("after", nm), ("passive", 4), ("w", 8), ("u", 8), ("shift", 4), ("seat", 4), ("seat_q", 4),
-             ("pdd", 4), ("grf", 3), ("inside", 1), ("segment", 1)]  # fmt: skip
+             ("after", nm), ("passive", 4), ("w", 8), ("u", 8), ("shift", 4), ("seat", 4),
+             ("seat_q", 4), ("seat_n", 4), ("seat_row", 4), ("seat_need", 4), ("pdd", 4), ("grf", 3),
+             ("inside", 1), ("segment", 1)]  # fmt: skip
     columns, start = {}, 0
     for name, width in names:
         columns[name] = slice(start, start + width)
@@ -52,6 +54,7 @@ def _probe(model, lanes):
     c_effort, c_power, c_after, c_passive = col["effort"], col["power"], col["after"], col["passive"]
     c_w, c_u, c_shift, c_seat, c_seat_q = col["w"], col["u"], col["shift"], col["seat"], col["seat_q"]
     c_pdd, c_grf, c_inside, c_segment = col["pdd"], col["grf"], col["inside"], col["segment"]
+    c_seat_n, c_seat_row, c_seat_need = col["seat_n"], col["seat_row"], col["seat_need"]
     Array = wp.array2d(dtype=float)
 
     if lanes == 1:
@@ -114,8 +117,9 @@ def _probe(model, lanes):
         torque, after, effort, power = st.muscle_torques(model, q, qd, excitation, act, 1, DT)
         passive = st.joint_passive(model, q, qd)
         cosp, sinp, phid, wx, wy, ux, uy, shift, grow = st.chain_kinematics(model, q, qd)
-        seat, seat_q = st.seat_reaction(model, qd, phid, wx, wy, shift)
-        pdd = st.link_accelerations(model, tau, phid, wx, wy, ux, uy, shift, grow, seat_q)
+        seat_n, seat_q, row, need = st.seat_reaction(model, qd, phid, wx, wy, shift)
+        pdd_n = st.link_accelerations(model, tau, phid, wx, wy, ux, uy, shift, grow, seat_q)
+        pdd, seat = st.seat_held(model, tau, phid, wx, wy, ux, uy, shift, grow, seat_n, seat_q, row, need, pdd_n)
         grf_x, grf_y, moment = st.ground_reaction(model, tau, phid, pdd_ref, ux, uy, shift, seat)
         inside = st.support_margin(model, moment, grf_y, seat)
         segment = st.segment_power(model, cosp, sinp, phid, pdd_ref, wx, wy, shift, qd[1])
@@ -129,6 +133,9 @@ def _probe(model, lanes):
             store(out, base, c_shift + j, shift[j])
             store(out, base, c_seat + j, seat[j])
             store(out, base, c_seat_q + j, seat_q[j])
+            store(out, base, c_seat_n + j, seat_n[j])
+            store(out, base, c_seat_row + j, row[j])
+            store(out, base, c_seat_need + j, need[j])
             store(out, base, c_pdd + j, pdd[j])
         for i in range(nm):
             store(out, base, c_after + i, after[i])
@@ -229,11 +236,24 @@ def test_stages_match_reference(name, lanes, rng):
     np.testing.assert_allclose(got["shift"][:, :2], slide, rtol=0, atol=1e-6)
     np.testing.assert_allclose(got["shift"][:, 2:], centre, rtol=0, atol=2e-5)
     assert model.knee_translates == (np.abs(slide).max() > 1e-3)
-    # the seat: total force, its moment about the floor under the ankle, J^T F in joint space
+    # the seat: its normal forces' total, their moment about the floor under the ankle, J^T F in
+    # joint space; what its friction needs (the row, mu N, the slip's rate, the lever); with the
+    # friction, the total and moment that the dynamics see
     seat = reference.seat_reaction(model, q, qd)
-    np.testing.assert_allclose(got["seat"][:, :2], seat.total, rtol=1e-5, atol=2e-2)
-    np.testing.assert_allclose(got["seat"][:, 2], seat.moment, rtol=1e-5, atol=1e-2)
+    np.testing.assert_allclose(got["seat_n"][:, :2], seat.total, rtol=1e-5, atol=2e-2)
+    np.testing.assert_allclose(got["seat_n"][:, 2], seat.moment, rtol=1e-5, atol=1e-2)
     np.testing.assert_allclose(got["seat_q"] @ S, seat.generalised, rtol=1e-5, atol=1e-2)
+    np.testing.assert_allclose(got["seat_row"] @ S, seat.row, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(got["seat_need"][:, 0], seat.limit, rtol=1e-5, atol=1e-2)
+    rate = seat.slip / SEAT_STICK_TIME + seat.slip_bias
+    np.testing.assert_allclose(got["seat_need"][:, 1], rate, rtol=1e-5, atol=1e-3)
+    on = seat.limit > 0
+    np.testing.assert_allclose(got["seat_need"][on, 2], seat.lever[on], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got["seat"][:, :2], dyn.seat_force, rtol=1e-4, atol=5e-2)
+    np.testing.assert_allclose(got["seat"][:, 2], dyn.seat_moment, rtol=1e-4, atol=3e-2)
+    if model.has_seat:  # the friction both held and gave way
+        held = on & (np.abs(dyn.seat_force[:, 0]) < 0.99 * seat.limit)
+        assert held.sum() >= 5 and (on & ~held).sum() >= 5
     # chain dynamics: the link accelerations, as joint accelerations
     np.testing.assert_allclose(got["pdd"] @ np.linalg.inv(S).T, dyn.qdd, rtol=1e-4, atol=2e-2)
     # ground reaction, its moment (the COP) and the support margin
