@@ -25,7 +25,7 @@ from muscleplan import plan, retarget, sim
 from muscleplan.errors import InputError
 from muscleplan.output import write_json
 from muscleplan.plan.planner import touch_down_index
-from muscleplan.retarget.adapt import com_lead, over_the_foot
+from muscleplan.retarget.adapt import com_lead, over_the_foot, record
 
 TARGETS_FORMAT = "muscleplan-targets/1"
 PLAN_FORMAT = "muscleplan-plan/1"
@@ -510,7 +510,8 @@ def seat_off_in_place(model: sim.Model, seated: retarget.Target, target: retarge
         f"seat-off over the seat: the thighs do not slide (the recording's hip moved {1000 * moved:+.0f} mm "
         "while seated)"
     )
-    changes = _changes(target, q, words)
+    changes = []
+    record(changes, target.name, target.q, q, words)
     lead = com_lead(model, q, target.qd)
     q, leaned = over_the_foot(model, target.name, q, lead, np.ones(4, bool), seat_off=True)
     return dataclasses.replace(target, q=q, com=sim.kinematics(model, q[None]).body_pos[0]), changes + leaned
@@ -537,7 +538,9 @@ def seated_where_it_landed(model: sim.Model, time, q, before: retarget.Target, t
         f"{-1000 * moved:+.0f} mm after touching it)"
     )
     com = sim.kinematics(model, moved_q[None]).body_pos[0]
-    return dataclasses.replace(target, q=moved_q, com=com), _changes(target, moved_q, words)
+    changes = []
+    record(changes, target.name, target.q, moved_q, words)
+    return dataclasses.replace(target, q=moved_q, com=com), changes
 
 
 def thighs_held(model: sim.Model, reference: plan.Reference, keyframes) -> plan.Reference:
@@ -583,14 +586,6 @@ def _hip_to(model: sim.Model, q, x: float, *, keep_height: bool = False):
         slide = np.array([jac[1, 1], -jac[1, 0], 0.0, 0.0] if keep_height else [*jac[0, :2], 0.0, 0.0])
         q -= slide * (off / (jac[0] @ slide))
     return np.clip(q, model.joint_min, model.joint_max), float(start)
-
-
-def _changes(target: retarget.Target, q, reason: str) -> list:
-    return [
-        retarget.Change(target.name, sim.JOINT_NAMES[j], float(target.q[j]), float(q[j]), reason)
-        for j in range(4)
-        if abs(q[j] - target.q[j]) > 1e-6
-    ]
 
 
 def video_block(kin, start_time: float) -> dict:

@@ -382,8 +382,8 @@ def _mot_feet_travel(q, lean, pelvis: dict, translation: dict) -> float | None:
     if "pelvis_tx" not in translation:
         return None
     forward_x, forward_z = _pelvis_forward(*(pelvis.get(n, 0.0) for n in PELVIS_ANGLES))
-    heading = math.atan2(float(np.mean(np.sin(np.arctan2(forward_z, forward_x)))),
-                         float(np.mean(np.cos(np.arctan2(forward_z, forward_x)))))  # fmt: skip
+    each = np.arctan2(forward_z, forward_x)
+    heading = math.atan2(float(np.mean(np.sin(each))), float(np.mean(np.cos(each))))  # the mean heading
     tz = translation.get("pelvis_tz", 0.0)
     along = translation["pelvis_tx"] * math.cos(heading) + tz * math.sin(heading)
     along = along + HIP_IN_PELVIS[0] * np.cos(lean) + HIP_IN_PELVIS[1] * np.sin(lean)

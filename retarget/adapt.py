@@ -67,7 +67,7 @@ def adapt(
             free = ~clamped & ~user.joint_locked
             q = _match_energy_ratio(user, expert, target.q, q, free, lo_x - lead, hi_x - lead)
             ratio = _drop_ratio(expert, target.q)
-            _record(
+            record(
                 changes,
                 target.name,
                 before,
@@ -110,7 +110,7 @@ def over_the_foot(
     new_x = whole_body_com(user, after[None])[0, 0]
     moving = f" (extrapolated by {lead:+.3f} m for its speed)" if abs(lead) > 1e-4 else ""
     changes = []
-    _record(
+    record(
         changes,
         name,
         q,
@@ -131,8 +131,8 @@ def com_lead(model: sim.Model, q, qd) -> float:
     return float(velocity / np.sqrt(model.gravity / max(height, 0.1)))
 
 
-def _record(changes, name, before, after, reason):
-    """One Change per joint that moved between ``before`` and ``after``."""
+def record(changes, name, before, after, reason):
+    """Append to ``changes`` one Change per joint that moved between ``before`` and ``after``."""
     for j, joint in enumerate(sim.JOINT_NAMES):
         if abs(after[j] - before[j]) > 1e-9:
             changes.append(Change(name, joint, float(before[j]), float(after[j]), reason))
