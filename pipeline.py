@@ -426,8 +426,11 @@ def retarget_kinematics(
             changes += settled
             keyframes[i], landed = seated_where_it_landed(user, kin.time, q, keyframes[i - 1], keyframes[i])
             changes += landed
-        for i in seated:  # the pose that leaves the seat: where the thighs sat
+        settling = keyframes[seated[0]].q - first.q
+        for i in seated:  # the pose that leaves the seat: where, and as deep as, the thighs sat
             if i + 1 < len(keyframes) and keyframes[i + 1].seat == "off":
+                keyframes[i + 1], kept = seat_off_settled(user, settling, keyframes[i + 1])
+                changes += kept
                 keyframes[i + 1], kept = seat_off_in_place(user, keyframes[i], keyframes[i + 1])
                 changes += kept
     return Targets(
@@ -488,6 +491,22 @@ def seated_again(
     return _settled(model, target, pose, sink, " again, as on the first sitting")
 
 
+def seat_off_settled(model: sim.Model, settling, target: retarget.Target):
+    """The seat-off keyframe ``target`` with the seated keyframes' ``settling`` change (the
+    first sitting's pose as it rests on the seat minus as recorded, ``seat_block``): the thighs
+    tilted as they sat. Seat-off is the frame whose hip is ``retarget.SEAT_OFF_RISE`` above its
+    seated height, so the recorded seat-off pose lies that far above the recorded seated one;
+    with the same settling, its thighs lie that far above the settled ones (about where they
+    touch the unloaded seat), and the motion between keeps the settling. Without it, the bend from
+    the settled start to the recorded seat-off pose lifted the hip by the settling (16 mm on
+    the built-in rise) while the trunk leaned over still legs, and the plan left the seat 0.22 s
+    before the expert (0.36 s against 0.58 s). Returns the target and the changes."""
+    pose = np.clip(target.q + settling, model.joint_min, model.joint_max)
+    changes = []
+    record(changes, target.name, target.q, pose, "seat-off as seated: the thighs keep the tilt they settled into")
+    return dataclasses.replace(target, q=pose, com=sim.kinematics(model, pose[None]).body_pos[0]), changes
+
+
 SEAT_SLIP_M = 0.005
 """A seat-off pose whose hip lies more than this [m] forward or back of where it sat is moved
 back over the seat (``seat_off_in_place``)."""
@@ -503,7 +522,7 @@ def seat_off_in_place(model: sim.Model, seated: retarget.Target, target: retarge
     (``retarget.adapt.over_the_foot``). Returns the target and the changes (none when its hip
     is within ``SEAT_SLIP_M`` of the spot)."""
     spot = sim.kinematics(model, seated.q[None]).joint_pos[0, 2, 0]
-    q, moved = _hip_to(model, target.q, spot)
+    q, moved = _hip_to(model, target.q, spot, keep_height=True)
     if abs(moved) <= SEAT_SLIP_M:
         return target, []
     words = (

@@ -387,9 +387,10 @@ def main(argv=None) -> int:
     unknown = [c for c in names if c not in CASES]
     if unknown:
         parser.error(f"unknown case(s) {unknown}; expected some of {list(CASES)}")
-    # compile the kernels of both presets before timing anything
-    for preset in {"paper", "moco-squat"}:
-        model = sim.preset(preset)
+    # compile the kernels of both presets, and the seated variant, before timing anything (a first
+    # run on a machine would otherwise time the seated variant's compilation into sit-to-stand)
+    seated = sim.seat_under(sim.preset("paper"), np.radians(demo.SEATED_DEG))
+    for model in (sim.preset("paper"), sim.preset("moco-squat"), seated):
         sim.Simulator(model).rollout(
             np.zeros((1, 4)), np.zeros((1, 4)), np.zeros((1, model.nmuscle)), np.zeros((1, model.nmuscle)), 1
         )

@@ -188,8 +188,10 @@ def test_seat_off_is_a_state_the_planner_sees(paper):
 
 def test_run_plans_a_rise_from_the_seat(sts_csv, tmp_path):
     """`muscleplan run` on a synthetic sit-to-stand: seated -> seat-off -> standing, complete and
-    balanced; the seat carries the body at the start and nothing after seat-off; the rise runs
-    on the hip and knee extensors; the report says so."""
+    balanced; the seat carries the body at the start and nothing after seat-off, and lets go
+    within 15% of the expert's seat-off (0.53 s against 0.58 s; 0.35 s before the seat-off pose
+    kept the thighs' settling, ``pipeline.seat_off_settled``); the rise runs on the hip and knee
+    extensors; the report says so."""
     out = tmp_path / "plan"
     assert main(["run", str(sts_csv), "--out", str(out), "--quiet"]) == 0
     summary = json.loads((out / "plan.json").read_text())
@@ -202,6 +204,7 @@ def test_run_plans_a_rise_from_the_seat(sts_csv, tmp_path):
     assert np.all(rows["seat_y_N"][rows["time_s"] >= seat_off] == 0.0)
     fid = summary["fidelity"]
     assert 0 < fid["seat_off_s"] <= seat_off and fid["expert_seat_off_s"] > 0
+    assert abs(fid["seat_off_s"] - fid["expert_seat_off_s"]) <= 0.15 * fid["expert_seat_off_s"]
     rise = fid["activation_share"]["seat-off->standing"]
     extensors = rise["vasti"] + rise["gluteus_maximus"] + rise["adductor_magnus"] + rise["hamstrings"]
     assert extensors >= 0.5 and rise["rectus_femoris"] + rise["tibialis_anterior"] <= 0.35
@@ -288,6 +291,28 @@ def test_two_rises_with_a_sit_down_between_are_planned(paper):
 SLIDING_SEATED_DEG = np.array([15.0, 105.0, 90.0, 0.0])
 """A sitting pose whose shank then tilts 5 deg forward during the lean to ``demo.LEAN_DEG``
 (thigh level): the recording carries the hip 2.9 cm forward over the seat before seat-off."""
+
+
+@pytest.mark.parametrize("seated_deg", [demo.SEATED_DEG, SLIDING_SEATED_DEG], ids=["still", "sliding"])
+def test_the_seat_off_pose_keeps_the_thighs_settling(paper, seated_deg):
+    """The seat-off keyframe's hip lies as far above the settled seated hip as the recording's
+    seat-off hip lies above its seated one (1 cm: how seat-off is found), within 2 mm: the thighs
+    keep the tilt they settled into (``pipeline.seat_off_settled``), and a seat-off pose moved
+    back over the seat moves at its height. Before, the bend from the settled start lifted the
+    hip by the settling before the rise (the plan left the seat 0.22 s early), and the sliding
+    rise's seat-off pose, moved back by the least change, lay 18 mm below its seated height."""
+    t, q, _ = demo.expert_sit_to_stand(seated_deg=np.array(seated_deg))
+    targets = pipeline.retarget_kinematics(capture.kinematics_from_angles(t, q, paper, source="r.mot"), source="r.mot")
+    seated, off = targets.keyframes[0], targets.keyframes[1]
+    assert (seated.seat, off.seat) == ("on", "off")
+    model = targets.user_model()
+
+    def hip(pose):
+        return sim.kinematics(model, np.asarray(pose)[None]).joint_pos[0, 2, 1]
+
+    recorded = hip(targets.expert.q[off.frame]) - hip(targets.expert.q[seated.frame])
+    assert abs((hip(off.q) - hip(seated.q)) - recorded) < 2e-3, (hip(off.q) - hip(seated.q), recorded)
+    assert any(c.target == "seat-off" and "settled into" in c.reason for c in targets.changes)
 
 
 def test_a_recording_that_slides_on_the_seat_is_planned_with_the_thighs_held(paper):
