@@ -320,6 +320,36 @@ def _model(base_name: str, profile: dict | None, *, origin: str = "profile") -> 
     return retarget.build_user_model(parsed, base)
 
 
+def trunk_by_movement(kin, model: sim.Model):
+    """``kin`` (``capture.read_kinematics`` with no ``lumbar_share`` given) with the trunk-thigh
+    flexion of markers or video without a lumbar point split by the rhythm of the movement it
+    shows, found on ``model``'s body as the keyframes are (``retarget.find_rises``,
+    ``find_repetitions``): a rise from a seat, and anything that is neither, keeps Tully et al.'s
+    1:3 (measured in sit-to-stand); squats get ``capture.kinematics.SQUAT_LUMBAR_DEG`` of lumbar
+    flexion at their deepest trunk-thigh flexion (McKean et al. 2010; ``capture.squat_lumbar_share``).
+    On the OpenCap phone clip 1:3 put the hip 12 deg below the mocap's at the squats' bottom,
+    where the lumbar share measured is 0.19 (the squat rhythm gives 0.15 there)."""
+    from muscleplan import capture
+    from muscleplan.retarget.keyframes import smoothed_velocity
+
+    if "lumbar" in kin.points or not any(n.startswith("no lumbar marker") for n in kin.notes) or len(kin.time) < 2:
+        return kin  # a lumbar point measured it, or the reader split nothing (joint angles)
+    qd = smoothed_velocity(kin.time, kin.q)[0]
+    if retarget.find_rises(kin.time, kin.q, model, qd):
+        return kin
+    if not retarget.find_repetitions(kin.time, sim.whole_body_com(model, kin.q)[:, 1], qd):
+        return kin
+    share = capture.squat_lumbar_share(kin)
+    if share == capture.LUMBAR_SHARE:
+        return kin
+    deepest = np.degrees(np.max(kin.q[:, 2] + kin.q[:, 3]))
+    rhythm = (
+        f"squats: {capture.kinematics.SQUAT_LUMBAR_DEG:g} deg of lumbar flexion at the deepest trunk-thigh "
+        f"flexion, {deepest:.0f} deg (McKean et al. 2010)"
+    )
+    return capture.split_trunk(kin, share, rhythm)
+
+
 def expert_reference(time, q, start_time: float, anchors) -> plan.Reference:
     """The expert's motion from ``start_time`` to the last anchor, bent to pass through the
     anchors: ``(time [s], q [rad] (4,))`` pairs, the poses the planning body must take then

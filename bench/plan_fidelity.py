@@ -234,7 +234,9 @@ def opencap_video_problem() -> plan.Problem:
     from muscleplan import capture
 
     video = SHARED / "data" / "opencap-squat" / "video.mp4"
-    kin = capture.read_kinematics(video, model=sim.preset("paper"), height_m=1.65)
+    kin = pipeline.trunk_by_movement(
+        capture.read_kinematics(video, model=sim.preset("paper"), height_m=1.65), sim.preset("paper")
+    )
     return pipeline.retarget_kinematics(kin, source=str(video), keyframes="auto").problem()
 
 

@@ -17,6 +17,8 @@ from muscleplan.capture.kinematics import (
     kinematics_from_angles,
     kinematics_from_points,
     lowpass,
+    split_trunk,
+    squat_lumbar_share,
 )
 from muscleplan.capture.models import fetch_pose_models
 from muscleplan.capture.readers import (
@@ -36,7 +38,7 @@ VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".webm")
 
 def read_kinematics(
     path, *, units=None, cutoff_hz=6.0, model=None, height_m=None, metres_per_pixel=None, side="auto",
-    video_angles="auto", lumbar_share=LUMBAR_SHARE, progress=None, log=None,
+    video_angles="auto", lumbar_share=None, progress=None, log=None,
 ) -> Kinematics:  # fmt: skip
     """Kinematics from a video, a .csv / .trc marker file or a .mot / .sto joint-angle file.
 
@@ -44,8 +46,10 @@ def read_kinematics(
     Video only: ``height_m`` (the subject's height, for the scale) or ``metres_per_pixel``,
     ``side`` (auto, left, right), ``video_angles`` (auto, 2d, 3d: see ``kinematics_from_keypoints``),
     ``progress(done, total)`` per frame, ``log`` for set-up steps. Markers and video without a
-    lumbar point: ``lumbar_share`` of the trunk-thigh flexion is lumbar (``kinematics_from_points``).
+    lumbar point: ``lumbar_share`` of the trunk-thigh flexion is lumbar (``kinematics_from_points``;
+    None: ``LUMBAR_SHARE``, which ``pipeline.trunk_by_movement`` may change by the movement found).
     """
+    share = LUMBAR_SHARE if lumbar_share is None else lumbar_share
     path = Path(path)
     suffix = path.suffix.lower()
     if not path.exists():
@@ -57,7 +61,7 @@ def read_kinematics(
 
         kin, _, _ = read_video(
             path, height_m=height_m, metres_per_pixel=metres_per_pixel, side=side, cutoff_hz=cutoff_hz,
-            method=video_angles, lumbar_share=lumbar_share, progress=progress, log=log,
+            method=video_angles, lumbar_share=share, progress=progress, log=log,
         )  # fmt: skip
         return kin
     if suffix == ".csv" and _is_kinematics_csv(path):
@@ -74,9 +78,7 @@ def read_kinematics(
         return dataclasses.replace(kin, problem=feet_problem(travel, "pelvis_tx with the legs' angles"))
     else:
         raise InputError(f"{path}: unknown input type {suffix!r}; expected .csv, .trc, .mot or .sto")
-    kin = kinematics_from_points(
-        time, points, cutoff_hz=cutoff_hz, source=str(path), notes=notes, lumbar_share=lumbar_share
-    )
+    kin = kinematics_from_points(time, points, cutoff_hz=cutoff_hz, source=str(path), notes=notes, lumbar_share=share)
     return dataclasses.replace(kin, problem=ankle_problem(kin.points, "the ankle marker"))  # points stay put
 
 
@@ -135,6 +137,8 @@ __all__ = [
     "kinematics_from_angles",
     "kinematics_from_points",
     "lowpass",
+    "split_trunk",
+    "squat_lumbar_share",
     "read_kinematics",
     "read_markers_csv",
     "read_mot",

@@ -9,6 +9,7 @@ fractions differ little between the sexes).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import numbers
 
@@ -104,6 +105,14 @@ Galea 2005 (Gait Posture 22:338; 47 adults, sit-to-stand): lumbar and hip flexio
 2010 (J Strength Cond Res 24:2731) measured 13-26 deg of lumbar flexion in a back squat's
 descent, which at a squat's 100-130 deg of trunk-thigh flexion is a share of 0.1-0.25."""
 
+SQUAT_LUMBAR_DEG = 19.3
+"""Lumbar flexion at the deepest point of a squat [deg], for splitting a squat's trunk-thigh
+flexion (``pipeline.trunk_by_movement``): McKean, Dunn & Burkett 2010 (J Strength Cond Res 24:2731; 30
+trained adults, back squats with half their body weight, narrow and wide stance) measured lumbar
+flexion ranges in the descent of 12.9 and 12.6 deg (women) and 26.3 and 25.4 deg (men); 19.3 is
+the mean of the four. Tully et al.'s 1:3 comes from sit-to-stand, where the trunk leans far less
+(its share at a squat's 100-130 deg of trunk-thigh flexion would be 25-33 deg of lumbar flexion)."""
+
 PLAUSIBLE_DEG = {"ankle": (-70.0, 70.0), "knee": (-30.0, 170.0), "hip": (-60.0, 170.0), "lumbar": (-80.0, 120.0)}
 """Joint angles a human body reaches (generous bands around the anatomical ranges) [deg]."""
 
@@ -141,13 +150,39 @@ def check_angles(origin, time, q) -> None:
             )
 
 
-def trunk_note(lumbar_share: float) -> str:
-    """How the trunk-thigh angle is split without a lumbar marker (capture quality ``trunk``)."""
+def trunk_note(lumbar_share: float, rhythm: str | None = None) -> str:
+    """How the trunk-thigh angle is split without a lumbar marker (capture quality ``trunk``);
+    ``rhythm``: where the share came from (default: Tully's rhythm for ``LUMBAR_SHARE``, else the
+    option)."""
     if lumbar_share == 0:
         return "trunk taken as one segment, lumbar flexion 0 (--lumbar-share 0)"
     hip = round((1.0 - lumbar_share) / lumbar_share, 2)
-    rhythm = "Tully et al. 2005 lumbo-pelvic rhythm" if lumbar_share == LUMBAR_SHARE else "--lumbar-share"
-    return f"trunk-thigh flexion split lumbar:hip 1:{hip:g} ({lumbar_share:g} lumbar, {rhythm})"
+    if rhythm is None:
+        rhythm = "Tully et al. 2005 lumbo-pelvic rhythm" if lumbar_share == LUMBAR_SHARE else "--lumbar-share"
+    return f"trunk-thigh flexion split lumbar:hip 1:{hip:g} ({lumbar_share:.3g} lumbar, {rhythm})"
+
+
+def squat_lumbar_share(kin: Kinematics) -> float:
+    """The lumbar share for squats (``SQUAT_LUMBAR_DEG`` of lumbar flexion at the clip's deepest
+    trunk-thigh flexion, at most ``LUMBAR_SHARE``) of ``kin``, split as it was read."""
+    deepest = float(np.max(kin.q[:, 2] + kin.q[:, 3]))
+    return min(LUMBAR_SHARE, math.radians(SQUAT_LUMBAR_DEG) / deepest) if deepest > 0 else LUMBAR_SHARE
+
+
+def split_trunk(kin: Kinematics, share: float, rhythm: str) -> Kinematics:
+    """``kin`` (markers or video without a lumbar point, split by ``LUMBAR_SHARE`` as it was
+    read) with its trunk-thigh flexion split by ``share`` instead (``rhythm``: where it came from,
+    for the note and the video's capture quality); the sum, and every other angle, unchanged."""
+    trunk_thigh = kin.q[:, 2] + kin.q[:, 3]
+    q = kin.q.copy()
+    q[:, 2], q[:, 3] = (1.0 - share) * trunk_thigh, share * trunk_thigh
+    before = f"no lumbar marker: {trunk_note(LUMBAR_SHARE)}"
+    note = trunk_note(share, rhythm)
+    notes = tuple(f"no lumbar marker: {note}" if n == before else n for n in kin.notes)
+    video = kin.video
+    if video is not None and "quality" in video:
+        video = {**video, "quality": {**video["quality"], "trunk": note}}
+    return dataclasses.replace(kin, q=q, notes=notes, video=video)
 
 
 def kinematics_from_points(

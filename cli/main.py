@@ -433,7 +433,7 @@ def _check_input_options(args) -> None:
     if args.metres_per_pixel is not None:
         _finite("--metres-per-pixel", args.metres_per_pixel, 1e-6, 1.0, "m/px")
     _finite("--cutoff-hz", args.cutoff_hz, 0.1, 100, "Hz")
-    if not (math.isfinite(args.lumbar_share) and 0.0 <= args.lumbar_share < 1.0):
+    if args.lumbar_share is not None and not (math.isfinite(args.lumbar_share) and 0.0 <= args.lumbar_share < 1.0):
         raise InputError(f"--lumbar-share {args.lumbar_share:g}: expected 0 <= share < 1 (0: one rigid trunk)")
     if hasattr(args, "expert_mass"):
         _finite("--expert-mass", args.expert_mass, 20, 300, "kg")
@@ -461,7 +461,7 @@ def _preset_option(args) -> str:
 
 
 def _read_input(args):
-    from muscleplan import capture, sim
+    from muscleplan import capture, pipeline, sim
 
     path = Path(args.input)
 
@@ -483,6 +483,8 @@ def _read_input(args):
         progress=_frame_progress(args),
         log=log,
     )
+    if args.lumbar_share is None:  # the trunk split by the movement found
+        kin = pipeline.trunk_by_movement(kin, sim.preset(preset))
     if args.verbose:
         for note in kin.notes:
             print(f"  capture: {note}", file=sys.stderr)
@@ -871,9 +873,11 @@ def _input_options(parser) -> None:
         "within 15 deg of the side]",
     )  # fmt: skip
     parser.add_argument(
-        "--lumbar-share", type=float, default=0.25,
+        "--lumbar-share", type=float, default=None,
         help="markers or video without a lumbar point: the share of the trunk-thigh flexion that is lumbar "
-        "flexion, the rest hip flexion [0.25: lumbar:hip 1:3, Tully et al. 2005; 0: one rigid trunk]",
+        "flexion, the rest hip flexion (0: one rigid trunk) [by the movement: lumbar:hip 1:3 for a rise "
+        "from a seat and anything else (Tully et al. 2005), 19.3 deg of lumbar flexion at the deepest "
+        "trunk-thigh flexion for squats (McKean et al. 2010)]",
     )  # fmt: skip
 
 

@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from muscleplan import capture, demo, sim
+from muscleplan import capture, demo, pipeline, sim
 
 
 def marker_table(model, q, *, facing=1.0, scale=1.0):
@@ -358,3 +358,36 @@ def test_trunk_without_a_lumbar_marker_is_split_by_the_lumbo_pelvic_rhythm(paper
     for bad in (1.0, -0.1, float("nan")):
         with pytest.raises(InputError, match="lumbar share"):
             kinematics_from_points(t, points, cutoff_hz=None, lumbar_share=bad)
+
+
+def test_read_kinematics_splits_the_trunk_by_the_movement(paper, tmp_path):
+    """Without a lumbar marker and without ``lumbar_share`` (what ``muscleplan run`` does:
+    ``pipeline.trunk_by_movement`` after ``read_kinematics``), the trunk-thigh flexion is split by
+    the movement found: squats get McKean et al.'s 19.3 deg of lumbar
+    flexion at their deepest trunk-thigh flexion (the rest hip flexion, the sum unchanged), a rise
+    from a seat keeps Tully et al.'s 1:3 (measured in sit-to-stand), and a given share is used as
+    given."""
+    from muscleplan.capture.kinematics import LUMBAR_SHARE, SQUAT_LUMBAR_DEG
+
+    def markers(name, q, t):
+        points = marker_table(paper, q, scale=1000.0)
+        del points["lumbar"]
+        path = tmp_path / name
+        write_csv(path, t, points, header_comment="# units: mm")
+        return path
+
+    t, q, _ = demo.expert_squat()
+    squat = markers("squat.csv", q, t)
+    auto = pipeline.trunk_by_movement(capture.read_kinematics(squat), paper)
+    fixed = capture.read_kinematics(squat, lumbar_share=LUMBAR_SHARE)
+    np.testing.assert_allclose(auto.q[:, 2] + auto.q[:, 3], fixed.q[:, 2] + fixed.q[:, 3], atol=1e-12)
+    np.testing.assert_allclose(auto.q[:, :2], fixed.q[:, :2], atol=1e-12)
+    assert np.degrees(auto.q[:, 3]).max() == pytest.approx(SQUAT_LUMBAR_DEG, abs=1e-9)
+    assert np.degrees(fixed.q[:, 3]).max() > 24.0  # 1:3 of the squat's ~100 deg
+    assert any("McKean" in n and "squats" in n for n in auto.notes)
+    assert any("Tully" in n for n in fixed.notes) and not any("McKean" in n for n in fixed.notes)
+    t, q, _ = demo.expert_sit_to_stand()
+    rise = pipeline.trunk_by_movement(capture.read_kinematics(markers("rise.csv", q, t)), paper)
+    trunk_thigh = rise.q[:, 2] + rise.q[:, 3]
+    np.testing.assert_allclose(rise.q[:, 3], LUMBAR_SHARE * trunk_thigh, atol=1e-12)
+    assert any("Tully" in n for n in rise.notes)

@@ -204,12 +204,22 @@ def test_opencap_oblique_phone_clip_against_mocap(opencap):
     assert rms(deg[:, 2] + deg[:, 3], trunk_thigh) < 7.5
     ankle = _truth_at(kin, frame, "ankle_dorsiflexion_r_deg")
     assert rms(deg[:, 0], ankle) < 7.5
-    # hip (pelvis-femur) and lumbar from the trunk-thigh angle by the published 1:3 rhythm: 10.4 and
-    # 6.0 deg RMS. This subject's own rhythm is 1:4.3 (lumbar 27 deg at hip 103), so the 8 deg
-    # target for the hip is missed; with one rigid trunk it would be 12.1 (lumbar 0 against 27).
+    # hip (pelvis-femur) and lumbar from the trunk-thigh angle by sit-to-stand's 1:3 rhythm (Tully
+    # et al. 2005, read_video's default): 10.4 and 6.0 deg RMS, the hip 12 deg low at the bottom,
+    # where this subject's lumbar share is 0.19; with one rigid trunk it would be 12.1
     hip = _truth_at(kin, frame, "hip_flexion_r_deg")
+    lumbar = _truth_at(kin, frame, "lumbar_flexion_deg")
     assert rms(deg[:, 2], hip) < 11.0
-    assert rms(deg[:, 3], _truth_at(kin, frame, "lumbar_flexion_deg")) < 7.0
+    assert rms(deg[:, 3], lumbar) < 7.0
+    # as `muscleplan run` splits it, by the movement found (squats: McKean et al. 2010's
+    # 19.3 deg of lumbar flexion at the deepest trunk-thigh flexion): hip 6.8, lumbar 6.3 deg RMS
+    squats = pipeline.trunk_by_movement(kin, sim.preset("paper"))
+    assert "McKean" in squats.video["quality"]["trunk"] and "squats" in squats.video["quality"]["trunk"]
+    split = np.degrees(squats.q)
+    np.testing.assert_allclose(split[:, 2] + split[:, 3], deg[:, 2] + deg[:, 3], atol=1e-9)
+    assert abs(split[:, 3].max() - kinematics.SQUAT_LUMBAR_DEG) < 1e-6
+    assert rms(split[:, 2], hip) < 8.0  # the issue's target
+    assert rms(split[:, 3], lumbar) < 7.0
 
 
 class _Nobody:
