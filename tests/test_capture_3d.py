@@ -212,7 +212,7 @@ def test_opencap_oblique_phone_clip_against_mocap(opencap):
     assert rms(deg[:, 2], hip) < 11.0
     assert rms(deg[:, 3], lumbar) < 7.0
     # as `muscleplan run` splits it, by the movement found (squats: McKean et al. 2010's
-    # 19.3 deg of lumbar flexion at the deepest trunk-thigh flexion): hip 6.8, lumbar 6.3 deg RMS
+    # 19.3 deg of lumbar flexion at the deepest trunk-thigh flexion): hip 6.7, lumbar 6.1 deg RMS
     squats = pipeline.trunk_by_movement(kin, sim.preset("paper"))
     assert "McKean" in squats.video["quality"]["trunk"] and "squats" in squats.video["quality"]["trunk"]
     split = np.degrees(squats.q)
