@@ -325,29 +325,21 @@ def trunk_by_movement(kin, model: sim.Model):
     flexion of markers or video without a lumbar point split by the rhythm of the movement it
     shows, found on ``model``'s body as the keyframes are (``retarget.find_rises``,
     ``find_repetitions``): a rise from a seat, and anything that is neither, keeps Tully et al.'s
-    1:3 (measured in sit-to-stand); squats get ``capture.kinematics.SQUAT_LUMBAR_DEG`` of lumbar
-    flexion at their deepest trunk-thigh flexion (McKean et al. 2010; ``capture.squat_lumbar_share``).
-    On the OpenCap phone clip 1:3 put the hip 12 deg below the mocap's at the squats' bottom,
-    where the lumbar share measured is 0.19 (the squat rhythm gives 0.15 there)."""
+    1:3 (measured in sit-to-stand); squats get McKean et al. 2010's lumbar flexion at their
+    deepest trunk-thigh flexion (``capture.split_as_squats``). On the OpenCap phone clip 1:3 put
+    the hip 12 deg below the mocap's at the squats' bottom, where the lumbar share measured is
+    0.19 (the squat rhythm gives 0.15 there)."""
     from muscleplan import capture
     from muscleplan.retarget.keyframes import smoothed_velocity
 
-    if "lumbar" in kin.points or not any(n.startswith("no lumbar marker") for n in kin.notes) or len(kin.time) < 2:
-        return kin  # a lumbar point measured it, or the reader split nothing (joint angles)
+    if not capture.split_by_default(kin) or len(kin.time) < 2:
+        return kin  # a lumbar point measured it, a share was given, or angles were read
     qd = smoothed_velocity(kin.time, kin.q)[0]
     if retarget.find_rises(kin.time, kin.q, model, qd):
         return kin
     if not retarget.find_repetitions(kin.time, sim.whole_body_com(model, kin.q)[:, 1], qd):
         return kin
-    share = capture.squat_lumbar_share(kin)
-    if share == capture.LUMBAR_SHARE:
-        return kin
-    deepest = np.degrees(np.max(kin.q[:, 2] + kin.q[:, 3]))
-    rhythm = (
-        f"squats: {capture.kinematics.SQUAT_LUMBAR_DEG:g} deg of lumbar flexion at the deepest trunk-thigh "
-        f"flexion, {deepest:.0f} deg (McKean et al. 2010)"
-    )
-    return capture.split_trunk(kin, share, rhythm)
+    return capture.split_as_squats(kin)
 
 
 def expert_reference(time, q, start_time: float, anchors) -> plan.Reference:
@@ -506,7 +498,7 @@ def _settled(model: sim.Model, target: retarget.Target, pose, sink: float, again
         for j, name in enumerate(sim.JOINT_NAMES)
         if abs(pose[j] - target.q[j]) > 1e-6
     ]
-    return dataclasses.replace(target, q=pose, com=sim.kinematics(model, pose[None]).body_pos[0]), changes
+    return _posed(model, target, pose), changes
 
 
 def seated_again(
@@ -534,7 +526,7 @@ def seat_off_settled(model: sim.Model, settling, target: retarget.Target):
     pose = np.clip(target.q + settling, model.joint_min, model.joint_max)
     changes = []
     record(changes, target.name, target.q, pose, "seat-off as seated: the thighs keep the tilt they settled into")
-    return dataclasses.replace(target, q=pose, com=sim.kinematics(model, pose[None]).body_pos[0]), changes
+    return _posed(model, target, pose), changes
 
 
 SEAT_SLIP_M = 0.005
@@ -563,7 +555,7 @@ def seat_off_in_place(model: sim.Model, seated: retarget.Target, target: retarge
     record(changes, target.name, target.q, q, words)
     lead = com_lead(model, q, target.qd)
     q, leaned = over_the_foot(model, target.name, q, lead, np.ones(4, bool), seat_off=True)
-    return dataclasses.replace(target, q=q, com=sim.kinematics(model, q[None]).body_pos[0]), changes + leaned
+    return _posed(model, target, q), changes + leaned
 
 
 def seated_where_it_landed(model: sim.Model, time, q, before: retarget.Target, target: retarget.Target):
@@ -586,10 +578,14 @@ def seated_where_it_landed(model: sim.Model, time, q, before: retarget.Target, t
         "seated where it sat down: the thighs do not slide over the seat (the recording's hip moved "
         f"{-1000 * moved:+.0f} mm after touching it)"
     )
-    com = sim.kinematics(model, moved_q[None]).body_pos[0]
     changes = []
     record(changes, target.name, target.q, moved_q, words)
-    return dataclasses.replace(target, q=moved_q, com=com), changes
+    return _posed(model, target, moved_q), changes
+
+
+def _posed(model: sim.Model, target: retarget.Target, q) -> retarget.Target:
+    """``target`` in pose q, its segment COMs recomputed on ``model``."""
+    return dataclasses.replace(target, q=q, com=sim.kinematics(model, np.asarray(q)[None]).body_pos[0])
 
 
 def thighs_held(model: sim.Model, reference: plan.Reference, keyframes) -> plan.Reference:

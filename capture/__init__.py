@@ -17,8 +17,8 @@ from muscleplan.capture.kinematics import (
     kinematics_from_angles,
     kinematics_from_points,
     lowpass,
-    split_trunk,
-    squat_lumbar_share,
+    split_as_squats,
+    split_by_default,
 )
 from muscleplan.capture.models import fetch_pose_models
 from muscleplan.capture.readers import (
@@ -137,8 +137,8 @@ __all__ = [
     "kinematics_from_angles",
     "kinematics_from_points",
     "lowpass",
-    "split_trunk",
-    "squat_lumbar_share",
+    "split_as_squats",
+    "split_by_default",
     "read_kinematics",
     "read_markers_csv",
     "read_mot",

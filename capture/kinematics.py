@@ -107,7 +107,7 @@ descent, which at a squat's 100-130 deg of trunk-thigh flexion is a share of 0.1
 
 SQUAT_LUMBAR_DEG = 19.3
 """Lumbar flexion at the deepest point of a squat [deg], for splitting a squat's trunk-thigh
-flexion (``pipeline.trunk_by_movement``): McKean, Dunn & Burkett 2010 (J Strength Cond Res 24:2731; 30
+flexion (``split_as_squats``): McKean, Dunn & Burkett 2010 (J Strength Cond Res 24:2731; 30
 trained adults, back squats with half their body weight, narrow and wide stance) measured lumbar
 flexion ranges in the descent of 12.9 and 12.6 deg (women) and 26.3 and 25.4 deg (men); 19.3 is
 the mean of the four. Tully et al.'s 1:3 comes from sit-to-stand, where the trunk leans far less
@@ -162,22 +162,30 @@ def trunk_note(lumbar_share: float, rhythm: str | None = None) -> str:
     return f"trunk-thigh flexion split lumbar:hip 1:{hip:g} ({lumbar_share:.3g} lumbar, {rhythm})"
 
 
-def squat_lumbar_share(kin: Kinematics) -> float:
-    """The lumbar share for squats (``SQUAT_LUMBAR_DEG`` of lumbar flexion at the clip's deepest
-    trunk-thigh flexion, at most ``LUMBAR_SHARE``) of ``kin``, split as it was read."""
-    deepest = float(np.max(kin.q[:, 2] + kin.q[:, 3]))
-    return min(LUMBAR_SHARE, math.radians(SQUAT_LUMBAR_DEG) / deepest) if deepest > 0 else LUMBAR_SHARE
+def split_by_default(kin: Kinematics) -> bool:
+    """Whether ``kin``'s trunk-thigh flexion was split by ``LUMBAR_SHARE`` as it was read (markers
+    or video without a lumbar point, no share given): what ``split_as_squats`` may re-split."""
+    return f"no lumbar marker: {trunk_note(LUMBAR_SHARE)}" in kin.notes
 
 
-def split_trunk(kin: Kinematics, share: float, rhythm: str) -> Kinematics:
-    """``kin`` (markers or video without a lumbar point, split by ``LUMBAR_SHARE`` as it was
-    read) with its trunk-thigh flexion split by ``share`` instead (``rhythm``: where it came from,
-    for the note and the video's capture quality); the sum, and every other angle, unchanged."""
+def split_as_squats(kin: Kinematics) -> Kinematics:
+    """``kin`` (``split_by_default``) with its trunk-thigh flexion split as squats': lumbar
+    flexion ``SQUAT_LUMBAR_DEG`` at the clip's deepest trunk-thigh flexion and in proportion
+    before it, a share of at most ``LUMBAR_SHARE``; the sum, and every other angle, unchanged. The
+    note and the video's capture quality say so. ``kin`` itself where nothing changes."""
     trunk_thigh = kin.q[:, 2] + kin.q[:, 3]
+    deepest = float(np.max(trunk_thigh))
+    share = min(LUMBAR_SHARE, math.radians(SQUAT_LUMBAR_DEG) / deepest) if deepest > 0 else LUMBAR_SHARE
+    if not split_by_default(kin) or share == LUMBAR_SHARE:
+        return kin
     q = kin.q.copy()
     q[:, 2], q[:, 3] = (1.0 - share) * trunk_thigh, share * trunk_thigh
+    note = trunk_note(
+        share,
+        f"squats: {SQUAT_LUMBAR_DEG:g} deg of lumbar flexion at the deepest trunk-thigh flexion, "
+        f"{math.degrees(deepest):.0f} deg (McKean et al. 2010)",
+    )
     before = f"no lumbar marker: {trunk_note(LUMBAR_SHARE)}"
-    note = trunk_note(share, rhythm)
     notes = tuple(f"no lumbar marker: {note}" if n == before else n for n in kin.notes)
     video = kin.video
     if video is not None and "quality" in video:
