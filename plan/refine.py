@@ -808,7 +808,16 @@ def _com_smoothed(model, t, q, fixed, on_seat, cutoff_hz: float, *, iterations: 
     ``fixed`` samples and while ``on_seat``: there the low-pass's difference is taken out by a
     quintic Hermite interpolant of it (value, slope and curvature), so that the path stays
     smooth through them. (A Whittaker smoother held to the COM there by least squares instead
-    left the real squat's COP rocking at 1.5 m/s RMS, against 0.4 m/s.)"""
+    left the real squat's COP rocking at 1.5 m/s RMS, against 0.4 m/s.)
+
+    The motion's first and last samples are at rest (a plan starts and ends still): there the
+    path keeps its value but arrives with the low-pass's slope and curvature, which are zero at
+    rest, not the recording's. A repetition cut from a set ends where its expert already sways
+    into the next one (the real squat's fifth: the COM 2.8 cm forward in its last 0.25 s);
+    matching that sway's curvature at the end bent the path 3 cm back half-way up the rise, the
+    correction after it moved the COM 8 cm behind the recorded one, and the plan, its COP on
+    the heel, reached the end 0.6-0.7 s after the expert (+24% and +28% on repetitions 5 and 3;
+    now +2% and 0%)."""
     rate = 1.0 / (t[1] - t[0])
     com = sim.whole_body_com(model, q)[:, 0]
     target = _lowpass_at_rest(com, cutoff_hz, rate)
@@ -819,7 +828,10 @@ def _com_smoothed(model, t, q, fixed, on_seat, cutoff_hz: float, *, iterations: 
     gap = target - com
     if len(where) > 1:  # up to the second derivative: a kink in it is a jolt of the COP
         slope = np.gradient(gap, t)
-        derivatives = np.stack([gap, slope, np.gradient(slope, t)], axis=1)[where]
+        derivatives = np.stack([gap, slope, np.gradient(slope, t)], axis=1)
+        own = np.gradient(target, t)
+        derivatives[[0, -1], 1:] = np.stack([own, np.gradient(own, t)], axis=1)[[0, -1]]  # at rest
+        derivatives = derivatives[where]
         target -= scipy.interpolate.BPoly.from_derivatives(t[where], derivatives)(t)
     for _ in range(iterations):
         shift = np.clip(target - sim.whole_body_com(model, q)[:, 0], -0.05, 0.05)

@@ -533,6 +533,30 @@ def test_all_five_real_repetitions_are_followed(tmp_path):
     assert m["end_activation_excess"] <= 0.05
 
 
+def test_repetitions_that_flow_into_the_next_are_followed_at_the_experts_pace(tmp_path):
+    """Repetitions 3 and 5 of the real squat (anchored on its pelvis) end where the expert
+    already sways forward (the COM 2.8 cm in the last 0.25 s of the fifth). The smoothed COM
+    path arrives at that end at rest, so the balanced motion's COM stays by the recorded one
+    (measured: at most 2.3 and 2.7 cm from it; 4.1 and 7.4 cm when the path kept the sway's
+    curvature at the end and bent back half-way up the rise) and the plan keeps the expert's
+    pace (measured: 2.50 / 2.51 s and 2.62 / 2.58 s; before, 3.22 and 3.20 s, +28% and +24%,
+    the COP on the heel through the end of the rise)."""
+    settings = refine.Refine()
+    for rep in (3, 5):
+        problem = _real_squat(tmp_path, rep=rep, pelvis=True)
+        nominal, times = planner._expert_nominal(problem)
+        smooth = nominal.eased().smoothed(settings.smoothing_hz)
+        moved, _ = refine.balanced(problem.model, smooth, times, settings.cop_margin + 0.015)
+        recorded = sim.whole_body_com(problem.model, smooth.spline()[0](moved.time))[:, 0]
+        gap = np.abs(sim.whole_body_com(problem.model, moved.q)[:, 0] - recorded).max()
+        assert gap <= 0.035, (rep, gap)
+        result = plan.plan(problem, "default")
+        assert result.complete and result.feasible, result.diagnosis
+        m = fidelity.metrics(problem, result)
+        assert abs(m["duration_s"] / m["expert_duration_s"] - 1.0) <= 0.2, (rep, m["duration_s"])
+        assert m["end_activation_excess"] <= 0.05, (rep, m["end_activation_excess"])
+
+
 def test_real_squat_activations_do_not_flicker(tmp_path):
     """The OpenCap mocap squat (its first repetition, auto keyframes): the balance correction of
     the expert's motion is smooth, so the activations rise and fall instead of flipping between

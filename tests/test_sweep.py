@@ -84,25 +84,31 @@ def test_a_sweep_needs_the_base_profile(grid, tmp_path, capsys):
 
 def test_a_sweep_in_lockstep_plans_every_point_as_the_worker_processes_do(grid, tmp_path, capsys):
     """``--lockstep 4``: the four points in this process, their simulator launches shared; every
-    point's plan is the one the worker processes made (the files, apart from timings)."""
+    point's plan is the one made alone: its table row is the worker processes' (apart from
+    timings), and its files are, byte for byte, those of ``--jobs 1`` (one after another in this
+    process). The files are compared within one process: the workers run NumPy's BLAS on one
+    thread each (``batch.THREAD_VARIABLES``), and a large matrix product threaded otherwise
+    differs in its last bits, which a plan's feedback grows to 1e-5 in an activation (seen on
+    one point of four)."""
     folder, out, _ = grid
-    shared = tmp_path / "lockstep"
+    shared, alone = tmp_path / "lockstep", tmp_path / "alone"
     args = ["sweep", str(folder / "squat.csv"), "--user", str(folder / "me.toml"), "--vary", "quadriceps=0.1:1.0:2",
             "--vary", "mass_kg=60:90:2", "--max-expansions", "300", "--out", str(shared),
             "--lockstep", "4"]  # fmt: skip
     assert main(args) == 0
+    assert main([*args[:-4], "--out", str(alone), "--jobs", "1", "--quiet"]) == 0
 
     def untimed(rows):  # a diagnosis names the time the search took
         return [{k: re.sub(r"the plan [0-9.]+ s", "the plan _ s", v) for k, v in r.items() if k not in timing}
                 for r in rows]  # fmt: skip
 
     timing = {"seconds", "host"}
-    assert untimed(_rows(shared)) == untimed(_rows(out))
+    assert untimed(_rows(shared)) == untimed(_rows(out)) == untimed(_rows(alone))
     for point in ("p0", "p1", "p2", "p3"):
-        tables = sorted(p.name for p in (out / point).glob("*.csv"))
+        tables = sorted(p.name for p in (alone / point).glob("*.csv"))
         assert {"motion.csv", "activations.csv", "torques.csv"} <= set(tables)
         for name in tables:
-            assert (shared / point / name).read_bytes() == (out / point / name).read_bytes(), (point, name)
+            assert (shared / point / name).read_bytes() == (alone / point / name).read_bytes(), (point, name)
     # --lockstep is for this process only, and a whole number: refused before anything is written
     never = tmp_path / "never"
     for bad in (["--lockstep", "2", "--jobs", "2"], ["--lockstep", "0"]):
