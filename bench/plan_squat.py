@@ -15,7 +15,9 @@ Cases:
   hip 114.6 deg -> standing), from the two poses alone, as ``squat``;
 - ``--sweep N``: N users of the ``squat`` case (quadriceps 50..100%, two trunk masses) planned one
   after another and then in lockstep (``plan.plan_many``: their launches shared), with plans/s,
-  the speed-up and whether every plan came out identical.
+  the speed-up and whether every plan came out identical; then by worker processes on the CPU
+  (``--workers``, default one per core, NumPy's BLAS on one thread each, as ``muscleplan sweep``
+  runs them), with the largest difference from the plans made one after another.
 
 Writes per case: preset, device, plan_seconds, the profile (seconds copying to the device,
 simulating, copying back, and the host's share: search bookkeeping, heuristics, refinement),
@@ -27,8 +29,11 @@ pose has the COM behind the heel, which our foot-equilibrium check would call a 
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import dataclasses
 import json
+import multiprocessing
+import os
 import sys
 import time
 from pathlib import Path
@@ -136,8 +141,9 @@ def sweep_problems(count: int):
     return out
 
 
-def run_sweep(count: int, device: str):
-    """The sweep's plans one after another, then all in lockstep (``plan.plan_many``), same run."""
+def run_sweep(count: int, device: str, workers: int = 0):
+    """The sweep's plans one after another, then all in lockstep (``plan.plan_many``), same run;
+    with ``workers`` (on the CPU only), then by that many worker processes (``run_workers``)."""
     problems = sweep_problems(count)
     settings = search(device)
     warm = dataclasses.replace(settings, budgets=plan.Budgets(max_expansions=3, max_seconds=30))
@@ -178,7 +184,58 @@ def run_sweep(count: int, device: str):
         f"{row['feasible']}/{count} feasible",
         flush=True,
     )
+    if workers and device == "cpu":
+        row.update(run_workers(count, workers, alone))
+        row["workers_speedup"] = row["workers_plans_per_s"] / row["sequential_plans_per_s"]
+        print(
+            f"sweep of {count} by {workers} worker processes (cpu): {row['workers_seconds']:.2f} s "
+            f"({row['workers_plans_per_s']:.2f} plans/s, {row['workers_speedup']:.2f}x "
+            f"one after another); largest activation difference from those plans "
+            f"{row['workers_max_activation_difference']:.1e}; {row['workers_feasible']}/{count} feasible",
+            flush=True,
+        )
     return row
+
+
+def _plan_in_worker(job):
+    """One plan in a worker process: (q, activation, cost, feasible)."""
+    problem, settings = job
+    result = plan.plan(problem, settings)
+    return result.q, result.activation, result.cost, result.feasible
+
+
+def run_workers(count: int, workers: int, alone) -> dict:
+    """The sweep's ``count`` plans on the CPU by ``workers`` processes (started fresh, spawned,
+    with NumPy's BLAS on one thread each: ``batch.THREAD_VARIABLES``), each warmed up first with a
+    small plan so that imports and kernel loading are not timed; ``alone``: the same plans made
+    one after another on the CPU in this process, to compare with (threaded BLAS there differs in
+    the last bits, which a plan's feedback can grow)."""
+    from muscleplan import batch
+
+    problems = sweep_problems(count)
+    settings = search("cpu")
+    warm = dataclasses.replace(settings, budgets=plan.Budgets(max_expansions=3, max_seconds=30))
+    saved = {k: os.environ.get(k) for k in batch.THREAD_VARIABLES}
+    os.environ.update({k: "1" for k in batch.THREAD_VARIABLES})  # the spawned workers start with these
+    try:
+        context = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+            list(pool.map(_plan_in_worker, [(problems[0], warm)] * (2 * workers)))
+            t0 = time.perf_counter()
+            out = list(pool.map(_plan_in_worker, [(p, settings) for p in problems]))
+            seconds = time.perf_counter() - t0
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    difference = max(
+        float(np.abs(a.activation - o[1]).max()) if a.activation.shape == o[1].shape else float("inf")
+        for a, o in zip(alone, out)
+    )
+    return {"workers": workers, "workers_seconds": seconds, "workers_plans_per_s": count / seconds,
+            "workers_feasible": sum(o[3] for o in out), "workers_max_activation_difference": difference}  # fmt: skip
 
 
 def main(argv=None):
@@ -189,6 +246,10 @@ def main(argv=None):
     parser.add_argument(
         "--sweep", type=int, default=0, metavar="N",
         help="also plan N users of the squat case one after another and in lockstep (plan.plan_many)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--workers", type=int, default=os.cpu_count() or 1,
+        help="with --sweep on cpu: also plan it by this many worker processes (0: not) [one per core]",
     )  # fmt: skip
     args = parser.parse_args(argv)
     import warp as wp
@@ -214,7 +275,7 @@ def main(argv=None):
     cases = [c for c in args.cases.split(",") if c]
     rows = [run_case(case, builders[case], device) for device in devices for case in cases]
     if args.sweep:
-        rows += [run_sweep(args.sweep, device) for device in devices]
+        rows += [run_sweep(args.sweep, device, args.workers) for device in devices]
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.json.with_suffix(".tmp")
