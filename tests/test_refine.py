@@ -540,16 +540,18 @@ def test_repetitions_that_flow_into_the_next_are_followed_at_the_experts_pace(tm
     (measured: at most 2.3 and 2.7 cm from it; 4.1 and 7.4 cm when the path kept the sway's
     curvature at the end and bent back half-way up the rise) and the plan keeps the expert's
     pace (measured: 2.50 / 2.51 s and 2.62 / 2.58 s; before, 3.22 and 3.20 s, +28% and +24%,
-    the COP on the heel through the end of the rise)."""
+    the COP on the heel through the end of the rise). The other three keep it as well (measured
+    -3%, -2% and -1%)."""
     settings = refine.Refine()
-    for rep in (3, 5):
+    for rep in (1, 2, 3, 4, 5):
         problem = _real_squat(tmp_path, rep=rep, pelvis=True)
-        nominal, times = planner._expert_nominal(problem)
-        smooth = nominal.eased().smoothed(settings.smoothing_hz)
-        moved, _ = refine.balanced(problem.model, smooth, times, settings.cop_margin + 0.015)
-        recorded = sim.whole_body_com(problem.model, smooth.spline()[0](moved.time))[:, 0]
-        gap = np.abs(sim.whole_body_com(problem.model, moved.q)[:, 0] - recorded).max()
-        assert gap <= 0.035, (rep, gap)
+        if rep in (3, 5):
+            nominal, times = planner._expert_nominal(problem)
+            smooth = nominal.eased().smoothed(settings.smoothing_hz)
+            moved, _ = refine.balanced(problem.model, smooth, times, settings.cop_margin + 0.015)
+            recorded = sim.whole_body_com(problem.model, smooth.spline()[0](moved.time))[:, 0]
+            gap = np.abs(sim.whole_body_com(problem.model, moved.q)[:, 0] - recorded).max()
+            assert gap <= 0.035, (rep, gap)
         result = plan.plan(problem, "default")
         assert result.complete and result.feasible, result.diagnosis
         m = fidelity.metrics(problem, result)
