@@ -185,7 +185,7 @@ def run_sweep(count: int, device: str, workers: int = 0):
         flush=True,
     )
     if workers and device == "cpu":
-        row.update(run_workers(count, workers, alone))
+        row.update(run_workers(problems, workers, alone))
         row["workers_speedup"] = row["workers_plans_per_s"] / row["sequential_plans_per_s"]
         print(
             f"sweep of {count} by {workers} worker processes (cpu): {row['workers_seconds']:.2f} s "
@@ -204,15 +204,15 @@ def _plan_in_worker(job):
     return result.q, result.activation, result.cost, result.feasible
 
 
-def run_workers(count: int, workers: int, alone) -> dict:
-    """The sweep's ``count`` plans on the CPU by ``workers`` processes (started fresh, spawned,
+def run_workers(problems, workers: int, alone) -> dict:
+    """The sweep's plans (``problems``) on the CPU by ``workers`` processes (started fresh, spawned,
     with NumPy's BLAS on one thread each: ``batch.THREAD_VARIABLES``), each warmed up first with a
     small plan so that imports and kernel loading are not timed; ``alone``: the same plans made
     one after another on the CPU in this process, to compare with (threaded BLAS there differs in
     the last bits, which a plan's feedback can grow)."""
     from muscleplan import batch
 
-    problems = sweep_problems(count)
+    count = len(problems)
     settings = search("cpu")
     warm = dataclasses.replace(settings, budgets=plan.Budgets(max_expansions=3, max_seconds=30))
     saved = {k: os.environ.get(k) for k in batch.THREAD_VARIABLES}

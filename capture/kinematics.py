@@ -162,10 +162,15 @@ def trunk_note(lumbar_share: float, rhythm: str | None = None) -> str:
     return f"trunk-thigh flexion split lumbar:hip 1:{hip:g} ({lumbar_share:.3g} lumbar, {rhythm})"
 
 
+def _no_lumbar_note(trunk: str) -> str:
+    """The note ``kinematics_from_points`` leaves where no lumbar point split the trunk."""
+    return f"no lumbar marker: {trunk}"
+
+
 def split_by_default(kin: Kinematics) -> bool:
     """Whether ``kin``'s trunk-thigh flexion was split by ``LUMBAR_SHARE`` as it was read (markers
     or video without a lumbar point, no share given): what ``split_as_squats`` may re-split."""
-    return f"no lumbar marker: {trunk_note(LUMBAR_SHARE)}" in kin.notes
+    return _no_lumbar_note(trunk_note(LUMBAR_SHARE)) in kin.notes
 
 
 def split_as_squats(kin: Kinematics) -> Kinematics:
@@ -185,8 +190,8 @@ def split_as_squats(kin: Kinematics) -> Kinematics:
         f"squats: {SQUAT_LUMBAR_DEG:g} deg of lumbar flexion at the deepest trunk-thigh flexion, "
         f"{math.degrees(deepest):.0f} deg (McKean et al. 2010)",
     )
-    before = f"no lumbar marker: {trunk_note(LUMBAR_SHARE)}"
-    notes = tuple(f"no lumbar marker: {note}" if n == before else n for n in kin.notes)
+    before = _no_lumbar_note(trunk_note(LUMBAR_SHARE))
+    notes = tuple(_no_lumbar_note(note) if n == before else n for n in kin.notes)
     video = kin.video
     if video is not None and "quality" in video:
         video = {**video, "quality": {**video["quality"], "trunk": note}}
@@ -276,7 +281,7 @@ def kinematics_from_points(
     else:
         chest = _tilt(pts["hip"], pts["shoulder"])
         pelvis = thigh + (1.0 - lumbar_share) * (chest - thigh) if lumbar_share else chest
-        notes.append(f"no lumbar marker: {trunk_note(lumbar_share)}")
+        notes.append(_no_lumbar_note(trunk_note(lumbar_share)))
     ankle = shank.copy()
     if "toe" in pts and "heel" in pts:
         pitch = np.unwrap(np.arctan2(pts["toe"][:, 1] - pts["heel"][:, 1], pts["toe"][:, 0] - pts["heel"][:, 0]))
