@@ -53,13 +53,46 @@ def fill_gaps(values: np.ndarray, max_gap: int):
 
 
 def lowpass(values: np.ndarray, rate_hz: float, cutoff_hz: float | None):
-    """Zero-lag 4th-order Butterworth (2nd order, forward and backward) per column."""
+    """Zero-lag 4th-order Butterworth (2nd order, forward and backward) per column.
+
+    The ends are padded by odd reflection (9 samples) and each pass starts from the filter's
+    steady state at the first padded sample, so a constant passes unchanged.
+    Written out here (one biquad) rather than taken from ``scipy.signal``, whose import alone
+    costs the video stage 1.2 s of a fresh process; ``tests/test_capture.py`` checks it against
+    ``scipy.signal.filtfilt``.
+    """
     if cutoff_hz is None or cutoff_hz >= 0.5 * rate_hz or len(values) < 16:
         return values
-    import scipy.signal
+    b, a = _butter2(cutoff_hz / rate_hz)
+    x = np.asarray(values, dtype=float)
+    pad = 9  # scipy's default for a biquad: 3 * (order + 1)
+    padded = np.concatenate([2 * x[0] - x[pad:0:-1], x, 2 * x[-1] - x[-2 : -pad - 2 : -1]])
+    # The state (direct form II transposed) that a constant input holds at rest, per unit input.
+    zi = np.linalg.solve(np.array([[1 + a[1], -1.0], [a[2], 1.0]]), b[1:] - a[1:] * b[0])
+    forward = _biquad(b, a, padded, zi)
+    backward = _biquad(b, a, forward[::-1], zi)[::-1]
+    return backward[pad:-pad]
 
-    b, a = scipy.signal.butter(2, cutoff_hz / (0.5 * rate_hz))
-    return scipy.signal.filtfilt(b, a, values, axis=0, padlen=min(3 * max(len(a), len(b)), len(values) - 1))
+
+def _butter2(fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    """Digital 2nd-order Butterworth low-pass (bilinear transform, pre-warped) for a cutoff of
+    ``fraction`` of the sample rate: numerator ``b`` and denominator ``a`` (``a[0]`` = 1)."""
+    k = math.tan(math.pi * fraction)
+    norm = 1 + math.sqrt(2) * k + k * k
+    b = np.array([1.0, 2.0, 1.0]) * k * k / norm
+    a = np.array([1.0, 2 * (k * k - 1) / norm, (1 - math.sqrt(2) * k + k * k) / norm])
+    return b, a
+
+
+def _biquad(b: np.ndarray, a: np.ndarray, x: np.ndarray, zi: np.ndarray) -> np.ndarray:
+    """One pass of the biquad along axis 0, started from the steady state ``zi`` * ``x[0]``."""
+    y = np.empty_like(x)
+    z1, z2 = zi[0] * x[0], zi[1] * x[0]
+    for i in range(len(x)):
+        y[i] = b[0] * x[i] + z1
+        z1 = b[1] * x[i] - a[1] * y[i] + z2
+        z2 = b[2] * x[i] - a[2] * y[i]
+    return y
 
 
 ASIS_PSIS_DEG = math.degrees(math.atan2(0.0180816 - 0.035, 0.00953047 + 0.155))

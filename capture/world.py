@@ -45,6 +45,7 @@ same ``kinematics_from_points`` that marker input goes through.
 from __future__ import annotations
 
 import numpy as np
+from muscleplan.capture.kinematics import lowpass
 
 _LEG = ("hip", "knee", "ankle", "heel", "foot_index")
 
@@ -65,15 +66,6 @@ def needed_names(side: str) -> list[str]:
 
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
-
-
-def _lowpass(x: np.ndarray, fps: float, cutoff: float) -> np.ndarray:
-    from scipy.signal import butter, filtfilt
-
-    if cutoff >= 0.5 * fps or len(x) < 16:
-        return x
-    b, a = butter(2, cutoff / (0.5 * fps))
-    return filtfilt(b, a, x, axis=0)
 
 
 def _interpolate(world: np.ndarray) -> np.ndarray:
@@ -100,7 +92,7 @@ def body_axes(world: np.ndarray, names, fps: float) -> tuple[np.ndarray, np.ndar
     lateral = (_point(world, names, "left_hip") - _point(world, names, "right_hip")) + (
         _point(world, names, "left_shoulder") - _point(world, names, "right_shoulder")
     )
-    m = _unit(_lowpass(_unit(lateral), fps, 1.0))
+    m = _unit(lowpass(_unit(lateral), fps, 1.0))
     camera_up = np.array([0.0, -1.0, 0.0])  # image y points down
     up = _unit(camera_up - (m @ camera_up)[:, None] * m)
     return m, up
@@ -153,11 +145,11 @@ def sagittal_points(
     names = list(names)
     world = _interpolate(np.asarray(world, np.float64))
     if cutoff_hz is not None:
-        world = _lowpass(world, fps, cutoff_hz)
+        world = lowpass(world, fps, cutoff_hz)
     if image is not None:
         image = _interpolate(np.asarray(image, np.float64))
         if cutoff_hz is not None:
-            image = _lowpass(image, fps, cutoff_hz)
+            image = lowpass(image, fps, cutoff_hz)
     m, up = body_axes(world, names, fps)
     forward = np.cross(up, m)  # forward or backward: the toes decide below
     p = {k: _point(world, names, f"{side}_{k}") for k in _LEG}

@@ -391,3 +391,21 @@ def test_read_kinematics_splits_the_trunk_by_the_movement(paper, tmp_path):
     trunk_thigh = rise.q[:, 2] + rise.q[:, 3]
     np.testing.assert_allclose(rise.q[:, 3], LUMBAR_SHARE * trunk_thigh, atol=1e-12)
     assert any("Tully" in n for n in rise.notes)
+
+
+@pytest.mark.parametrize(("rate", "cutoff"), [(30.0, 6.0), (60.0, 1.0), (100.0, 12.0), (240.0, 45.0)])
+def test_lowpass_is_scipys_zero_lag_butterworth(rng, rate, cutoff):
+    """The capture stage's own filter (written out so that it needs no ``scipy.signal``) against
+    ``scipy.signal.filtfilt`` of the same 2nd-order Butterworth, columns of random walks."""
+    import scipy.signal
+
+    from muscleplan.capture.kinematics import lowpass
+
+    x = np.cumsum(rng.normal(size=(230, 4, 3)), axis=0)
+    b, a = scipy.signal.butter(2, cutoff / (0.5 * rate))
+    reference = scipy.signal.filtfilt(b, a, x, axis=0)
+    np.testing.assert_allclose(lowpass(x, rate, cutoff), reference, rtol=0, atol=1e-12 * np.abs(x).max())
+    still = np.full((40, 2), 0.3)  # a constant passes unchanged (each pass starts at rest)
+    np.testing.assert_allclose(lowpass(still, rate, cutoff), still, atol=1e-14)
+    short = x[:15]  # too short to filter: returned as it is
+    assert lowpass(short, rate, cutoff) is short
