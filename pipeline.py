@@ -436,7 +436,9 @@ def retarget_kinematics(
             "to plan (a plan with zero duration); give keyframe times that differ, e.g. --keyframes 0,1.5,3"
         )
     found = distinct
-    adapted = retarget.adapt(found, user, energy_ratio=energy_ratio, expert=expert)
+    adapted = retarget.adapt(
+        found, user, energy_ratio=energy_ratio, expert=expert, motion=(kin.time, q), com_hz=plan.refine.BALANCE_COM_HZ
+    )
     keyframes, changes, seat_doc = list(adapted.targets), list(clipped) + list(adapted.changes), None
     seated = [i for i, t in enumerate(keyframes) if t.seat == "on"]
     if seated:

@@ -8,6 +8,7 @@ import math
 import numpy as np
 from muscleplan import sim
 from muscleplan.errors import InputError
+from muscleplan.retarget.keyframes import lowpass
 from muscleplan.retarget.types import Change, Retargeted
 from muscleplan.sim import whole_body_com
 
@@ -19,6 +20,8 @@ def adapt(
     balance_margin: float = 0.04,
     energy_ratio: bool = False,
     expert: sim.Model | None = None,
+    motion=None,
+    com_hz: float | None = None,
 ) -> Retargeted:
     """Carry the expert's joint angles over to ``user`` and repair what the body cannot do.
 
@@ -35,12 +38,24 @@ def adapt(
        that the thighs stay where they sat).
        The 4 cm default margin leaves room to arrive at the pose: a keyframe at rest right at
        the heel is reachable in statics but hardly in dynamics (planning failed far more often).
+       With the expert's ``motion`` (time [s] (T,), q [rad] (T, 4), the frames the targets'
+       ``frame`` counts), a keyframe passed between the first and the last is also judged by
+       the COP that the recorded motion needs there, the COM less (y / g) x'' with x its
+       horizontal path low-passed at ``com_hz`` [Hz] (the plan's ``BALANCE_COM_HZ``: the
+       motion the plan follows is smoothed so) on the user's body (``cop_leads``): a squat's
+       bottom, where the COM turns back, needs the COP ahead of it. Both must be over the foot.
+       (OpenCap's IK squat with the chain summed from its recorded ankle: COM 0.185 m, its
+       speed's extrapolation 0.170 m, inside the band, but the COP 0.225 m, past the toe at
+       0.21 m; every plan from that pose lost its balance on the rise, and the search ran out.)
     Segment COMs are recomputed on the user's body. Every change is recorded with its reason.
     """
     if energy_ratio and expert is None:
         raise InputError("adapt: energy_ratio needs the expert's body (expert=...)")
+    if motion is not None and com_hz is None:
+        raise InputError("adapt: judging keyframes by the motion's COP needs its smoothing (com_hz=...)")
     out, changes = [], []
     lo_x, hi_x = user.heel_x + balance_margin, user.toe_x - balance_margin
+    accelerating = None if motion is None else cop_leads(user, *motion, com_hz)
     for index, target in enumerate(targets):
         q = target.q.copy()
         clamped = np.zeros(4, bool)
@@ -61,7 +76,9 @@ def adapt(
         qd = target.qd.copy()
         qd[clamped] = 0.0
         # the plan starts and ends at rest: only the keyframes between are passed moving
-        lead = com_lead(user, q, qd) if 0 < index < len(targets) - 1 else 0.0
+        passed = 0 < index < len(targets) - 1
+        lead = com_lead(user, q, qd) if passed else 0.0
+        cop_lead = float(accelerating[target.frame]) if passed and accelerating is not None else None
         if energy_ratio and clamped.any():
             before = q.copy()
             free = ~clamped & ~user.joint_locked
@@ -76,7 +93,7 @@ def adapt(
             )
         if target.seat != "on":  # a seat carries a seated pose
             q, moved = over_the_foot(user, target.name, q, lead, ~clamped, seat_off=target.seat == "off",
-                                     balance_margin=balance_margin)  # fmt: skip
+                                     balance_margin=balance_margin, cop_lead=cop_lead)  # fmt: skip
             changes += moved
         com = sim.kinematics(user, q[None]).body_pos[0]
         out.append(dataclasses.replace(target, q=q, qd=qd, com=com))
@@ -88,37 +105,65 @@ TRUNK_JOINTS = np.array([False, False, True, True])
 
 
 def over_the_foot(
-    user: sim.Model, name: str, q, lead: float, free, *, seat_off: bool = False, balance_margin: float = 0.04
+    user: sim.Model,
+    name: str,
+    q,
+    lead: float,
+    free,
+    *,
+    seat_off: bool = False,
+    balance_margin: float = 0.04,
+    cop_lead: float | None = None,
 ) -> tuple[np.ndarray, list]:
     """Pose q (target ``name``) with its whole-body COM, extrapolated by ``lead`` [m]
-    (``com_lead``), over the foot (heel + margin .. toe - margin): the ``free`` joints move as
-    little as possible (``sim.rebalance_pose``); with ``seat_off`` (a pose leaving a seat) the
-    hip and lumbar alone where they can, so that the thighs stay where they sat. Returns the
-    pose and the changes (none when it already is)."""
+    (``com_lead``), over the foot (heel + margin .. toe - margin), and the COP its motion needs
+    there, ``cop_lead`` [m] ahead of the COM (``cop_leads``; None: not judged), too: the
+    ``free`` joints move as little as possible (``sim.rebalance_pose``); with ``seat_off`` (a
+    pose leaving a seat) the hip and lumbar alone where they can, so that the thighs stay where
+    they sat. Returns the pose and the changes (none when it already is)."""
     lo_x, hi_x = user.heel_x + balance_margin, user.toe_x - balance_margin
+    ahead = (lead,) if cop_lead is None else (lead, cop_lead)
+    # the COM's own interval: both extrapolations over the foot (the middle if none can be)
+    lo_com, hi_com = lo_x - min(ahead), hi_x - max(ahead)
+    if lo_com > hi_com:
+        lo_com = hi_com = 0.5 * (lo_com + hi_com)
     com_x = whole_body_com(user, q[None])[0, 0]
-    if lo_x <= com_x + lead <= hi_x:
+    if lo_com <= com_x <= hi_com:
         return q, []
     free = np.asarray(free, bool) & ~user.joint_locked
     if seat_off:
         try:
-            after = sim.rebalance_pose(user, q, free & TRUNK_JOINTS, lo_x - lead, hi_x - lead)
+            after = sim.rebalance_pose(user, q, free & TRUNK_JOINTS, lo_com, hi_com)
         except ValueError:  # the trunk alone cannot: the legs too
-            after = sim.rebalance_pose(user, q, free, lo_x - lead, hi_x - lead)
+            after = sim.rebalance_pose(user, q, free, lo_com, hi_com)
     else:
-        after = sim.rebalance_pose(user, q, free, lo_x - lead, hi_x - lead)
+        after = sim.rebalance_pose(user, q, free, lo_com, hi_com)
     new_x = whole_body_com(user, after[None])[0, 0]
-    moving = f" (extrapolated by {lead:+.3f} m for its speed)" if abs(lead) > 1e-4 else ""
+    worst = max(ahead, key=lambda d: max(lo_x - (com_x + d), (com_x + d) - hi_x))
+    if cop_lead is not None and worst == cop_lead and cop_lead != lead:
+        what = f"the COP its recorded motion needs there (the COM {com_x:+.3f} m, accelerating)"
+    else:
+        what = "whole-body COM" + (f" (extrapolated by {lead:+.3f} m for its speed)" if abs(lead) > 1e-4 else "")
     changes = []
     record(
         changes,
         name,
         q,
         after,
-        f"balance: whole-body COM{moving} at x = {com_x + lead:+.3f} m was not over the foot "
-        f"({lo_x:+.3f}..{hi_x:+.3f} m); now {new_x + lead:+.3f} m",
+        f"balance: {what} at x = {com_x + worst:+.3f} m was not over the foot "
+        f"({lo_x:+.3f}..{hi_x:+.3f} m); now {new_x + worst:+.3f} m",
     )
     return after, changes
+
+
+def cop_leads(model: sim.Model, time, q, com_hz: float) -> np.ndarray:
+    """Per frame of the motion (time [s] (T,), q [rad] (T, 4)) on ``model``: how far ahead of
+    the whole-body COM the COP it needs lies [m], -(y / g) x'' (inverted pendulum), with x the
+    COM's horizontal path low-passed at ``com_hz`` and y its height."""
+    time = np.asarray(time, dtype=np.float64)
+    com = whole_body_com(model, np.asarray(q, dtype=np.float64))
+    x = lowpass(time, com[:, 0], com_hz)
+    return -com[:, 1] / model.gravity * np.gradient(np.gradient(x, time), time)
 
 
 def com_lead(model: sim.Model, q, qd) -> float:

@@ -398,7 +398,6 @@ def test_lowpass_is_scipys_zero_lag_butterworth(rng, rate, cutoff):
     """The capture stage's own filter (written out so that it needs no ``scipy.signal``) against
     ``scipy.signal.filtfilt`` of the same 2nd-order Butterworth, columns of random walks."""
     import scipy.signal
-
     from muscleplan.capture.kinematics import lowpass
 
     x = np.cumsum(rng.normal(size=(230, 4, 3)), axis=0)

@@ -50,10 +50,9 @@ def test_run_on_mot_with_keyframe_times(tmp_path):
 def test_run_on_a_real_opencap_ik_result(tmp_path):
     """OpenCap's own IK .mot of five squats (tests/data/opencap-squats1): the chain is anchored on
     its pelvis_tilt (a capture note says how far the recorded ankle angle is from the chain's:
-    5.3 deg RMS), and the first repetition plans completely at the expert's pace (1.78 s against
+    5.3 deg RMS), and the first repetition plans completely at the expert's pace (1.62 s against
     1.53 s, the end at rest and relaxed). Summed from the recorded ankle (its pelvis columns left
-    out), the same repetition lost its balance at every pace and the search ran out of
-    expansions (bench/plan_fidelity.py, opencap-squats1-foot)."""
+    out: ``test_run_on_a_real_ik_result_without_its_pelvis``)."""
     from pathlib import Path
 
     mot = Path(__file__).parent / "data" / "opencap-squats1" / "squats1_videoAndMocap.mot"
@@ -68,6 +67,33 @@ def test_run_on_a_real_opencap_ik_result(tmp_path):
     assert travel and 0.0 < float(travel[0].split()[3]) < 0.06
     fid = summary["fidelity"]
     assert fid["duration_s"] <= 1.2 * fid["expert_duration_s"] and fid["end_activation_excess"] <= 0.05
+
+
+def test_run_on_a_real_ik_result_without_its_pelvis(tmp_path):
+    """The same IK result with its pelvis columns left out: the chain is summed from the recorded
+    ankle angle, which on the planar body puts the deepest pose's COM 0.185 m in front of the ankle
+    and the COP its motion needs there (the COM turning back) 0.225 m, past the toe (0.21 m). The
+    keyframe is moved back until that COP is over the foot, the change recorded with its reason,
+    and the repetition plans completely at the expert's pace. Judged by the COM and its speed
+    alone, the pose was left at the band's edge and every plan from it lost its balance on the
+    rise; the search then ran out of expansions (exit 3)."""
+    from pathlib import Path
+
+    mot = Path(__file__).parent / "data" / "opencap-squats1" / "squats1_videoAndMocap.mot"
+    lines = mot.read_text().splitlines()
+    end = next(i for i, line in enumerate(lines) if line.strip() == "endheader")
+    keep = [i for i, n in enumerate(lines[end + 1].split()) if not n.startswith("pelvis_")]
+    body = ["\t".join(row.split()[i] for i in keep) for row in lines[end + 1 :] if row.strip()]
+    legs = tmp_path / "squats1_legs.mot"
+    legs.write_text("\n".join(lines[: end + 1] + body) + "\n")
+    out = tmp_path / "plan"
+    assert main(["run", str(legs), "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "plan.json").read_text())
+    assert summary["complete"] and summary["feasible"]
+    reasons = [c["reason"] for c in summary["inputs"]["adaptations"] if c["keyframe"].startswith("deepest")]
+    assert reasons and all("the COP its recorded motion needs there" in r for r in reasons)
+    fid = summary["fidelity"]
+    assert abs(fid["duration_s"] / fid["expert_duration_s"] - 1.0) <= 0.2 and fid["end_activation_excess"] <= 0.05
 
 
 def test_a_walk_is_not_planned(tmp_path, capsys):

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 from muscleplan import demo, retarget, sim
+from muscleplan.errors import InputError
 
 BASE = {"user": {"height_m": 1.70, "mass_kg": 65.0, "sex": "female"}}
 
@@ -215,3 +216,66 @@ def test_muscle_geometry_follows_the_body_not_the_trunk_split(paper):
     longer = retarget.build_user_model(profile(segments_m={"thigh": 0.44, "shank": 0.44, **trunk}))
     np.testing.assert_allclose(longer.moment_arm, 1.1 * paper.moment_arm, rtol=1e-12)
     np.testing.assert_allclose(longer.path_coef, 1.1 * paper.path_coef, rtol=1e-12)
+
+
+def _sway(model, t, x_of_t):
+    """A straight body swaying about the ankle (ankle angle only) so that its whole-body COM's
+    horizontal place is ``x_of_t`` [m] (Newton on the ankle angle): (q (T, 4), COM height (T,))."""
+    q = np.zeros((len(t), 4))
+    for _ in range(30):
+        x = retarget.whole_body_com(model, q)[:, 0]
+        bumped = q.copy()
+        bumped[:, 0] += 1e-6
+        slope = (retarget.whole_body_com(model, bumped)[:, 0] - x) / 1e-6
+        q[:, 0] -= (x - x_of_t) / slope
+    return q, retarget.whole_body_com(model, q)[:, 1]
+
+
+def test_cop_leads_are_the_inverted_pendulums(paper):
+    """``cop_leads`` against the closed form: a COM swaying as x = x0 + A sin(wt) needs its COP
+    (y / g) A w^2 sin(wt) ahead of it; a 3 Hz wobble on top is smoothed away at 1 Hz (the plan
+    follows a COM path low-passed there)."""
+    from muscleplan.retarget.adapt import cop_leads
+
+    t = np.arange(0.0, 8.0, 0.01)
+    w, amplitude = 2 * np.pi * 0.25, 0.03
+    x = 0.04 + amplitude * np.sin(w * t)
+    q, height = _sway(paper, t, x)
+    np.testing.assert_allclose(retarget.whole_body_com(paper, q)[:, 0], x, atol=1e-12)
+    inner = slice(200, -200)  # away from the filter's ends
+    expected = height / paper.gravity * amplitude * w**2 * np.sin(w * t)
+    np.testing.assert_allclose(cop_leads(paper, t, q, 5.0)[inner], expected[inner], atol=2e-4)
+    wobbly, height = _sway(paper, t, x + 0.01 * np.sin(2 * np.pi * 3.0 * t))
+    wobble = height / paper.gravity * 0.01 * (2 * np.pi * 3.0) ** 2  # its own lead: 0.33 m
+    assert wobble.min() > 0.3
+    np.testing.assert_allclose(cop_leads(paper, t, wobbly, 1.0)[inner], expected[inner], atol=3e-3)
+
+
+def test_a_keyframe_where_the_com_turns_back_is_judged_by_its_cop(paper):
+    """At the front of a sway the COM stands still (its extrapolation is the COM, 0.15 m: over
+    the foot, whose band ends at 0.17 m) but turns back, so its motion needs the COP 6 cm further
+    forward, past the band: with the motion, adapt moves the pose back until that COP is over the
+    foot and says why; without it, the pose is kept."""
+    t = np.arange(0.0, 6.0, 0.01)
+    w = 2 * np.pi * 0.5
+    q, _ = _sway(paper, t, 0.08 + 0.07 * np.sin(w * t))
+    front = int(np.argmin(np.abs(t - 2.5)))  # sin(wt) = 1
+    targets = [
+        retarget.Target(name, float(t[i]), i, q[i], np.zeros(4), sim.kinematics(paper, q[i][None]).body_pos[0])
+        for name, i in (("start", 0), ("front", front), ("end", len(t) - 1))
+    ]
+    hi = paper.toe_x - 0.04
+    assert retarget.whole_body_com(paper, q[front][None])[0, 0] == pytest.approx(0.15, abs=1e-9)
+    assert retarget.adapt(targets, paper).changes == ()
+    with pytest.raises(InputError, match="com_hz"):
+        retarget.adapt(targets, paper, motion=(t, q))
+    result = retarget.adapt(targets, paper, motion=(t, q), com_hz=1.0)
+    moved = result.targets[1]
+    from muscleplan.retarget.adapt import cop_leads
+
+    lead = cop_leads(paper, t, q, 1.0)[front]
+    assert 0.05 < lead < 0.07
+    x = retarget.whole_body_com(paper, moved.q[None])[0, 0]
+    assert x + lead == pytest.approx(hi, abs=1e-4)
+    assert result.changes and all("the COP its recorded motion needs there" in c.reason for c in result.changes)
+    assert all(c.target == "front" for c in result.changes)
