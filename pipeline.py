@@ -373,6 +373,14 @@ def keyframe_from_target(target: retarget.Target, *, last: bool) -> plan.Keyfram
     )
 
 
+CLIP_INSIDE_DEG = 0.5
+"""[deg] An expert motion that runs past an end of the expert body's range is clipped this far
+inside it, not onto it: followed there, the activations' lag carries the joint a little past
+where the tracking aimed (the phone video's squat, its ankle at 37.7 deg clipped onto the 35 deg
+end: the plan reached 35.04 deg, left the range, and the clip was followed only 1.15x slower).
+A motion that stays inside its range, up to its ends, is left as it is."""
+
+
 def retarget_kinematics(
     kin,
     *,
@@ -407,11 +415,15 @@ def retarget_kinematics(
     user_dict = None if user_profile is None else retarget.profile_to_dict(user_profile)
     user = expert if user_dict is None else _model(base_name, user_dict)
     times = None if keyframes == "auto" else list(keyframes)
-    q = np.clip(kin.q, expert.joint_min, expert.joint_max)
+    q = kin.q.copy()
     clipped = []
+    inside = math.radians(CLIP_INSIDE_DEG)
     for j, name in enumerate(sim.JOINT_NAMES):
         low, high = kin.q[:, j] < expert.joint_min[j], kin.q[:, j] > expert.joint_max[j]
-        for mask, limit, word in ((low, expert.joint_min[j], "below"), (high, expert.joint_max[j], "above")):
+        bottom = expert.joint_min[j] + (inside if low.any() else 0.0)
+        top = expert.joint_max[j] - (inside if high.any() else 0.0)
+        q[:, j] = np.clip(q[:, j], bottom, top)
+        for mask, limit, word in ((low, bottom, "below"), (high, top, "above")):
             if mask.any():
                 worst = kin.q[mask, j].min() if word == "below" else kin.q[mask, j].max()
                 clipped.append(
@@ -422,7 +434,7 @@ def retarget_kinematics(
                         float(limit),
                         f"{int(mask.sum())} frame(s) {word} the expert body's range "
                         f"{math.degrees(expert.joint_min[j]):.0f}..{math.degrees(expert.joint_max[j]):.0f} deg: "
-                        "clipped to it",
+                        f"clipped to {CLIP_INSIDE_DEG:g} deg inside it",
                     )
                 )
     found = retarget.identify_keyframes(kin.time, q, expert, times=times, rep=rep, seats=seat == "auto")

@@ -348,3 +348,78 @@ def kinematics_from_angles(time, q, model, *, source: str = "", notes=()) -> Kin
     return Kinematics(
         np.asarray(time, float), np.asarray(q, float), points, coms, body, np.ones(len(time)), source, tuple(notes)
     )
+
+
+QUIET_STANDING_COM_M = 0.045
+"""[m] Where a person standing still holds the whole-body COM: 3-6 cm in front of the ankle
+(Winter 1995, Gait Posture 3:193); the middle of that range."""
+QUIET_STANDING_SIGMA_M = 0.03
+"""[m] How far from ``QUIET_STANDING_COM_M`` a person may stand (twice Winter's half-range: a
+lean held on purpose, a body unlike the average)."""
+STANDING_DEG = (10.0, 45.0)
+"""[deg] Knee and trunk-thigh flexion below the first: standing; above the second: not (linear
+between)."""
+STILL_DEG_S = (60.0, 120.0)
+"""[deg/s] Fastest joint speed below the first: still; above the second: moving (linear between)."""
+STANDING_HZ = 2.0
+"""[Hz] The standing weight is low-passed here, so the lean fades in and out smoothly."""
+
+
+def standing_lean(kin: Kinematics, lean_sigma_deg: float) -> tuple[np.ndarray, dict | None]:
+    """The lean about the ankle [rad] (T,) that a recording's standing-still frames need to hold
+    their whole-body COM where people stand (``QUIET_STANDING_COM_M``), for a capture whose lean
+    of the whole body about the ankle is known only to ``lean_sigma_deg``: the inverse-variance
+    mean of the captured lean and that prior, taken where the body stands still and faded to
+    zero as the knees and hips flex or it moves (``STANDING_DEG``, ``STILL_DEG_S``), low-passed
+    at 1 Hz. A camera's lean of a near-vertical body is its least certain angle (a pitched or
+    rolled phone; the image height of a near-vertical segment hardly changes with its tilt),
+    while a person standing still is balanced. Returns the lean and what it did, or zeros and
+    None where the recording never stands still for ``0.3 s``."""
+    rate = 1.0 / float(np.median(np.diff(kin.time)))
+    deg = np.degrees(kin.q)
+    flexion = np.maximum(deg[:, 1], deg[:, 2] + deg[:, 3])
+    speed = np.abs(np.gradient(deg, kin.time, axis=0)).max(axis=1)
+
+    def fade(x, band):
+        return np.clip((band[1] - x) / (band[1] - band[0]), 0.0, 1.0)
+
+    standing = np.clip(lowpass(fade(flexion, STANDING_DEG) * fade(speed, STILL_DEG_S), rate, STANDING_HZ), 0.0, 1.0)
+    held = standing > 0.5
+    if held.sum() < 0.3 * rate:
+        return np.zeros(len(kin.time)), None
+    d = kin.body_com - kin.points["ankle"]
+    reach = np.hypot(d[:, 0], d[:, 1])
+    # the lean that puts the COM at the quiet-standing place, and how sure each estimate is
+    needed = np.arcsin(np.clip(QUIET_STANDING_COM_M / reach, -1.0, 1.0)) - np.arctan2(d[:, 0], d[:, 1])
+    prior_var = (QUIET_STANDING_SIGMA_M / reach) ** 2
+    measured_var = math.radians(lean_sigma_deg) ** 2
+    lean = standing * measured_var / (measured_var + prior_var) * needed
+    after = d[:, 0] * np.cos(lean) + d[:, 1] * np.sin(lean)
+    info = {
+        "standing_still_s": round(float(held.sum() / rate), 2),
+        "com_before_m": round(float(np.median(d[held, 0])), 3),
+        "com_after_m": round(float(np.median(after[held])), 3),
+        "lean_deg": round(float(np.degrees(np.median(lean[held]))), 1),
+        "why": (
+            f"standing still, people hold the COM {100 * QUIET_STANDING_COM_M:.1f} cm in front of the ankle "
+            f"(Winter 1995: 3-6 cm); the capture's lean about the ankle is known to about {lean_sigma_deg:g} deg"
+        ),
+    }
+    return lean, info
+
+
+def leaned_about_ankle(kin: Kinematics, lean: np.ndarray) -> Kinematics:
+    """``kin`` with everything above the ankle turned forward by ``lean`` [rad] (T,) about it:
+    the ankle angle grows by ``lean``, the other joints' angles are unchanged, the foot stays."""
+    ankle = kin.points["ankle"]
+    c, s = np.cos(lean)[:, None], np.sin(lean)[:, None]
+
+    def turn(p):
+        d = p - ankle
+        return ankle + np.concatenate([c * d[:, :1] + s * d[:, 1:], -s * d[:, :1] + c * d[:, 1:]], axis=1)
+
+    points = {k: v if k in ("ankle", "heel", "toe") else turn(v) for k, v in kin.points.items()}
+    q = kin.q.copy()
+    q[:, 0] += lean
+    segment_com = {k: v if k == "foot" else turn(v) for k, v in kin.segment_com.items()}
+    return dataclasses.replace(kin, q=q, points=points, segment_com=segment_com, body_com=turn(kin.body_com))

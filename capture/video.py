@@ -25,7 +25,9 @@ from muscleplan.capture.kinematics import (
     LUMBAR_SHARE,
     check_angles,
     kinematics_from_points,
+    leaned_about_ankle,
     plausible_frames,
+    standing_lean,
     trunk_note,
 )
 from muscleplan.capture.pose import SIDE_VIEW_RATIO
@@ -199,6 +201,11 @@ SIDE_VIEW_DEG = 15.0
 FRONTAL_DEG = 70.0
 """A clip filmed within 20 deg of the front (median view angle above this) cannot give sagittal
 angles: ``run`` stops (exit 2) unless forced."""
+SIDE_VIEW_LEAN_SIGMA_DEG = 4.0
+"""[deg] How well the 2D method knows the whole body's lean about the ankle: the image's vertical
+is the camera's, and a phone held by hand is rolled or pitched by a few degrees. (The 3D method's
+is ``capture.world.TILT_SIGMA_DEG``.) Used to weigh the standing-balance prior
+(``capture.kinematics.standing_lean``)."""
 
 
 def _frontal_problem(what: str) -> str:
@@ -507,6 +514,20 @@ def _kinematics_from_keypoints(
             lumbar_share=lumbar_share,
         )
         mapping_origin, kin_facing = kin.origin, kin.facing
+    lean, standing = standing_lean(kin, world.TILT_SIGMA_DEG if use_3d else SIDE_VIEW_LEAN_SIGMA_DEG)
+    if standing is not None:
+        kin = leaned_about_ankle(kin, lean)
+        quality["standing_lean"] = standing
+        kin = dataclasses.replace(
+            kin,
+            notes=(
+                *kin.notes,
+                f"standing still ({standing['standing_still_s']:.2f} s): the whole-body COM "
+                f"{100 * standing['com_before_m']:.1f} cm in front of the ankle as captured, "
+                f"{100 * standing['com_after_m']:.1f} cm after leaning the body {standing['lean_deg']:+.1f} deg "
+                "about the ankle there (" + standing["why"] + "; the lean fades out as the knees and hips flex)",
+            ),
+        )
     kin = dataclasses.replace(kin, confidence=np.minimum(kin.confidence, conf))
     quality["trunk"] = trunk_note(lumbar_share)
     frame = VideoFrame(
@@ -586,6 +607,13 @@ def quality_lines(quality: dict) -> list[str]:
     if height:
         lines.append(f"expert height: {height['value']} m ({height['from']}); segments from {height['segments']}")
     lines.append(f"scale: {quality.get('scale')}")
+    lean = quality.get("standing_lean")
+    if lean:
+        lines.append(
+            f"standing lean: COM {100 * lean['com_before_m']:.1f} -> {100 * lean['com_after_m']:.1f} cm in front of "
+            f"the ankle, the body leaned {lean['lean_deg']:+.1f} deg about it while standing still "
+            f"({lean['standing_still_s']:.1f} s; people stand with it 3-6 cm in front)"
+        )
     if not quality.get("plannable", True):
         lines.append(f"NOT PLANNABLE: {quality.get('problem')}")
     return lines

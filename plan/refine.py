@@ -681,8 +681,12 @@ def track(
             word = "went non-finite"
             if flags & sim.FLAG_JOINT_LIMIT:
                 outside = (out.q[0] < model.joint_min) | (out.q[0] > model.joint_max)
-                names = [n for n, o in zip(sim.JOINT_NAMES, outside) if o] or ["a joint"]
-                word = f"left the range of the {', '.join(names)}"
+                names = [n for n, o in zip(sim.JOINT_NAMES, outside) if o]
+                word = (
+                    f"left the range of the {', '.join(names)}"
+                    if names
+                    else "left a joint's range (inside it again by the control interval's end)"
+                )
             return _failed(nominal, schedule, reached_at, effort, interval, word)
         q, qd, a = out.q[0], out.qd[0], out.activation[0]
         while index < len(goals):

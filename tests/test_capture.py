@@ -1,5 +1,6 @@
 """capture: markers made by forward kinematics of a known body come back as its angles."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -408,3 +409,46 @@ def test_lowpass_is_scipys_zero_lag_butterworth(rng, rate, cutoff):
     np.testing.assert_allclose(lowpass(still, rate, cutoff), still, atol=1e-14)
     short = x[:15]  # too short to filter: returned as it is
     assert lowpass(short, rate, cutoff) is short
+
+
+def _stand_squat_stand(paper, lean_deg: float = 0.0):
+    """1 s standing (the demo's stance), a 2 s squat, 1 s standing, as joint-angle kinematics;
+    ``lean_deg``: the whole body leaned forward about the ankle by that much while standing (a
+    camera's error), fading out over the squat's first and last 0.4 s."""
+    from muscleplan.capture import kinematics
+
+    t = np.arange(0.0, 4.0, 0.01)
+    phase = np.clip((t - 1.0) / 2.0, 0.0, 1.0)
+    depth = 0.5 * (1 - np.cos(2 * np.pi * phase))
+    q = np.radians(demo.STANCE_DEG + depth[:, None] * np.array([25.0, 90.0, 80.0, 15.0]))
+    kin = capture.kinematics_from_angles(t, q, paper)
+    upright = np.clip(1.0 - np.minimum(np.abs(t - 1.0), np.abs(t - 3.0)) / 0.4, 0.0, 1.0)
+    upright[(t < 1.0) | (t > 3.0)] = 1.0
+    return kinematics.leaned_about_ankle(kin, np.radians(lean_deg) * upright), kin
+
+
+def test_standing_still_puts_the_com_where_people_stand(paper):
+    """``standing_lean``: a capture that leans the standing body 10 deg forward about the ankle
+    (its COM 15 cm in front of it, where people stand with it 3-6 cm) is leaned back there, and only
+    there; the knee, hip and lumbar angles are untouched. A recording that stands where people do
+    is left nearly as it is, and one that never stands up is left alone."""
+    from muscleplan.capture import kinematics
+
+    leaned, truth = _stand_squat_stand(paper, 10.0)
+    standing = slice(0, 80)
+    ahead = lambda k: k.body_com[:, 0] - k.points["ankle"][:, 0]  # noqa: E731
+    assert ahead(leaned)[standing].min() > 0.15 and 0.03 < ahead(truth)[standing].max() < 0.06
+    lean, info = kinematics.standing_lean(leaned, 8.0)
+    fixed = kinematics.leaned_about_ankle(leaned, lean)
+    np.testing.assert_allclose(fixed.q[:, 1:], truth.q[:, 1:], atol=1e-12)
+    assert info["com_before_m"] > 0.15 and abs(info["com_after_m"] - kinematics.QUIET_STANDING_COM_M) < 0.01
+    assert np.all(np.abs(ahead(fixed)[standing] - kinematics.QUIET_STANDING_COM_M) < 0.01)
+    error = np.degrees(np.abs(fixed.q[:, 0] - truth.q[:, 0]))
+    assert error[standing].max() < 2.0 and error[150:250].max() < 0.5  # the deep squat: as captured
+    assert np.abs(lean[150:250]).max() < 1e-3
+    np.testing.assert_allclose(fixed.body_com[:, 1], leaned.body_com[:, 1], atol=0.02)  # a turn, not a lift
+    lean, info = kinematics.standing_lean(truth, 8.0)
+    assert np.degrees(np.abs(lean)).max() < 1.0 and abs(info["com_after_m"] - info["com_before_m"]) < 0.01
+    crouched = dataclasses.replace(truth, q=truth.q + np.radians([0.0, 60.0, 50.0, 0.0]))  # never stands up
+    lean, info = kinematics.standing_lean(crouched, 8.0)
+    assert info is None and not lean.any()

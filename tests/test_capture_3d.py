@@ -197,13 +197,20 @@ def test_opencap_oblique_phone_clip_against_mocap(opencap):
     rms = lambda a, b: float(np.sqrt(np.mean((a - b) ** 2)))  # noqa: E731
     knee = _truth_at(kin, frame, "knee_flexion_r_deg")
     # measured: knee 5.5 deg RMS (6.7 from the 3D points alone; the 2D method: 14.8 on this leg, 26 on
-    # the other), trunk-thigh 6.8 (16.7 from the 3D points alone: their depth is compressed), ankle 6.9
+    # the other), trunk-thigh 6.8 (16.7 from the 3D points alone: their depth is compressed)
     assert rms(deg[:, 1], knee) < 6.5
     assert abs(deg[:, 1].max() - knee.max()) < 10.0  # 108 vs 104
     trunk_thigh = _truth_at(kin, frame, "trunk_thigh_r_deg")
     assert rms(deg[:, 2] + deg[:, 3], trunk_thigh) < 7.5
     ankle = _truth_at(kin, frame, "ankle_dorsiflexion_r_deg")
-    assert rms(deg[:, 0], ankle) < 7.5
+    # standing still the body is leaned about the ankle until its COM is where people stand
+    # (capture.kinematics.standing_lean): the standing ankle was 10.2 deg forward of the mocap's
+    # (the COM 18 cm in front of the ankle), now 3.6; ankle 6.9 -> 3.9 deg RMS, trunk lean 5.6 -> 4.3
+    lean = quality["standing_lean"]
+    assert lean["com_before_m"] > 0.15 and 0.05 < lean["com_after_m"] < 0.1 and lean["lean_deg"] < -5.0
+    assert rms(deg[:, 0], ankle) < 5.0
+    standing = knee < 15.0
+    assert abs(np.mean(deg[standing, 0] - ankle[standing])) < 5.0
     # hip (pelvis-femur) and lumbar from the trunk-thigh angle by sit-to-stand's 1:3 rhythm (Tully
     # et al. 2005, read_video's default): 10.4 and 6.0 deg RMS, the hip 12 deg low at the bottom,
     # where this subject's lumbar share is 0.19; with one rigid trunk it would be 12.1
@@ -327,3 +334,31 @@ def test_image_tilt_and_its_fusion_with_the_3d_tilt():
     assert np.all(np.abs(fused[lean] - theta[lean]) < 0.1 * np.abs(squashed[lean] - theta[lean]))
     assert np.max(np.abs(np.diff(fused))) < 2.5 * np.max(np.abs(np.diff(theta)))  # no jump through 0
     assert w3d.fuse_tilt(squashed, None) is squashed
+
+
+def test_the_phone_clip_is_planned_at_the_experts_pace(opencap):
+    """The oblique phone clip's first repetition, retargeted and planned as ``muscleplan run`` does
+    it: standing still, its COM is where people stand (``standing_lean``; as captured 18 cm in
+    front of the ankle, and the plan's start then held it at the toe end of the keyframe band,
+    its COP pinned there for 0.6 s and then on the heel), and its ankle, which the capture takes
+    to 37.7 deg, past the body's 35, is clipped 0.5 deg inside the end (clipped onto it, the
+    plan passed the end by 0.04 deg and was followed only 1.15x slower: 5.7 deg RMS against the
+    expert)."""
+    from muscleplan import plan
+    from muscleplan.plan import fidelity
+
+    kin, _ = opencap
+    model = sim.preset("paper")
+    targets = pipeline.retarget_kinematics(pipeline.trunk_by_movement(kin, model), source="video.mp4", keyframes="auto")
+    start = targets.keyframes[0]
+    assert 0.0 < sim.whole_body_com(model, start.q[None])[0, 0] < 0.10
+    assert not any(c.target == "start" for c in targets.changes)  # balanced as captured
+    clipped = [c for c in targets.changes if c.target == "expert motion" and c.joint == "ankle"]
+    assert clipped and "clipped to 0.5 deg inside it" in clipped[0].reason
+    problem = targets.problem()
+    result = plan.plan(problem)
+    assert result.complete and result.feasible, result.diagnosis
+    assert result.stats["search_status"].startswith("skipped")  # the expert's motion was followed
+    m = fidelity.metrics(problem, result)
+    assert abs(m["duration_s"] / m["expert_duration_s"] - 1.0) <= 0.2
+    assert m["angle_rms_deg"] <= 5.0 and m["end_activation_excess"] <= 0.05

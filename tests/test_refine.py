@@ -361,11 +361,12 @@ def test_eased_into_range_bends_a_motion_past_an_end_smoothly(paper):
 
 
 def test_balanced_keeps_a_motion_pushed_past_a_joint_end_inside_it(paper):
-    """A squat whose ankle the recording took past its range (clipped to it, then smoothed, as
-    the pipeline does) sits at the end; ``balanced``'s COM corrections push it past, and the
-    motion it returns is eased back inside (``eased_into_range``), not clipped onto the end
-    where the tracking has no room (the phone video's squat left the ankle's range there and was
-    slowed x1.32 to be followed), with its COP still inside the foot."""
+    """A squat whose ankle the recording took past its range (clipped onto the end, then
+    smoothed, as the pipeline did before it clipped 0.5 deg inside) sits at the end;
+    ``balanced``'s COM corrections push it past, and the motion it returns is eased back inside
+    (``eased_into_range``), not clipped onto the end where the tracking has no room (the phone
+    video's squat left the ankle's range there and was slowed x1.32 to be followed), with its COP
+    still inside the foot."""
     t, q, _ = demo.expert_squat(depth_deg=[40.0, 100.0, 90.0, 10.0])
     q = np.clip(q, paper.joint_min, paper.joint_max)
     smooth = refine.Nominal("clipped at the ankle's end", t, q).smoothed(3.5)
