@@ -241,6 +241,7 @@ def kinematics_from_keypoints(
     max_gap_s: float = 0.25,
     method: str = "auto",
     lumbar_share: float = LUMBAR_SHARE,
+    standing: bool = True,
 ) -> tuple[Kinematics, VideoFrame]:
     """Kinematics of the subject of ``vk`` (``capture.pose.VideoKeypoints``), and the mapping
     back onto the video.
@@ -256,7 +257,9 @@ def kinematics_from_keypoints(
     points and the median view angle is more than ``SIDE_VIEW_DEG`` from the side. The
     kinematics' ``video`` dict carries ``quality``: view angle, method, side and why, frames used,
     confidence, the scale and where it came from, and how the trunk was split (``trunk``: a
-    keypoint model has no lumbar point; ``lumbar_share`` as in ``kinematics_from_points``)."""
+    keypoint model has no lumbar point; ``lumbar_share`` as in ``kinematics_from_points``).
+    ``standing``: where the subject stands still, lean the body about the ankle towards where
+    people stand with the COM (``capture.kinematics.standing_lean``; False: as captured)."""
     excluded = np.zeros(vk.xy.shape[1], bool)
     last = None
     for _ in range(3):
@@ -264,7 +267,7 @@ def kinematics_from_keypoints(
             kin, frame, q_bad = _kinematics_from_keypoints(
                 vk, excluded, height_m=height_m, metres_per_pixel=metres_per_pixel, side=side,
                 min_confidence=min_confidence, cutoff_hz=cutoff_hz, max_gap_s=max_gap_s, method=method,
-                lumbar_share=lumbar_share,
+                lumbar_share=lumbar_share, standing=standing,
             )  # fmt: skip
         except InputError:
             if last is None:
@@ -280,7 +283,18 @@ def kinematics_from_keypoints(
 
 
 def _kinematics_from_keypoints(
-    vk, excluded, *, height_m, metres_per_pixel, side, min_confidence, cutoff_hz, max_gap_s, method, lumbar_share
+    vk,
+    excluded,
+    *,
+    height_m,
+    metres_per_pixel,
+    side,
+    min_confidence,
+    cutoff_hz,
+    max_gap_s,
+    method,
+    lumbar_share,
+    standing,
 ) -> tuple[Kinematics, VideoFrame, np.ndarray]:
     """One pass of ``kinematics_from_keypoints`` with the frames ``excluded`` (implausible angles
     found by an earlier pass) out of view; also returns, per frame used, whether its angles are
@@ -514,18 +528,20 @@ def _kinematics_from_keypoints(
             lumbar_share=lumbar_share,
         )
         mapping_origin, kin_facing = kin.origin, kin.facing
-    lean, standing = standing_lean(kin, world.TILT_SIGMA_DEG if use_3d else SIDE_VIEW_LEAN_SIGMA_DEG)
-    if standing is not None:
+    lean, still = (
+        standing_lean(kin, world.TILT_SIGMA_DEG if use_3d else SIDE_VIEW_LEAN_SIGMA_DEG) if standing else (None, None)
+    )
+    if still is not None:
         kin = leaned_about_ankle(kin, lean)
-        quality["standing_lean"] = standing
+        quality["standing_lean"] = still
         kin = dataclasses.replace(
             kin,
             notes=(
                 *kin.notes,
-                f"standing still ({standing['standing_still_s']:.2f} s): the whole-body COM "
-                f"{100 * standing['com_before_m']:.1f} cm in front of the ankle as captured, "
-                f"{100 * standing['com_after_m']:.1f} cm after leaning the body {standing['lean_deg']:+.1f} deg "
-                "about the ankle there (" + standing["why"] + "; the lean fades out as the knees and hips flex)",
+                f"standing still ({still['standing_still_s']:.2f} s): the whole-body COM "
+                f"{100 * still['com_before_m']:.1f} cm in front of the ankle as captured, "
+                f"{100 * still['com_after_m']:.1f} cm after leaning the body {still['lean_deg']:+.1f} deg "
+                "about the ankle there (" + still["why"] + "; the lean fades out as the knees and hips flex)",
             ),
         )
     kin = dataclasses.replace(kin, confidence=np.minimum(kin.confidence, conf))
@@ -546,6 +562,7 @@ def read_video(
     cutoff_hz: float | None = 6.0,
     method: str = "auto",
     lumbar_share: float = LUMBAR_SHARE,
+    standing: bool = True,
     model=None,
     progress=None,
     log=None,
@@ -572,6 +589,7 @@ def read_video(
         cutoff_hz=cutoff_hz,
         method=method,
         lumbar_share=lumbar_share,
+        standing=standing,
     )
     notes = (f"video: {vk.frames} frames at {vk.fps:g} fps, a person found in {found:.0%}", *kin.notes)
     kin.video["quality"]["person_found"] = round(found, 3)

@@ -480,6 +480,7 @@ def _read_input(args):
         side=args.side,
         video_angles=args.video_angles,
         lumbar_share=args.lumbar_share,
+        standing_lean=args.standing_lean == "on",
         progress=_frame_progress(args),
         log=log,
     )
@@ -871,6 +872,12 @@ def _input_options(parser) -> None:
         help="video: sagittal angles from the 2D keypoints (a side view) or from the model's 3D points in the "
         "subject's own sagittal plane (any view up to about 60 deg off the side) [auto: 3D unless filmed "
         "within 15 deg of the side]",
+    )  # fmt: skip
+    parser.add_argument(
+        "--standing-lean", choices=["on", "off"], default="on",
+        help="video: where the subject stands still, lean the body about the ankle towards where people "
+        "stand with the COM, 4.5 cm in front of the ankle (Winter 1995), as far as the capture's error of "
+        "that lean allows; the quality block says how far [on]",
     )  # fmt: skip
     parser.add_argument(
         "--lumbar-share", type=float, default=None,

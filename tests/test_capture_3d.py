@@ -362,3 +362,21 @@ def test_the_phone_clip_is_planned_at_the_experts_pace(opencap):
     m = fidelity.metrics(problem, result)
     assert abs(m["duration_s"] / m["expert_duration_s"] - 1.0) <= 0.2
     assert m["angle_rms_deg"] <= 5.0 and m["end_activation_excess"] <= 0.05
+
+
+def test_standing_lean_option_reaches_the_capture(monkeypatch, tmp_path):
+    """`--standing-lean off` captures as is; by default the standing prior is on."""
+    frontal, _ = _subject_3d(88.0)
+    kin, _ = video.kinematics_from_keypoints(frontal)
+    seen = []
+
+    def reader(*args, **kwargs):
+        seen.append(kwargs["standing_lean"])
+        return kin
+
+    monkeypatch.setattr("muscleplan.capture.read_kinematics", reader)
+    clip = tmp_path / "clip.mp4"
+    clip.write_bytes(b"")
+    assert cli.main(["run", str(clip), "--out", str(tmp_path / "a"), "--quiet"]) == 2  # filmed from the front
+    assert cli.main(["run", str(clip), "--out", str(tmp_path / "b"), "--quiet", "--standing-lean", "off"]) == 2
+    assert seen == [True, False]
