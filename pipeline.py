@@ -95,6 +95,8 @@ class Targets:
             reference = expert_reference(self.expert.time, self.expert.q, self.keyframes[0].time, anchors)
             if model.has_seat:
                 reference = thighs_held(model, reference, self.keyframes)
+            if self.video is not None:  # keypoint jitter: followed smoother than a mocap recording
+                reference = dataclasses.replace(reference, smoothing_hz=VIDEO_SMOOTHING_HZ)
         steps = SEATED_CONTROL_STEPS if model.has_seat else plan.Problem.control_steps
         return plan.Problem(model=model, start=start, keyframes=goals, reference=reference, control_steps=steps)
 
@@ -372,6 +374,15 @@ def keyframe_from_target(target: retarget.Target, *, last: bool) -> plan.Keyfram
         seat=target.seat,
     )
 
+
+VIDEO_SMOOTHING_HZ = 2.0
+"""[Hz] The refinement follows an expert motion captured from video low-passed here, where it
+follows a recording of markers or joint angles at ``plan.Refine.smoothing_hz`` (3.5 Hz). Angles
+from a keypoint model carry 2-6 Hz jitter: on the OpenCap phone clip 1.9-2.7 deg RMS above 2 Hz,
+where its marker mocap has 0.4-0.5, and low-passed at 2 Hz rather than 3.5 the captured ankle,
+knee and trunk-thigh angles come closer to the mocap's (3.53 / 5.15 / 6.53 -> 3.31 / 4.58 / 6.16
+deg RMS). Followed at 3.5 Hz the plan of that clip rocked heel to toe at about 2 Hz (56 activation
+reversals/s, tibialis anterior bursts to 0.57); at 2 Hz, 28/s, and its effort is 14% lower."""
 
 CLIP_INSIDE_DEG = 0.5
 """[deg] An expert motion that runs past an end of the expert body's range is clipped this far

@@ -518,6 +518,8 @@ def _refine(problem: Problem, search: _Search, searched: Plan | None, tried: lis
     first plan that reaches every keyframe in balance (None if none does); ``tried`` collects
     what each nominal gave."""
     settings = search.settings.refine
+    if problem.reference is not None and problem.reference.smoothing_hz is not None:  # the recording's own
+        settings = dataclasses.replace(settings, smoothing_hz=problem.reference.smoothing_hz)
     goals = _resolve(problem)
     expert, expert_times = _expert_nominal(problem)
     nominals = []

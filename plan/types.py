@@ -209,12 +209,17 @@ class Reference:
 
     time: np.ndarray
     q: np.ndarray
+    smoothing_hz: float | None = None
+    """The low-pass cutoff [Hz] the refinement follows this motion at, for its recording's noise
+    (``pipeline.VIDEO_SMOOTHING_HZ`` for a video); None: ``Refine.smoothing_hz``."""
 
     def __post_init__(self):
         t = np.asarray(self.time, dtype=np.float64)
         q = np.asarray(self.q, dtype=np.float64)
         if t.ndim != 1 or len(t) < 2 or q.shape != (len(t), NJOINT):
             raise InputError(f"reference: time {t.shape} and q {q.shape}: expected (T,) and (T, 4), T >= 2")
+        if self.smoothing_hz is not None and not (math.isfinite(self.smoothing_hz) and self.smoothing_hz > 0):
+            raise InputError(f"reference: smoothing {self.smoothing_hz!r} Hz: expected a positive number")
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q)) and np.all(np.diff(t) > 0)):
             raise InputError("reference: time must increase and every value must be finite")
         object.__setattr__(self, "time", t)

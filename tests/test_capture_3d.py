@@ -10,6 +10,7 @@ import pytest
 from muscleplan import demo, pipeline, retarget, sim
 from muscleplan.capture import kinematics, pose, video
 from muscleplan.cli import main as cli
+from muscleplan.errors import InputError
 
 DATA = Path(__file__).parent / "data" / "opencap-squat"
 
@@ -356,12 +357,18 @@ def test_the_phone_clip_is_planned_at_the_experts_pace(opencap):
     clipped = [c for c in targets.changes if c.target == "expert motion" and c.joint == "ankle"]
     assert clipped and "clipped to 0.5 deg inside it" in clipped[0].reason
     problem = targets.problem()
+    # followed low-passed at 2 Hz, not 3.5: the keypoints' jitter (pipeline.VIDEO_SMOOTHING_HZ)
+    assert problem.reference.smoothing_hz == pipeline.VIDEO_SMOOTHING_HZ
     result = plan.plan(problem)
     assert result.complete and result.feasible, result.diagnosis
     assert result.stats["search_status"].startswith("skipped")  # the expert's motion was followed
     m = fidelity.metrics(problem, result)
     assert abs(m["duration_s"] / m["expert_duration_s"] - 1.0) <= 0.2
     assert m["angle_rms_deg"] <= 5.0 and m["end_activation_excess"] <= 0.05
+    # measured 28 reversals/s; followed at 3.5 Hz, 56 (the plan rocked heel to toe at ~2 Hz)
+    assert m["activation_reversals_per_s"] <= 40.0
+    with pytest.raises(InputError, match="smoothing"):
+        plan.Reference(problem.reference.time, problem.reference.q, smoothing_hz=0.0)
 
 
 def test_standing_lean_option_reaches_the_capture(monkeypatch, tmp_path):
