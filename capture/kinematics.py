@@ -370,8 +370,8 @@ def standing_lean(kin: Kinematics, lean_sigma_deg: float) -> tuple[np.ndarray, d
     their whole-body COM where people stand (``QUIET_STANDING_COM_M``), for a capture whose lean
     of the whole body about the ankle is known only to ``lean_sigma_deg``: the inverse-variance
     mean of the captured lean and that prior, taken where the body stands still and faded to
-    zero as the knees and hips flex or it moves (``STANDING_DEG``, ``STILL_DEG_S``), low-passed
-    at 1 Hz. A camera's lean of a near-vertical body is its least certain angle (a pitched or
+    zero as the knees and hips flex or it moves (``STANDING_DEG``, ``STILL_DEG_S``; that weight
+    low-passed at ``STANDING_HZ``). A camera's lean of a near-vertical body is its least certain angle (a pitched or
     rolled phone; the image height of a near-vertical segment hardly changes with its tilt),
     while a person standing still is balanced. Returns the lean and what it did, or zeros and
     None where the recording never stands still for ``0.3 s``."""

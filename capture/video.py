@@ -528,22 +528,12 @@ def _kinematics_from_keypoints(
             lumbar_share=lumbar_share,
         )
         mapping_origin, kin_facing = kin.origin, kin.facing
-    lean, still = (
-        standing_lean(kin, world.TILT_SIGMA_DEG if use_3d else SIDE_VIEW_LEAN_SIGMA_DEG) if standing else (None, None)
-    )
-    if still is not None:
-        kin = leaned_about_ankle(kin, lean)
-        quality["standing_lean"] = still
-        kin = dataclasses.replace(
-            kin,
-            notes=(
-                *kin.notes,
-                f"standing still ({still['standing_still_s']:.2f} s): the whole-body COM "
-                f"{100 * still['com_before_m']:.1f} cm in front of the ankle as captured, "
-                f"{100 * still['com_after_m']:.1f} cm after leaning the body {still['lean_deg']:+.1f} deg "
-                "about the ankle there (" + still["why"] + "; the lean fades out as the knees and hips flex)",
-            ),
-        )
+    if standing:
+        lean, still = standing_lean(kin, world.TILT_SIGMA_DEG if use_3d else SIDE_VIEW_LEAN_SIGMA_DEG)
+        if still is not None:
+            quality["standing_lean"] = still
+            note = f"{_standing_line(still)}: {still['why']}; the lean fades out as the knees and hips flex"
+            kin = dataclasses.replace(leaned_about_ankle(kin, lean), notes=(*kin.notes, note))
     kin = dataclasses.replace(kin, confidence=np.minimum(kin.confidence, conf))
     quality["trunk"] = trunk_note(lumbar_share)
     frame = VideoFrame(
@@ -596,6 +586,15 @@ def read_video(
     return dataclasses.replace(kin, notes=notes), frame, vk
 
 
+def _standing_line(lean: dict) -> str:
+    """What ``capture.kinematics.standing_lean`` did (its ``info``), in one line."""
+    return (
+        f"standing lean: COM {100 * lean['com_before_m']:.1f} -> {100 * lean['com_after_m']:.1f} cm in front of "
+        f"the ankle, the body leaned {lean['lean_deg']:+.1f} deg about it while standing still "
+        f"({lean['standing_still_s']:.1f} s)"
+    )
+
+
 def quality_lines(quality: dict) -> list[str]:
     """The capture quality of a video (the ``quality`` of ``kinematics_from_keypoints``) in a few
     lines, for the terminal and report.html."""
@@ -625,13 +624,8 @@ def quality_lines(quality: dict) -> list[str]:
     if height:
         lines.append(f"expert height: {height['value']} m ({height['from']}); segments from {height['segments']}")
     lines.append(f"scale: {quality.get('scale')}")
-    lean = quality.get("standing_lean")
-    if lean:
-        lines.append(
-            f"standing lean: COM {100 * lean['com_before_m']:.1f} -> {100 * lean['com_after_m']:.1f} cm in front of "
-            f"the ankle, the body leaned {lean['lean_deg']:+.1f} deg about it while standing still "
-            f"({lean['standing_still_s']:.1f} s; people stand with it 3-6 cm in front)"
-        )
+    if quality.get("standing_lean"):
+        lines.append(f"{_standing_line(quality['standing_lean'])} (people stand with it 3-6 cm in front)")
     if not quality.get("plannable", True):
         lines.append(f"NOT PLANNABLE: {quality.get('problem')}")
     return lines
