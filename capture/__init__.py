@@ -38,14 +38,14 @@ VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".webm")
 
 def read_kinematics(
     path, *, units=None, cutoff_hz=6.0, model=None, height_m=None, metres_per_pixel=None, side="auto",
-    video_angles="auto", lumbar_share=None, standing_lean=True, progress=None, log=None,
+    video_angles="auto", lumbar_share=None, balance_lean=True, progress=None, log=None,
 ) -> Kinematics:  # fmt: skip
     """Kinematics from a video, a .csv / .trc marker file or a .mot / .sto joint-angle file.
 
     ``model`` (a ``sim.Model``, default the ``paper`` preset) places the points of angle files.
     Video only: ``height_m`` (the subject's height, for the scale) or ``metres_per_pixel``,
     ``side`` (auto, left, right), ``video_angles`` (auto, 2d, 3d: see ``kinematics_from_keypoints``),
-    ``standing_lean`` (the standing-balance prior, ``kinematics_from_keypoints``'s ``standing``),
+    ``balance_lean`` (the balance prior, ``kinematics_from_keypoints``'s ``balance``),
     ``progress(done, total)`` per frame, ``log`` for set-up steps. Markers and video without a
     lumbar point: ``lumbar_share`` of the trunk-thigh flexion is lumbar (``kinematics_from_points``;
     None: ``LUMBAR_SHARE``, which ``pipeline.trunk_by_movement`` may change by the movement found).
@@ -62,7 +62,7 @@ def read_kinematics(
 
         kin, _, _ = read_video(
             path, height_m=height_m, metres_per_pixel=metres_per_pixel, side=side, cutoff_hz=cutoff_hz,
-            method=video_angles, lumbar_share=share, standing=standing_lean, progress=progress, log=log,
+            method=video_angles, lumbar_share=share, balance=balance_lean, progress=progress, log=log,
         )  # fmt: skip
         return kin
     if suffix == ".csv" and _is_kinematics_csv(path):

@@ -291,7 +291,7 @@ def kinematics_from_points(
         notes.append("no heel/toe markers: floor placed below the lowest ankle position")
     origin = np.array([np.mean(filled["ankle"][:, 0]), floor])
     travel = float(np.ptp(filled["ankle"][:, 0]))
-    if travel > 0.3:
+    if travel > IN_PLACE_TRAVEL_M:
         notes.append(
             f"the ankle travels {travel:.2f} m along the floor: muscleplan plans movements done in place "
             "(the foot stays on the floor), so keyframes far from the mean foot position will be adapted"
@@ -356,53 +356,75 @@ QUIET_STANDING_COM_M = 0.045
 QUIET_STANDING_SIGMA_M = 0.03
 """[m] How far from ``QUIET_STANDING_COM_M`` a person may stand (twice Winter's half-range: a
 lean held on purpose, a body unlike the average)."""
-STANDING_DEG = (10.0, 45.0)
-"""[deg] Knee and trunk-thigh flexion below the first: standing; above the second: not (linear
+IN_PLACE_TRAVEL_M = 0.3
+"""[m] An ankle that travels further than this along the floor is not a movement done in place
+(walking, stepping): the capture says so, and the balance prior is not applied (the COM passes
+from foot to foot)."""
+ON_FEET_FADE_M = 0.03
+"""[m] The prior holds fully where the captured COM lies in front of the heel point (with the
+thighs near horizontal, ``SEATED_THIGH_DEG``: in front of the ankle) and fades out linearly this
+far behind it: a COM behind the heel, or a body sitting back on its thighs with the COM behind
+the ankle, is held by a seat (a sit-to-stand before seat-off), not a capture error to lean
+away. (Ahead of the toes nothing holds a body: there it is the capture's lean.)"""
+SEATED_THIGH_DEG = (30.0, 45.0)
+"""[deg] Thighs within the first of horizontal: possibly seated; beyond the second: not (linear
 between)."""
-STILL_DEG_S = (60.0, 120.0)
-"""[deg/s] Fastest joint speed below the first: still; above the second: moving (linear between)."""
-STANDING_HZ = 2.0
-"""[Hz] The standing weight is low-passed here, so the lean fades in and out smoothly."""
+HEEL_M = -0.06
+"""[m] The heel ahead of the ankle when the recording has no heel point (the ``paper`` body's)."""
+BALANCE_HZ = 2.0
+"""[Hz] The prior's weight is low-passed here, so the lean fades in and out smoothly."""
 
 
-def standing_lean(kin: Kinematics, lean_sigma_deg: float) -> tuple[np.ndarray, dict | None]:
-    """The lean about the ankle [rad] (T,) that a recording's standing-still frames need to hold
-    their whole-body COM where people stand (``QUIET_STANDING_COM_M``), for a capture whose lean
-    of the whole body about the ankle is known only to ``lean_sigma_deg``: the inverse-variance
-    mean of the captured lean and that prior, taken where the body stands still and faded to
-    zero as the knees and hips flex or it moves (``STANDING_DEG``, ``STILL_DEG_S``; that weight
-    low-passed at ``STANDING_HZ``). A camera's lean of a near-vertical body is its least certain angle (a pitched or
-    rolled phone; the image height of a near-vertical segment hardly changes with its tilt),
-    while a person standing still is balanced. Returns the lean and what it did, or zeros and
-    None where the recording never stands still for ``0.3 s``."""
+def balance_lean(kin: Kinematics, lean_sigma_deg: float) -> tuple[np.ndarray, dict | None]:
+    """The lean about the ankle [rad] (T,) that brings a recording's whole-body COM toward where
+    people hold it over the foot (``QUIET_STANDING_COM_M``), for a capture whose lean of the whole
+    body about the ankle is known only to ``lean_sigma_deg``: per frame, the inverse-variance mean
+    of the captured lean and that prior.
+
+    A camera's lean of the whole body is its least certain angle (a pitched or rolled phone; the
+    image height of a near-vertical segment hardly changes with its tilt), while a person on their
+    feet keeps the COM over the mid-foot: standing still 3-6 cm in front of the ankle (Winter
+    1995), and squatting too (OpenCap's five squats ``tests/data/opencap-squats1``, under OpenSim
+    with their own model, arms included: 6.0 +- 1 cm throughout). (Moving, it is the COP that must
+    stay over the foot, but the captured COM's own acceleration is mostly the capture's noise: on
+    the OpenCap phone clip (y / g) x'' of its COM low-passed at 2 Hz is 4.8 cm in the median frame,
+    where the mocap's squats move it about 1 cm; so one spread for every frame.) Where the captured
+    COM is behind the heel, or behind the ankle with the thighs near horizontal (sitting:
+    ``ON_FEET_FADE_M``, ``SEATED_THIGH_DEG``), the prior fades out; where the ankle travels along
+    the floor (``IN_PLACE_TRAVEL_M``: walking), it is not applied. Returns the lean and what it did
+    (None: no frame on its feet, or feet that travel)."""
     rate = 1.0 / float(np.median(np.diff(kin.time)))
-    deg = np.degrees(kin.q)
-    flexion = np.maximum(deg[:, 1], deg[:, 2] + deg[:, 3])
-    speed = np.abs(np.gradient(deg, kin.time, axis=0)).max(axis=1)
-
-    def fade(x, band):
-        return np.clip((band[1] - x) / (band[1] - band[0]), 0.0, 1.0)
-
-    standing = np.clip(lowpass(fade(flexion, STANDING_DEG) * fade(speed, STILL_DEG_S), rate, STANDING_HZ), 0.0, 1.0)
-    held = standing > 0.5
-    if held.sum() < 0.3 * rate:
+    ankle = kin.points["ankle"]
+    if float(np.ptp(ankle[:, 0])) > IN_PLACE_TRAVEL_M:
         return np.zeros(len(kin.time)), None
-    d = kin.body_com - kin.points["ankle"]
+    d = kin.body_com - ankle
     reach = np.hypot(d[:, 0], d[:, 1])
-    # the lean that puts the COM at the quiet-standing place, and how sure each estimate is
+    heel = float(np.median(kin.points["heel"][:, 0] - ankle[:, 0])) if "heel" in kin.points else HEEL_M
+    thigh = kin.points["hip"] - kin.points["knee"]
+    tilt = np.degrees(np.arctan2(np.abs(thigh[:, 1]), np.abs(thigh[:, 0])))
+    low, high = SEATED_THIGH_DEG
+    sitting_back = np.clip((high - tilt) / (high - low), 0.0, 1.0)  # 1: thighs near horizontal
+    behind = (heel * (1.0 - sitting_back) - d[:, 0]).clip(min=0.0)
+    on_feet = np.clip(lowpass(np.clip(1.0 - behind / ON_FEET_FADE_M, 0.0, 1.0), rate, BALANCE_HZ), 0.0, 1.0)
+    if not (on_feet > 0.5).any():
+        return np.zeros(len(kin.time)), None
+    # the lean that puts the COM at the prior's place, and how sure each estimate is
     needed = np.arcsin(np.clip(QUIET_STANDING_COM_M / reach, -1.0, 1.0)) - np.arctan2(d[:, 0], d[:, 1])
     prior_var = (QUIET_STANDING_SIGMA_M / reach) ** 2
     measured_var = math.radians(lean_sigma_deg) ** 2
-    lean = standing * measured_var / (measured_var + prior_var) * needed
+    lean = on_feet * measured_var / (measured_var + prior_var) * needed
     after = d[:, 0] * np.cos(lean) + d[:, 1] * np.sin(lean)
+    held = on_feet > 0.5
     info = {
-        "standing_still_s": round(float(held.sum() / rate), 2),
+        "on_feet_s": round(float(held.sum() / rate), 2),
         "com_before_m": round(float(np.median(d[held, 0])), 3),
         "com_after_m": round(float(np.median(after[held])), 3),
         "lean_deg": round(float(np.degrees(np.median(lean[held]))), 1),
+        "largest_lean_deg": round(float(np.degrees(lean[np.argmax(np.abs(lean))])), 1),
         "why": (
-            f"standing still, people hold the COM {100 * QUIET_STANDING_COM_M:.1f} cm in front of the ankle "
-            f"(Winter 1995: 3-6 cm); the capture's lean about the ankle is known to about {lean_sigma_deg:g} deg"
+            f"on their feet, people hold the COM over the mid-foot, {100 * QUIET_STANDING_COM_M:.1f} cm in front of "
+            f"the ankle (Winter 1995: 3-6 cm standing still); the capture's lean about the ankle is known to about "
+            f"{lean_sigma_deg:g} deg"
         ),
     }
     return lean, info

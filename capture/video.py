@@ -23,11 +23,11 @@ from pathlib import Path
 import numpy as np
 from muscleplan.capture.kinematics import (
     LUMBAR_SHARE,
+    balance_lean,
     check_angles,
     kinematics_from_points,
     leaned_about_ankle,
     plausible_frames,
-    standing_lean,
     trunk_note,
 )
 from muscleplan.capture.pose import SIDE_VIEW_RATIO
@@ -204,8 +204,8 @@ angles: ``run`` stops (exit 2) unless forced."""
 SIDE_VIEW_LEAN_SIGMA_DEG = 4.0
 """[deg] How well the 2D method knows the whole body's lean about the ankle: the image's vertical
 is the camera's, and a phone held by hand is rolled or pitched by a few degrees. (The 3D method's
-is ``capture.world.TILT_SIGMA_DEG``.) Used to weigh the standing-balance prior
-(``capture.kinematics.standing_lean``)."""
+is ``capture.world.TILT_SIGMA_DEG``.) Used to weigh the balance prior
+(``capture.kinematics.balance_lean``)."""
 
 
 def _frontal_problem(what: str) -> str:
@@ -241,7 +241,7 @@ def kinematics_from_keypoints(
     max_gap_s: float = 0.25,
     method: str = "auto",
     lumbar_share: float = LUMBAR_SHARE,
-    standing: bool = True,
+    balance: bool = True,
 ) -> tuple[Kinematics, VideoFrame]:
     """Kinematics of the subject of ``vk`` (``capture.pose.VideoKeypoints``), and the mapping
     back onto the video.
@@ -258,8 +258,8 @@ def kinematics_from_keypoints(
     kinematics' ``video`` dict carries ``quality``: view angle, method, side and why, frames used,
     confidence, the scale and where it came from, and how the trunk was split (``trunk``: a
     keypoint model has no lumbar point; ``lumbar_share`` as in ``kinematics_from_points``).
-    ``standing``: where the subject stands still, lean the body about the ankle towards where
-    people stand with the COM (``capture.kinematics.standing_lean``; False: as captured)."""
+    ``balance``: where the subject is on their feet, lean the body about the ankle towards where
+    people hold the COM over the foot (``capture.kinematics.balance_lean``; False: as captured)."""
     excluded = np.zeros(vk.xy.shape[1], bool)
     last = None
     for _ in range(3):
@@ -267,7 +267,7 @@ def kinematics_from_keypoints(
             kin, frame, q_bad = _kinematics_from_keypoints(
                 vk, excluded, height_m=height_m, metres_per_pixel=metres_per_pixel, side=side,
                 min_confidence=min_confidence, cutoff_hz=cutoff_hz, max_gap_s=max_gap_s, method=method,
-                lumbar_share=lumbar_share, standing=standing,
+                lumbar_share=lumbar_share, balance=balance,
             )  # fmt: skip
         except InputError:
             if last is None:
@@ -294,7 +294,7 @@ def _kinematics_from_keypoints(
     max_gap_s,
     method,
     lumbar_share,
-    standing,
+    balance,
 ) -> tuple[Kinematics, VideoFrame, np.ndarray]:
     """One pass of ``kinematics_from_keypoints`` with the frames ``excluded`` (implausible angles
     found by an earlier pass) out of view; also returns, per frame used, whether its angles are
@@ -528,11 +528,11 @@ def _kinematics_from_keypoints(
             lumbar_share=lumbar_share,
         )
         mapping_origin, kin_facing = kin.origin, kin.facing
-    if standing:
-        lean, still = standing_lean(kin, world.TILT_SIGMA_DEG if use_3d else SIDE_VIEW_LEAN_SIGMA_DEG)
-        if still is not None:
-            quality["standing_lean"] = still
-            note = f"{_standing_line(still)}: {still['why']}; the lean fades out as the knees and hips flex"
+    if balance:
+        lean, leaned = balance_lean(kin, world.TILT_SIGMA_DEG if use_3d else SIDE_VIEW_LEAN_SIGMA_DEG)
+        if leaned is not None:
+            quality["balance_lean"] = leaned
+            note = f"{_balance_line(leaned)}: {leaned['why']}; none where it sits"
             kin = dataclasses.replace(leaned_about_ankle(kin, lean), notes=(*kin.notes, note))
     kin = dataclasses.replace(kin, confidence=np.minimum(kin.confidence, conf))
     quality["trunk"] = trunk_note(lumbar_share)
@@ -552,7 +552,7 @@ def read_video(
     cutoff_hz: float | None = 6.0,
     method: str = "auto",
     lumbar_share: float = LUMBAR_SHARE,
-    standing: bool = True,
+    balance: bool = True,
     model=None,
     progress=None,
     log=None,
@@ -579,19 +579,19 @@ def read_video(
         cutoff_hz=cutoff_hz,
         method=method,
         lumbar_share=lumbar_share,
-        standing=standing,
+        balance=balance,
     )
     notes = (f"video: {vk.frames} frames at {vk.fps:g} fps, a person found in {found:.0%}", *kin.notes)
     kin.video["quality"]["person_found"] = round(found, 3)
     return dataclasses.replace(kin, notes=notes), frame, vk
 
 
-def _standing_line(lean: dict) -> str:
-    """What ``capture.kinematics.standing_lean`` did (its ``info``), in one line."""
+def _balance_line(lean: dict) -> str:
+    """What ``capture.kinematics.balance_lean`` did (its ``info``), in one line."""
     return (
-        f"standing lean: COM {100 * lean['com_before_m']:.1f} -> {100 * lean['com_after_m']:.1f} cm in front of "
-        f"the ankle, the body leaned {lean['lean_deg']:+.1f} deg about it while standing still "
-        f"({lean['standing_still_s']:.1f} s)"
+        f"balance lean: COM {100 * lean['com_before_m']:.1f} -> {100 * lean['com_after_m']:.1f} cm in front of "
+        f"the ankle (medians), the body leaned {lean['lean_deg']:+.1f} deg about it (at most "
+        f"{lean['largest_lean_deg']:+.1f}) over the {lean['on_feet_s']:.1f} s on its feet"
     )
 
 
@@ -624,8 +624,8 @@ def quality_lines(quality: dict) -> list[str]:
     if height:
         lines.append(f"expert height: {height['value']} m ({height['from']}); segments from {height['segments']}")
     lines.append(f"scale: {quality.get('scale')}")
-    if quality.get("standing_lean"):
-        lines.append(f"{_standing_line(quality['standing_lean'])} (people stand with it 3-6 cm in front)")
+    if quality.get("balance_lean"):
+        lines.append(f"{_balance_line(quality['balance_lean'])} (people hold it over the mid-foot)")
     if not quality.get("plannable", True):
         lines.append(f"NOT PLANNABLE: {quality.get('problem')}")
     return lines

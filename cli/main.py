@@ -480,7 +480,7 @@ def _read_input(args):
         side=args.side,
         video_angles=args.video_angles,
         lumbar_share=args.lumbar_share,
-        standing_lean=args.standing_lean == "on",
+        balance_lean=args.balance_lean == "on",
         progress=_frame_progress(args),
         log=log,
     )
@@ -874,10 +874,10 @@ def _input_options(parser) -> None:
         "within 15 deg of the side]",
     )  # fmt: skip
     parser.add_argument(
-        "--standing-lean", choices=["on", "off"], default="on",
-        help="video: where the subject stands still, lean the body about the ankle towards where people "
-        "stand with the COM, 4.5 cm in front of the ankle (Winter 1995), as far as the capture's error of "
-        "that lean allows; the quality block says how far [on]",
+        "--balance-lean", choices=["on", "off"], default="on",
+        help="video: where the subject is on their feet, lean the body about the ankle towards where people "
+        "hold the COM, over the mid-foot 4.5 cm in front of the ankle (Winter 1995), as far as the capture's "
+        "error of that lean allows (less in fast phases, none while seated); the quality block says how far [on]",
     )  # fmt: skip
     parser.add_argument(
         "--lumbar-share", type=float, default=None,

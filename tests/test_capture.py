@@ -427,28 +427,42 @@ def _stand_squat_stand(paper, lean_deg: float = 0.0):
     return kinematics.leaned_about_ankle(kin, np.radians(lean_deg) * upright), kin
 
 
-def test_standing_still_puts_the_com_where_people_stand(paper):
-    """``standing_lean``: a capture that leans the standing body 10 deg forward about the ankle
-    (its COM 15 cm in front of it, where people stand with it 3-6 cm) is leaned back there, and only
-    there; the knee, hip and lumbar angles are untouched. A recording that stands where people do
-    is left nearly as it is, and one that never stands up is left alone."""
+def test_the_body_on_its_feet_is_leaned_to_where_people_hold_the_com(paper):
+    """``balance_lean``: a capture that leans the standing body 10 deg forward about the ankle
+    (its COM 19 cm in front of it, where people hold it 3-6 cm) is leaned back there; the knee,
+    hip and lumbar angles are untouched. A recording whose COM is where people hold it keeps its
+    ankle angle within 2 deg, a deep squat included (its COM 2-4 cm in front of the ankle), and a
+    sit-to-stand's seated stretch (the COM 15 cm behind the ankle, the thighs horizontal: a seat
+    holds it) is not leaned at all, nor is a recording whose feet travel (walking)."""
     from muscleplan.capture import kinematics
 
     leaned, truth = _stand_squat_stand(paper, 10.0)
     standing = slice(0, 80)
     ahead = lambda k: k.body_com[:, 0] - k.points["ankle"][:, 0]  # noqa: E731
     assert ahead(leaned)[standing].min() > 0.15 and 0.03 < ahead(truth)[standing].max() < 0.06
-    lean, info = kinematics.standing_lean(leaned, 8.0)
+    lean, info = kinematics.balance_lean(leaned, 8.0)
     fixed = kinematics.leaned_about_ankle(leaned, lean)
     np.testing.assert_allclose(fixed.q[:, 1:], truth.q[:, 1:], atol=1e-12)
     assert info["com_before_m"] > 0.15 and abs(info["com_after_m"] - kinematics.QUIET_STANDING_COM_M) < 0.01
     assert np.all(np.abs(ahead(fixed)[standing] - kinematics.QUIET_STANDING_COM_M) < 0.01)
     error = np.degrees(np.abs(fixed.q[:, 0] - truth.q[:, 0]))
-    assert error[standing].max() < 2.0 and error[150:250].max() < 0.5  # the deep squat: as captured
-    assert np.abs(lean[150:250]).max() < 1e-3
+    assert error[standing].max() < 2.0 and error[150:250].max() < 2.0  # the deep squat too
     np.testing.assert_allclose(fixed.body_com[:, 1], leaned.body_com[:, 1], atol=0.02)  # a turn, not a lift
-    lean, info = kinematics.standing_lean(truth, 8.0)
-    assert np.degrees(np.abs(lean)).max() < 1.0 and abs(info["com_after_m"] - info["com_before_m"]) < 0.01
-    crouched = dataclasses.replace(truth, q=truth.q + np.radians([0.0, 60.0, 50.0, 0.0]))  # never stands up
-    lean, info = kinematics.standing_lean(crouched, 8.0)
+    lean, info = kinematics.balance_lean(truth, 8.0)
+    assert np.degrees(np.abs(lean)).max() < 2.0 and abs(info["com_after_m"] - info["com_before_m"]) < 0.01
+    t, q, _ = demo.expert_sit_to_stand()
+    rise = capture.kinematics_from_angles(t, q, paper)
+    lean, info = kinematics.balance_lean(rise, 8.0)
+    seated = ahead(rise) < -0.12
+    assert seated[:50].all() and np.abs(lean[seated]).max() < 1e-3
+    assert info is not None and np.degrees(np.abs(lean)).max() < 5.0
+    first = {k: v[:1].repeat(len(t), 0) for k, v in rise.points.items()}
+    sitting = dataclasses.replace(rise, points=first, body_com=rise.body_com[:1].repeat(len(t), 0))
+    lean, info = kinematics.balance_lean(sitting, 8.0)  # never on its feet
+    assert info is None and not lean.any()
+    walk = np.linspace(0.0, 1.0, len(leaned.time))[:, None] * np.array([1.0, 0.0])  # the feet travel 1 m
+    moved = {k: v + walk for k, v in leaned.points.items()}
+    lean, info = kinematics.balance_lean(
+        dataclasses.replace(leaned, points=moved, body_com=leaned.body_com + walk), 8.0
+    )
     assert info is None and not lean.any()

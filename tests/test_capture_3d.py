@@ -65,7 +65,8 @@ def _subject_3d(view_deg: float, *, frames_q=None):
 @pytest.mark.parametrize("view", [0.0, 30.0, 60.0])
 def test_3d_angles_do_not_depend_on_the_view(view):
     vk, q = _subject_3d(view)
-    kin, _ = video.kinematics_from_keypoints(vk, method="3d", height_m=1.70)
+    # the geometry alone: the balance prior (balance_lean) would lean this squat's bottom by up to 4.4 deg
+    kin, _ = video.kinematics_from_keypoints(vk, method="3d", height_m=1.70, balance=False)
     quality = kin.video["quality"]
     assert quality["view_angle_deg"] == pytest.approx(view, abs=1.0)
     trunk_thigh = kin.q[:, 2] + kin.q[:, 3]  # hip + lumbar: split by the lumbo-pelvic rhythm
@@ -204,14 +205,15 @@ def test_opencap_oblique_phone_clip_against_mocap(opencap):
     trunk_thigh = _truth_at(kin, frame, "trunk_thigh_r_deg")
     assert rms(deg[:, 2] + deg[:, 3], trunk_thigh) < 7.5
     ankle = _truth_at(kin, frame, "ankle_dorsiflexion_r_deg")
-    # standing still the body is leaned about the ankle until its COM is where people stand
-    # (capture.kinematics.standing_lean): the standing ankle was 10.2 deg forward of the mocap's
-    # (the COM 18 cm in front of the ankle), now 3.6; ankle 6.9 -> 3.9 deg RMS, trunk lean 5.6 -> 4.3
-    lean = quality["standing_lean"]
-    assert lean["com_before_m"] > 0.15 and 0.05 < lean["com_after_m"] < 0.1 and lean["lean_deg"] < -5.0
-    assert rms(deg[:, 0], ankle) < 5.0
+    # on its feet the body is leaned about the ankle towards where people hold the COM over the
+    # foot (capture.kinematics.balance_lean): standing still the captured ankle was 10.2 deg forward
+    # of the mocap's (the COM 18 cm in front of the ankle); ankle 6.9 -> 2.4 deg RMS (3.9 with the
+    # prior on standing frames alone), the standing ankle 1.1 deg from the mocap's on average
+    lean = quality["balance_lean"]
+    assert abs(lean["com_after_m"] - kinematics.QUIET_STANDING_COM_M) < 0.01 and lean["largest_lean_deg"] < -8.0
+    assert rms(deg[:, 0], ankle) < 3.0
     standing = knee < 15.0
-    assert abs(np.mean(deg[standing, 0] - ankle[standing])) < 5.0
+    assert abs(np.mean(deg[standing, 0] - ankle[standing])) < 2.5
     # hip (pelvis-femur) and lumbar from the trunk-thigh angle by sit-to-stand's 1:3 rhythm (Tully
     # et al. 2005, read_video's default): 10.4 and 6.0 deg RMS, the hip 12 deg low at the bottom,
     # where this subject's lumbar share is 0.19; with one rigid trunk it would be 12.1
@@ -339,7 +341,7 @@ def test_image_tilt_and_its_fusion_with_the_3d_tilt():
 
 def test_the_phone_clip_is_planned_at_the_experts_pace(opencap):
     """The oblique phone clip's first repetition, retargeted and planned as ``muscleplan run`` does
-    it: standing still, its COM is where people stand (``standing_lean``; as captured 18 cm in
+    it: standing still, its COM is where people stand (``balance_lean``; as captured 18 cm in
     front of the ankle, and the plan's start then held it at the toe end of the keyframe band,
     its COP pinned there for 0.6 s and then on the heel), and its ankle, which the capture takes
     to 37.7 deg, past the body's 35, is clipped 0.5 deg inside the end (clipped onto it, the
@@ -371,19 +373,19 @@ def test_the_phone_clip_is_planned_at_the_experts_pace(opencap):
         plan.Reference(problem.reference.time, problem.reference.q, smoothing_hz=0.0)
 
 
-def test_standing_lean_option_reaches_the_capture(monkeypatch, tmp_path):
-    """`--standing-lean off` captures as is; by default the standing prior is on."""
+def test_balance_lean_option_reaches_the_capture(monkeypatch, tmp_path):
+    """`--balance-lean off` captures as is; by default the balance prior is on."""
     frontal, _ = _subject_3d(88.0)
     kin, _ = video.kinematics_from_keypoints(frontal)
     seen = []
 
     def reader(*args, **kwargs):
-        seen.append(kwargs["standing_lean"])
+        seen.append(kwargs["balance_lean"])
         return kin
 
     monkeypatch.setattr("muscleplan.capture.read_kinematics", reader)
     clip = tmp_path / "clip.mp4"
     clip.write_bytes(b"")
     assert cli.main(["run", str(clip), "--out", str(tmp_path / "a"), "--quiet"]) == 2  # filmed from the front
-    assert cli.main(["run", str(clip), "--out", str(tmp_path / "b"), "--quiet", "--standing-lean", "off"]) == 2
+    assert cli.main(["run", str(clip), "--out", str(tmp_path / "b"), "--quiet", "--balance-lean", "off"]) == 2
     assert seen == [True, False]

@@ -248,17 +248,19 @@ def test_keypoints_to_kinematics_recovers_the_angles(paper):
     vk, to_px = _synthetic(paper, q)
     assert vk.subject() == 0  # the side-view person, though the other is seen longer
     assert vk.side_view(0) < 0.01 and vk.side_view(1) > 0.5
-    exact = dict(height_m=None, metres_per_pixel=0.004, cutoff_hz=None, standing=False)
+    exact = dict(height_m=None, metres_per_pixel=0.004, cutoff_hz=None, balance=False)
     kin, frame = kinematics_from_keypoints(vk, **exact)
     np.testing.assert_allclose(kin.q, _rhythm(q), atol=1e-6)
     one, _ = kinematics_from_keypoints(vk, **exact, lumbar_share=0.0)
     np.testing.assert_allclose(one.q, q, atol=1e-6)
-    # standing where people stand (the stance's COM 3.6 cm in front of the ankle), the standing
-    # prior leans the body by under a degree, the ankle alone
+    # on its feet the balance prior leans the body about the ankle alone: by under a degree where
+    # the COM is where people hold it (the stance's 3.6 cm in front of the ankle), by 3.5 deg at
+    # the bottom of this squat, whose one-segment trunk puts the COM 2.5 cm behind that
     leaned, _ = kinematics_from_keypoints(vk, height_m=None, metres_per_pixel=0.004, cutoff_hz=None)
-    assert 0.0 < np.degrees(np.abs(leaned.q[:, 0] - kin.q[:, 0])).max() < 1.0
+    change = np.degrees(np.abs(leaned.q[:, 0] - kin.q[:, 0]))
+    assert 0.0 < change[:5].max() < 1.0 and change.max() < 4.0
     np.testing.assert_allclose(leaned.q[:, 1:], kin.q[:, 1:], atol=1e-12)
-    assert abs(leaned.video["quality"]["standing_lean"]["lean_deg"]) < 1.0
+    assert abs(leaned.video["quality"]["balance_lean"]["lean_deg"]) < 2.5  # the median frame: 1.9
     assert "1:3" in kin.video["quality"]["trunk"] and "one segment" in one.video["quality"]["trunk"]
     assert any("side: left" in n for n in kin.notes) and any("used frames 20..120" in n for n in kin.notes)
     assert frame.first_frame == 20 and frame.facing == -1.0
@@ -272,7 +274,7 @@ def test_keypoints_scale_from_height(paper):
     _, q, _ = demo.expert_squat(duration=2.0, rate=50.0)
     q[:, 3] = 0.0
     vk, _ = _synthetic(paper, q)
-    kin, frame = kinematics_from_keypoints(vk, height_m=1.80, cutoff_hz=None, standing=False)
+    kin, frame = kinematics_from_keypoints(vk, height_m=1.80, cutoff_hz=None, balance=False)
     chain = sum(
         np.linalg.norm(kin.points[b][0] - kin.points[a][0])
         for a, b in (("ankle", "knee"), ("knee", "hip"), ("hip", "shoulder"))
