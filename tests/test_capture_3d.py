@@ -367,8 +367,13 @@ def test_the_phone_clip_is_planned_at_the_experts_pace(opencap):
     m = fidelity.metrics(problem, result)
     assert abs(m["duration_s"] / m["expert_duration_s"] - 1.0) <= 0.2
     assert m["angle_rms_deg"] <= 5.0 and m["end_activation_excess"] <= 0.05
-    # measured 28 reversals/s; followed at 3.5 Hz, 56 (the plan rocked heel to toe at ~2 Hz)
-    assert m["activation_reversals_per_s"] <= 40.0
+    # measured 15 reversals/s; with the balance prior on standing-still frames alone, 28; followed
+    # at 3.5 Hz, 56 (the plan rocked heel to toe at ~2 Hz)
+    assert m["activation_reversals_per_s"] <= 22.0
+    # the descent on the extensors, not held from the heel by tibialis anterior: 6% of its effort
+    # (19% with the prior on standing frames alone: the COM 2 cm behind the ankle, TA at 0.4)
+    descent = next(v for k, v in m["activation_share"].items() if k.startswith("start->"))
+    assert descent["tibialis_anterior"] <= 0.12
     with pytest.raises(InputError, match="smoothing"):
         plan.Reference(problem.reference.time, problem.reference.q, smoothing_hz=0.0)
 
