@@ -33,9 +33,9 @@ def adapt(
     3. If the whole-body COM, extrapolated for its speed at the target (``com_lead``; the COM
        itself at the first and the last target, where the plan is at rest), is then not over
        the foot (heel + margin .. toe - margin), the other joints move as little as possible
-       (least squares in angle) to bring it back (not for a seated target, ``seat`` "on": the
-       seat carries it; at seat-off, ``seat`` "off", the hip and lumbar alone where they can, so
-       that the thighs stay where they sat).
+       (least squares in angle) to bring it ``REBALANCE_INSIDE_M`` inside that band (not for a
+       seated target, ``seat`` "on": the seat carries it; at seat-off, ``seat`` "off", the hip
+       and lumbar alone where they can, so that the thighs stay where they sat).
        The 4 cm default margin leaves room to arrive at the pose: a keyframe at rest right at
        the heel is reachable in statics but hardly in dynamics (planning failed far more often).
        With the expert's ``motion`` (time [s] (T,), q [rad] (T, 4), the frames the targets'
@@ -103,6 +103,14 @@ def adapt(
 TRUNK_JOINTS = np.array([False, False, True, True])
 """Hip and lumbar: the joints that lean the trunk over the thighs."""
 
+REBALANCE_INSIDE_M = 0.03
+"""[m] A pose that must be moved to balance (but seat-off) is brought this much further inside the
+band than its edge (or to the band's middle, if narrower): on the edge its COP is left no room for the
+plan's own dynamics. (OpenCap's five squats, ``tests/data/opencap-squats1``, with the chain
+summed from the recorded ankle: repetition 5's bottom, moved onto the edge, was planned only by
+the search, in 6.64 s against the expert's 1.67; moved 3 cm inside, its motion was followed, in
+1.94 s, and the four others at 8-10% less effort.)"""
+
 
 def over_the_foot(
     user: sim.Model,
@@ -117,10 +125,12 @@ def over_the_foot(
 ) -> tuple[np.ndarray, list]:
     """Pose q (target ``name``) with its whole-body COM, extrapolated by ``lead`` [m]
     (``com_lead``), over the foot (heel + margin .. toe - margin), and the COP its motion needs
-    there, ``cop_lead`` [m] ahead of the COM (``cop_leads``; None: not judged), too: the
-    ``free`` joints move as little as possible (``sim.rebalance_pose``); with ``seat_off`` (a
-    pose leaving a seat) the hip and lumbar alone where they can, so that the thighs stay where
-    they sat. Returns the pose and the changes (none when it already is)."""
+    there, ``cop_lead`` [m] ahead of the COM (``cop_leads``; None: not judged), too. If it is
+    not, the ``free`` joints move as little as possible (``sim.rebalance_pose``) to bring both
+    ``REBALANCE_INSIDE_M`` inside that band; with ``seat_off`` (a pose leaving a seat) onto the
+    band, and the hip and lumbar alone where they can, so that the thighs stay where they sat (3
+    cm further, the synthetic rise's seat-off came 0.24 s early: its trunk leant further). Returns the pose and
+    the changes (none when it already is)."""
     lo_x, hi_x = user.heel_x + balance_margin, user.toe_x - balance_margin
     ahead = (lead,) if cop_lead is None else (lead, cop_lead)
     # the COM's own interval: both extrapolations over the foot (the middle if none can be)
@@ -131,6 +141,9 @@ def over_the_foot(
     if lo_com <= com_x <= hi_com:
         return q, []
     free = np.asarray(free, bool) & ~user.joint_locked
+    if not seat_off:  # leaving a seat the trunk's momentum carries it on: moved to the band
+        inside = min(REBALANCE_INSIDE_M, 0.5 * (hi_com - lo_com))
+        lo_com, hi_com = lo_com + inside, hi_com - inside
     if seat_off:
         try:
             after = sim.rebalance_pose(user, q, free & TRUNK_JOINTS, lo_com, hi_com)

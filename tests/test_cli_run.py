@@ -94,6 +94,17 @@ def test_run_on_a_real_ik_result_without_its_pelvis(tmp_path):
     assert reasons and all("the COP its recorded motion needs there" in r for r in reasons)
     fid = summary["fidelity"]
     assert abs(fid["duration_s"] / fid["expert_duration_s"] - 1.0) <= 0.2 and fid["end_activation_excess"] <= 0.05
+    # repetition 5, its COP 0.184 m ahead at the bottom: moved 3 cm inside the band
+    # (retarget.adapt.REBALANCE_INSIDE_M), not onto its edge (0.170 m), it too is followed at the
+    # expert's pace (1.94 s against 1.67); moved onto the edge it was planned only by the search,
+    # in 6.64 s
+    out = tmp_path / "rep5"
+    assert main(["run", str(legs), "--rep", "5", "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "plan.json").read_text())
+    moved = [c["reason"] for c in summary["inputs"]["adaptations"] if c["keyframe"].startswith("deepest")]
+    assert moved and all("now +0.140 m" in r for r in moved)
+    fid = summary["fidelity"]
+    assert summary["complete"] and abs(fid["duration_s"] / fid["expert_duration_s"] - 1.0) <= 0.2
 
 
 def test_a_walk_is_not_planned(tmp_path, capsys):

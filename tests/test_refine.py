@@ -585,9 +585,9 @@ def test_real_squat_anchored_on_its_pelvis_balances_mid_foot(tmp_path):
     """The real squat with its pelvis tilt (as OpenCap's .mot has it): the chain is anchored on
     the pelvis, not summed from the recorded ankle angle, so the trunk leans as the recording's
     torso does (within 1 deg; summed from the foot: 6.4 deg further forward at the deepest pose),
-    and at the bottom the plan's COP is mid-foot instead of on the band at the toe that the
-    balance correction leaves (measured: 7.2 cm in front of the ankle against 17.0 cm), for
-    less effort (0.62 against 0.99) and less correction of the expert's poses."""
+    and at the bottom the plan's COP is further back than where the balance correction leaves
+    the foot-summed chain's (measured: 7.1 cm in front of the ankle against 9.5 cm), for less
+    effort (0.62 against 0.76) and less correction of the expert's poses."""
     table = pd.read_csv(Path(__file__).parent / "data" / "opencap-squat" / "mocap_angles.csv")
     plans = {}
     for pelvis in (True, False):
@@ -603,9 +603,12 @@ def test_real_squat_anchored_on_its_pelvis_balances_mid_foot(tmp_path):
     bottom = {k: int(np.argmax(r.q[:, 1])) for k, (_, r) in plans.items()}
     cop = {k: float(r.cop[bottom[k]]) for k, (_, r) in plans.items()}
     toe = problem.model.toe_x
-    assert cop[True] < toe - 0.1 < cop[False], cop
+    # summed from the foot, the deepest pose is moved back 3 cm inside the keyframe band
+    # (retarget.adapt.REBALANCE_INSIDE_M): its COP 9.5 cm in front of the ankle (17.0 on the band's
+    # edge before), for effort 0.76 (0.94 on the edge); anchored on the pelvis, 7.1 cm and 0.62
+    assert cop[True] < cop[False] < toe - 0.1, cop
     effort = {k: fidelity.metrics(p, r)["effort"] for k, (p, r) in plans.items()}
-    assert effort[True] < 0.8 * effort[False], effort
+    assert effort[True] < 0.85 * effort[False], effort
     change = {k: r.stats["refinement"]["tried"][-1]["balance_change_deg"] for k, (_, r) in plans.items()}
     assert change[True] < change[False], change
 
@@ -633,7 +636,7 @@ def test_balanced_smooths_the_com_path_of_a_real_recording(tmp_path):
     smoothed, change = cop_rate(refine.BALANCE_COM_HZ)
     edges_only, _ = cop_rate(None)
     assert smoothed <= 0.6 < 1.0 <= edges_only, (smoothed, edges_only)
-    assert change < np.radians(3.0)
+    assert change < np.radians(3.5)  # 3.3 deg: the deepest keyframe, moved inside the band, bends the motion
 
 
 def test_keyframe_is_reached_at_the_nominals_time(tmp_path):

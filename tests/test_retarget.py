@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from muscleplan import demo, retarget, sim
 from muscleplan.errors import InputError
+from muscleplan.retarget.adapt import REBALANCE_INSIDE_M
 
 BASE = {"user": {"height_m": 1.70, "mass_kg": 65.0, "sex": "female"}}
 
@@ -77,7 +78,9 @@ def test_balance_adaptation_moves_other_joints():
     assert retarget.whole_body_com(user, q[None])[0, 0] < user.heel_x + 0.02
     result = retarget.adapt([target], user)
     x = retarget.whole_body_com(user, result.targets[0].q[None])[0, 0]
-    assert user.heel_x + 0.02 - 1e-6 <= x <= user.toe_x - 0.02 + 1e-6
+    # brought REBALANCE_INSIDE_M inside the band (heel + 4 cm margin), not onto its edge
+    inside = user.heel_x + 0.04 + REBALANCE_INSIDE_M
+    assert x == pytest.approx(inside, abs=1e-4) and x <= user.toe_x - 0.04
     assert result.changes and all("balance" in c.reason for c in result.changes)
 
 
@@ -276,6 +279,6 @@ def test_a_keyframe_where_the_com_turns_back_is_judged_by_its_cop(paper):
     lead = cop_leads(paper, t, q, 1.0)[front]
     assert 0.05 < lead < 0.07
     x = retarget.whole_body_com(paper, moved.q[None])[0, 0]
-    assert x + lead == pytest.approx(hi, abs=1e-4)
+    assert x + lead == pytest.approx(hi - REBALANCE_INSIDE_M, abs=1e-4)  # inside the band, not on its edge
     assert result.changes and all("the COP its recorded motion needs there" in c.reason for c in result.changes)
     assert all(c.target == "front" for c in result.changes)
