@@ -385,10 +385,11 @@ def balance_lean(kin: Kinematics, lean_sigma_deg: float) -> tuple[np.ndarray, di
     image height of a near-vertical segment hardly changes with its tilt), while a person on their
     feet keeps the COM over the mid-foot: standing still 3-6 cm in front of the ankle (Winter
     1995), and squatting too (OpenCap's five squats ``tests/data/opencap-squats1``, under OpenSim
-    with their own model, arms included: 6.0 +- 1 cm throughout). (Moving, it is the COP that must
-    stay over the foot, but the captured COM's own acceleration is mostly the capture's noise: on
-    the OpenCap phone clip (y / g) x'' of its COM low-passed at 2 Hz is 4.8 cm in the median frame,
-    where the mocap's squats move it about 1 cm; so one spread for every frame.) Where the captured
+    with their own model, arms included: 4.9 +- 1.4 cm throughout, 0.9-7.4 cm;
+    ``tools/opencap_com.py``). (Moving, it is the COP that must stay over the foot, but the
+    captured COM's own acceleration is mostly the capture's noise: on the OpenCap phone clip
+    (y / g) x'' of its COM low-passed at 2 Hz is 4.8 cm in the median frame, more than the whole
+    range the mocap's squats keep the COM in; so one spread for every frame.) Where the captured
     COM is behind the heel, or behind the ankle with the thighs near horizontal (sitting:
     ``ON_FEET_FADE_M``, ``SEATED_THIGH_DEG``), the prior fades out; where the ankle travels along
     the floor (``IN_PLACE_TRAVEL_M``: walking), it is not applied. Returns the lean and what it did
