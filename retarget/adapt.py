@@ -33,7 +33,8 @@ def adapt(
     3. If the whole-body COM, extrapolated for its speed at the target (``com_lead``; the COM
        itself at the first and the last target, where the plan is at rest), is then not over
        the foot (heel + margin .. toe - margin), the other joints move as little as possible
-       (least squares in angle) to bring it ``REBALANCE_INSIDE_M`` inside that band (not for a
+       (least squares in angle) to bring it back, a keyframe passed moving
+       ``REBALANCE_INSIDE_M`` inside that band (not for a
        seated target, ``seat`` "on": the seat carries it; at seat-off, ``seat`` "off", the hip
        and lumbar alone where they can, so that the thighs stay where they sat).
        The 4 cm default margin leaves room to arrive at the pose: a keyframe at rest right at
@@ -92,8 +93,10 @@ def adapt(
                 f"energy ratio: COM height drop matched to the expert's {100 * ratio:.1f}% of standing COM height",
             )
         if target.seat != "on":  # a seat carries a seated pose
+            # passed moving (but leaving a seat, its trunk's momentum carrying it): well inside
+            inside = REBALANCE_INSIDE_M if passed and target.seat != "off" else 0.0
             q, moved = over_the_foot(user, target.name, q, lead, ~clamped, seat_off=target.seat == "off",
-                                     balance_margin=balance_margin, cop_lead=cop_lead)  # fmt: skip
+                                     balance_margin=balance_margin, cop_lead=cop_lead, inside=inside)  # fmt: skip
             changes += moved
         com = sim.kinematics(user, q[None]).body_pos[0]
         out.append(dataclasses.replace(target, q=q, qd=qd, com=com))
@@ -104,12 +107,15 @@ TRUNK_JOINTS = np.array([False, False, True, True])
 """Hip and lumbar: the joints that lean the trunk over the thighs."""
 
 REBALANCE_INSIDE_M = 0.03
-"""[m] A pose that must be moved to balance (but seat-off) is brought this much further inside the
-band than its edge (or to the band's middle, if narrower): on the edge its COP is left no room for the
-plan's own dynamics. (OpenCap's five squats, ``tests/data/opencap-squats1``, with the chain
-summed from the recorded ankle: repetition 5's bottom, moved onto the edge, was planned only by
-the search, in 6.64 s against the expert's 1.67; moved 3 cm inside, its motion was followed, in
-1.94 s, and the four others at 8-10% less effort.)"""
+"""[m] A keyframe passed moving that must be moved to balance is brought this much further inside
+the band than its edge (or to the band's middle, if narrower): on the edge its COP is left no room
+for the plan's own dynamics. (OpenCap's five squats, ``tests/data/opencap-squats1``, with the
+chain summed from the recorded ankle: repetition 5's bottom, moved onto the edge, was planned only
+by the search, in 6.64 s against the expert's 1.67; moved 3 cm inside, its motion was followed, in
+1.94 s, and the four others at 8-10% less effort.) Not seat-off, which the trunk's momentum
+carries on (3 cm further, the synthetic rise's seat-off came 0.24 s early: its trunk leant
+further), nor the start and the end, held at rest (Moco's squat pose, the start of its rise on
+``moco-squat``, would turn 3 deg more)."""
 
 
 def over_the_foot(
@@ -122,14 +128,15 @@ def over_the_foot(
     seat_off: bool = False,
     balance_margin: float = 0.04,
     cop_lead: float | None = None,
+    inside: float = 0.0,
 ) -> tuple[np.ndarray, list]:
     """Pose q (target ``name``) with its whole-body COM, extrapolated by ``lead`` [m]
     (``com_lead``), over the foot (heel + margin .. toe - margin), and the COP its motion needs
     there, ``cop_lead`` [m] ahead of the COM (``cop_leads``; None: not judged), too. If it is
     not, the ``free`` joints move as little as possible (``sim.rebalance_pose``) to bring both
-    ``REBALANCE_INSIDE_M`` inside that band; with ``seat_off`` (a pose leaving a seat) onto the
-    band, and the hip and lumbar alone where they can, so that the thighs stay where they sat (3
-    cm further, the synthetic rise's seat-off came 0.24 s early: its trunk leant further). Returns the pose and
+    ``inside`` [m] inside that band (at most to its middle; ``adapt`` asks ``REBALANCE_INSIDE_M``
+    of a keyframe passed moving); with ``seat_off`` (a pose leaving a seat) the hip and lumbar
+    alone where they can, so that the thighs stay where they sat. Returns the pose and
     the changes (none when it already is)."""
     lo_x, hi_x = user.heel_x + balance_margin, user.toe_x - balance_margin
     ahead = (lead,) if cop_lead is None else (lead, cop_lead)
@@ -141,9 +148,8 @@ def over_the_foot(
     if lo_com <= com_x <= hi_com:
         return q, []
     free = np.asarray(free, bool) & ~user.joint_locked
-    if not seat_off:  # leaving a seat the trunk's momentum carries it on: moved to the band
-        inside = min(REBALANCE_INSIDE_M, 0.5 * (hi_com - lo_com))
-        lo_com, hi_com = lo_com + inside, hi_com - inside
+    inside = min(inside, 0.5 * (hi_com - lo_com))
+    lo_com, hi_com = lo_com + inside, hi_com - inside
     if seat_off:
         try:
             after = sim.rebalance_pose(user, q, free & TRUNK_JOINTS, lo_com, hi_com)

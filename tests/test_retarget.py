@@ -1,5 +1,6 @@
 """retarget: profiles, the user's body, keyframe identification and adaptation."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -78,10 +79,13 @@ def test_balance_adaptation_moves_other_joints():
     assert retarget.whole_body_com(user, q[None])[0, 0] < user.heel_x + 0.02
     result = retarget.adapt([target], user)
     x = retarget.whole_body_com(user, result.targets[0].q[None])[0, 0]
-    # brought REBALANCE_INSIDE_M inside the band (heel + 4 cm margin), not onto its edge
-    inside = user.heel_x + 0.04 + REBALANCE_INSIDE_M
-    assert x == pytest.approx(inside, abs=1e-4) and x <= user.toe_x - 0.04
+    assert x == pytest.approx(user.heel_x + 0.04, abs=1e-4)  # at rest: onto the band (heel + 4 cm)
     assert result.changes and all("balance" in c.reason for c in result.changes)
+    # passed on the way (between the start and the end), brought REBALANCE_INSIDE_M further inside
+    stand = dataclasses.replace(target, name="stand", q=np.zeros(4))
+    passed = retarget.adapt([stand, target, stand], user).targets[1]
+    x = retarget.whole_body_com(user, passed.q[None])[0, 0]
+    assert x == pytest.approx(user.heel_x + 0.04 + REBALANCE_INSIDE_M, abs=1e-4)
 
 
 def test_identification_finds_deepest_frame(paper):
