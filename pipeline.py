@@ -322,6 +322,42 @@ def _model(base_name: str, profile: dict | None, *, origin: str = "profile") -> 
     return retarget.build_user_model(parsed, base)
 
 
+BODY_NOTE_M = 0.03
+"""[m] An angle file planned on a preset's own body (no ``--user``) gets a note when that body puts
+a keyframe's COM this much or more further from the ankle than an average adult's would be with
+the same angles (``body_note``)."""
+AVERAGE_ADULT = {"user": {"height_m": 1.75, "mass_kg": 70.0, "sex": "male", "name": "average adult"}}
+"""The body ``body_note`` compares with: de Leva's (1996) proportions under the preset's muscles."""
+
+
+def body_note(keyframes, model: sim.Model, base_name: str) -> str | None:
+    """For joint angles planned on ``model``, a preset's own body: a line saying so when, at a
+    keyframe, its whole-body COM lies ``BODY_NOTE_M`` or more from where an average adult's
+    (``AVERAGE_ADULT``) would with the same angles, else None. The ``paper`` body (the seed's:
+    1.93 m tall, 66 kg, no arms, a 0.85 m trunk) carries a forward-leaning trunk further forward:
+    at the bottom of OpenCap's squats (``tests/data/opencap-squats1``, the trunk near horizontal)
+    its COM is 13.2 cm in front of the ankle, the adult's 6.9, and OpenSim's under OpenCap's own
+    model 6.3 (``tools/opencap_com.py``); the paper body's COM then lies over its knee, the rise
+    needs no knee extension moment, and its vasti stay silent (1% of the rise's effort, 26% of
+    the adult's peak activation on it)."""
+    adult = _model(base_name, AVERAGE_ADULT, origin="AVERAGE_ADULT")
+    q = np.stack([k.q for k in keyframes])
+    mine, theirs = sim.whole_body_com(model, q)[:, 0], sim.whole_body_com(adult, q)[:, 0]
+    worst = int(np.argmax(np.abs(mine - theirs)))
+    if abs(mine[worst] - theirs[worst]) < BODY_NOTE_M:
+        return None
+
+    def where(x):
+        return f"{100 * abs(x):.1f} cm {'in front of' if x >= 0 else 'behind'} the ankle"
+
+    return (
+        f"body: planned on the {model.name!r} preset's own body ({model.total_mass:.0f} kg, no --user): at "
+        f"{keyframes[worst].name!r} its COM lies {where(mine[worst])}, an average adult's (de Leva, 1.75 m) "
+        f"{where(theirs[worst])} with the same angles, and its muscles carry the motion accordingly; plan for a "
+        "body like yours with --user"
+    )
+
+
 def trunk_by_movement(kin, model: sim.Model):
     """``kin`` (``capture.read_kinematics`` with no ``lumbar_share`` given) with the trunk-thigh
     flexion of markers or video without a lumbar point split by the rhythm of the movement it
@@ -480,6 +516,11 @@ def retarget_kinematics(
                 changes += kept
                 keyframes[i + 1], kept = seat_off_in_place(user, keyframes[i], keyframes[i + 1])
                 changes += kept
+    notes = tuple(kin.notes)
+    # no body given: the preset's own, the seed's for paper (moco-squat's is OpenSim's human model)
+    if angles_only and user_dict is None and base_name == "paper":
+        line = body_note(keyframes, user, base_name)
+        notes += () if line is None else (line,)
     return Targets(
         source=source,
         base_preset=base_name,
@@ -489,7 +530,7 @@ def retarget_kinematics(
         keyframes=tuple(keyframes),
         changes=tuple(changes),
         expert=ExpertMotion(kin.time, kin.q),
-        capture_notes=tuple(kin.notes),
+        capture_notes=notes,
         video=None if kin.video is None else video_block(kin, adapted.targets[0].time),
         seat=seat_doc,
     )

@@ -551,6 +551,9 @@ def _plan_targets(args, targets, input_files) -> int:
             file=sys.stderr,
             flush=True,
         )
+        for note in targets.capture_notes:
+            if note.startswith("body:"):  # pipeline.body_note: what the preset's own body does
+                print(f"  {note}", file=sys.stderr)
     inputs = {
         "source": targets.source,
         "capture_notes": list(targets.capture_notes),

@@ -4,10 +4,12 @@ import json
 
 import numpy as np
 import pytest
-from muscleplan import demo, sim
+from muscleplan import capture, demo, pipeline, retarget, sim
 from muscleplan.cli.main import main
 
 from tests.test_capture import marker_table, noisy_marker_csv, write_csv
+
+ADULT_USER = retarget.profile_from_dict({"user": {"height_m": 1.75, "mass_kg": 75.0, "sex": "male"}}, origin="test")
 
 
 @pytest.fixture(scope="module")
@@ -67,6 +69,13 @@ def test_run_on_a_real_opencap_ik_result(tmp_path):
     assert travel and 0.0 < float(travel[0].split()[3]) < 0.06
     fid = summary["fidelity"]
     assert fid["duration_s"] <= 1.2 * fid["expert_duration_s"] and fid["end_activation_excess"] <= 0.05
+    # no --user: planned on the seed's body, whose trunk carries the COM at the bottom 13.2 cm in
+    # front of the ankle, where an average adult's would be 6.9 cm (pipeline.body_note); the note
+    # says so and points to --user, and is not there when a body is given
+    body = [n for n in summary["inputs"]["capture_notes"] if n.startswith("body:")]
+    assert body and "13.2 cm in front of the ankle" in body[0] and "6.9 cm" in body[0] and "--user" in body[0]
+    targets = pipeline.retarget_kinematics(capture.read_kinematics(mot), source=str(mot), user_profile=ADULT_USER)
+    assert not any(n.startswith("body:") for n in targets.capture_notes)
 
 
 def test_run_on_a_real_ik_result_without_its_pelvis(tmp_path):
