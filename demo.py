@@ -100,14 +100,16 @@ def user_keyframes(user: sim.Model, expert_body: sim.Model, t, q):
     """The expert's squat identified on the expert's body, adapted to ``user`` (retarget)."""
     from muscleplan import pipeline, retarget
 
-    targets = retarget.identify_keyframes(t, q, expert_body)[1:]  # the start is the user's own stance
-    adapted = retarget.adapt(targets, user)
+    # adapted with the start, so that the squat is judged as a keyframe passed on the way; the
+    # start itself is then dropped: the plan starts from the user's own stance
+    adapted = retarget.adapt(retarget.identify_keyframes(t, q, expert_body), user)
+    start, *targets = adapted.targets
     names = {"deepest": "squat", "end": "stand"}
     keyframes = []
-    for i, target in enumerate(adapted.targets):
-        kf = pipeline.keyframe_from_target(target, last=i == len(adapted.targets) - 1)
+    for i, target in enumerate(targets):
+        kf = pipeline.keyframe_from_target(target, last=i == len(targets) - 1)
         keyframes.append(dataclasses.replace(kf, name=names.get(target.name, target.name)))
-    return tuple(keyframes), adapted.changes
+    return tuple(keyframes), tuple(c for c in adapted.changes if c.target != start.name)
 
 
 def demo_problem(model: sim.Model, *, expert_body=None, stance_deg=STANCE_DEG):

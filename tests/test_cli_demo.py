@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 from muscleplan.cli.main import main
+from muscleplan.retarget.adapt import REBALANCE_INSIDE_M
 
 FILES = [
     "plan.json",
@@ -184,6 +185,24 @@ def test_demo_with_user_profile(tmp_path):
     motion = _rows(out / "motion.csv")
     # the head of a 1.80 m person standing: its COM about 1.6-1.7 m above the floor
     assert 1.55 < float(motion[0]["head_com_y_m"]) < 1.8
+    # the squat is a keyframe passed on the way (retarget.adapt is given the start too): moved
+    # REBALANCE_INSIDE_M inside the band, not onto its edge
+    (moved,) = {a["reason"] for a in summary["inputs"]["adaptations"] if a["keyframe"] == "deepest"}
+    band, now = moved.split("(")[-1].split(" m); now ")  # "... (lo..hi m); now x m"
+    low, high = (float(v) for v in band.split(".."))
+    now = float(now.split()[0])
+    assert min(abs(now - low), abs(high - now)) == pytest.approx(REBALANCE_INSIDE_M, abs=1e-3), moved
+
+
+def test_demo_on_the_moco_model_keeps_the_experts_pace(tmp_path):
+    """The built-in squat carried over to ``moco-squat``: its squat, a keyframe passed on the
+    way, is judged so and moved 3 cm inside the band; planned in 3.04 s against the expert's
+    3.0 (judged as at rest, it was moved onto the band's edge and took 3.94 s)."""
+    out = tmp_path / "moco"
+    assert main(["demo", "--model", "moco-squat", "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "plan.json").read_text())
+    fid = summary["fidelity"]
+    assert summary["complete"] and abs(fid["duration_s"] / fid["expert_duration_s"] - 1.0) <= 0.2
 
 
 def test_demo_writes_the_excitations_of_its_activation_dynamics(tmp_path, demo_out):
