@@ -375,7 +375,9 @@ BALANCE_HZ = 2.0
 """[Hz] The prior's weight is low-passed here, so the lean fades in and out smoothly."""
 
 
-def balance_lean(kin: Kinematics, lean_sigma_deg: float) -> tuple[np.ndarray, dict | None]:
+def balance_lean(
+    kin: Kinematics, lean_sigma_deg: float, *, travel_m: float | None = None
+) -> tuple[np.ndarray, dict | None]:
     """The lean about the ankle [rad] (T,) that brings a recording's whole-body COM toward where
     people hold it over the foot (``QUIET_STANDING_COM_M``), for a capture whose lean of the whole
     body about the ankle is known only to ``lean_sigma_deg``: per frame, the inverse-variance mean
@@ -392,11 +394,13 @@ def balance_lean(kin: Kinematics, lean_sigma_deg: float) -> tuple[np.ndarray, di
     range the mocap's squats keep the COM in; so one spread for every frame.) Where the captured
     COM is behind the heel, or behind the ankle with the thighs near horizontal (sitting:
     ``ON_FEET_FADE_M``, ``SEATED_THIGH_DEG``), the prior fades out; where the ankle travels along
-    the floor (``IN_PLACE_TRAVEL_M``: walking), it is not applied. Returns the lean and what it did
-    (None: no frame on its feet, or feet that travel)."""
+    the floor (``IN_PLACE_TRAVEL_M``: walking; ``travel_m`` where ``kin`` holds the ankle still, as
+    the 3D method does: how far it travels in the image), it is not applied. Returns the lean and
+    what it did (None: no frame on its feet, or feet that travel)."""
     rate = 1.0 / float(np.median(np.diff(kin.time)))
     ankle = kin.points["ankle"]
-    if float(np.ptp(ankle[:, 0])) > IN_PLACE_TRAVEL_M:
+    travel = float(np.ptp(ankle[:, 0])) if travel_m is None else travel_m
+    if travel > IN_PLACE_TRAVEL_M:
         return np.zeros(len(kin.time)), None
     d = kin.body_com - ankle
     reach = np.hypot(d[:, 0], d[:, 1])

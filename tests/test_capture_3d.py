@@ -78,6 +78,20 @@ def test_3d_angles_do_not_depend_on_the_view(view):
     assert "1:3" in quality["trunk"] and "Tully" in quality["trunk"]
 
 
+def test_a_walk_filmed_for_the_3d_method_is_not_leaned():
+    """The 3D method holds the ankle still (world landmarks are hip-centred), so the balance
+    prior (``balance_lean``) reads how far the ankle travels off the image: the built-in squat
+    filmed 30 deg off the side is leaned, the same keypoints drifting 1 m across the image (a
+    walk's feet, 2 px/cm) are not."""
+    vk, _ = _subject_3d(30.0)
+    kin, _ = video.kinematics_from_keypoints(vk, method="3d", height_m=1.70)
+    assert kin.video["quality"]["balance_lean"]["on_feet_s"] > 1.0
+    drift = np.linspace(0.0, 200.0, vk.xy.shape[1])[None, :, None, None] * np.array([1.0, 0.0])
+    walking = dataclasses.replace(vk, xy=vk.xy + drift)
+    kin, _ = video.kinematics_from_keypoints(walking, method="3d", height_m=1.70)
+    assert "balance_lean" not in kin.video["quality"]
+
+
 def test_image_heights_undo_the_3d_points_compressed_depth():
     """Monocular 3D points lose depth. With the world points' depth (the camera's z) shrunk to 60%
     about the hips, 60 deg from the side (about what BlazePose does to the OpenCap clip's trunk
