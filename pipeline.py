@@ -338,8 +338,8 @@ def body_note(keyframes, model: sim.Model, base_name: str) -> str | None:
     at the bottom of OpenCap's squats (``tests/data/opencap-squats1``, the trunk near horizontal)
     its COM is 13.2 cm in front of the ankle, the adult's 6.9, and OpenSim's under OpenCap's own
     model 6.3 (``tools/opencap_com.py``); the paper body's COM then lies over its knee, the rise
-    needs no knee extension moment, and its vasti stay silent (1% of the rise's effort, 26% of
-    the adult's peak activation on it)."""
+    needs no knee extension moment, and its vasti stay silent (1% of the rise's effort; planned
+    for that adult, they peak at 0.26)."""
     adult = _model(base_name, AVERAGE_ADULT, origin="AVERAGE_ADULT")
     q = np.stack([k.q for k in keyframes])
     mine, theirs = sim.whole_body_com(model, q)[:, 0], sim.whole_body_com(adult, q)[:, 0]

@@ -411,7 +411,8 @@ def balance_lean(
     sitting_back = np.clip((high - tilt) / (high - low), 0.0, 1.0)  # 1: thighs near horizontal
     behind = (heel * (1.0 - sitting_back) - d[:, 0]).clip(min=0.0)
     on_feet = np.clip(lowpass(np.clip(1.0 - behind / ON_FEET_FADE_M, 0.0, 1.0), rate, BALANCE_HZ), 0.0, 1.0)
-    if not (on_feet > 0.5).any():
+    held = on_feet > 0.5
+    if not held.any():
         return np.zeros(len(kin.time)), None
     # the lean that puts the COM at the prior's place, and how sure each estimate is
     needed = np.arcsin(np.clip(QUIET_STANDING_COM_M / reach, -1.0, 1.0)) - np.arctan2(d[:, 0], d[:, 1])
@@ -419,7 +420,6 @@ def balance_lean(
     measured_var = math.radians(lean_sigma_deg) ** 2
     lean = on_feet * measured_var / (measured_var + prior_var) * needed
     after = d[:, 0] * np.cos(lean) + d[:, 1] * np.sin(lean)
-    held = on_feet > 0.5
     info = {
         "on_feet_s": round(float(held.sum() / rate), 2),
         "com_before_m": round(float(np.median(d[held, 0])), 3),

@@ -529,11 +529,11 @@ def _kinematics_from_keypoints(
         )
         mapping_origin, kin_facing = kin.origin, kin.facing
     if balance:
-        # the 3D method holds the ankle still: how far it travels is read off the image
-        ankle_x = points["ankle"][:, 0]  # the frames used
-        travel = float(np.nanmax(ankle_x) - np.nanmin(ankle_x)) * metres_per_pixel
-        sigma = world.TILT_SIGMA_DEG if use_3d else SIDE_VIEW_LEAN_SIGMA_DEG
-        lean, leaned = balance_lean(kin, sigma, travel_m=travel if use_3d else None)
+        travel, sigma = None, SIDE_VIEW_LEAN_SIGMA_DEG
+        if use_3d:  # the 3D method holds the ankle still: how far it travels is read off the image
+            ankle_x = points["ankle"][:, 0]  # the frames used
+            travel, sigma = float(np.nanmax(ankle_x) - np.nanmin(ankle_x)) * metres_per_pixel, world.TILT_SIGMA_DEG
+        lean, leaned = balance_lean(kin, sigma, travel_m=travel)
         if leaned is not None:
             quality["balance_lean"] = leaned
             note = f"{_balance_line(leaned)}: {leaned['why']}; none where it sits"

@@ -33,10 +33,10 @@ def adapt(
     3. If the whole-body COM, extrapolated for its speed at the target (``com_lead``; the COM
        itself at the first and the last target, where the plan is at rest), is then not over
        the foot (heel + margin .. toe - margin), the other joints move as little as possible
-       (least squares in angle) to bring it back, a keyframe passed moving
-       ``REBALANCE_INSIDE_M`` inside that band (not for a
-       seated target, ``seat`` "on": the seat carries it; at seat-off, ``seat`` "off", the hip
-       and lumbar alone where they can, so that the thighs stay where they sat).
+       (least squares in angle) to bring it back, a keyframe passed moving ``REBALANCE_INSIDE_M``
+       inside that band (not for a seated target, ``seat`` "on": the seat carries it; at
+       seat-off, ``seat`` "off", the hip and lumbar alone where they can, so that the thighs
+       stay where they sat).
        The 4 cm default margin leaves room to arrive at the pose: a keyframe at rest right at
        the heel is reachable in statics but hardly in dynamics (planning failed far more often).
        With the expert's ``motion`` (time [s] (T,), q [rad] (T, 4), the frames the targets'
