@@ -79,6 +79,11 @@ def plan_status(summary: dict) -> str:
     return "ok" if summary.get("complete") and summary.get("feasible") else "incomplete"
 
 
+SEATED_FEET_NOTE_S = 0.02
+"""[s] How long the feet's own COP must lie outside the foot while seated
+(``fidelity.seated_feet_outside``) before ``plain_words`` says so (a step or two at a seat's
+touch-down or seat-off is the transition, not the plan)."""
+
 SHOE_FRICTION = 0.8
 """[-] About the most friction a shoe on a dry floor gives (the ratio of horizontal to vertical
 force); ``plain_words`` warns of a plan that needs more (``fidelity.foot_friction_required``)."""
@@ -109,6 +114,13 @@ def plain_words(summary: dict) -> str:
         if off is not None:
             text += f", leaving it at {off:.2f} s" + (f" (the expert at {expert_off:.2f} s)" if expert_off else "")
         parts.append(text + "; while seated, balance counts the seat with the feet.")
+        outside, by = fidelity.get("seated_feet_outside_s"), fidelity.get("seated_feet_outside_m")
+        if outside and by and outside >= SEATED_FEET_NOTE_S:
+            parts.append(
+                f"While seated, the feet's own centre of pressure lies outside the foot for {outside:.2f} s "
+                f"(by up to {100 * by:.0f} cm): a real foot would lift its heel or toes there, so the ankle "
+                "muscles' activations while seated are not to be trusted (the model holds the foot on the floor)."
+            )
     friction, at = fidelity.get("foot_friction_required"), fidelity.get("foot_friction_required_at_s")
     if friction is not None and at is not None and friction > SHOE_FRICTION:
         parts.append(

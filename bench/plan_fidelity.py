@@ -419,6 +419,8 @@ def main(argv=None) -> int:
         ("end_activation_excess", "{:.3f}"),
         ("seat_off_s", "{:.2f}"),
         ("expert_seat_off_s", "{:.2f}"),
+        ("seated_feet_outside_s", "{:.3f}"),
+        ("seated_feet_outside_m", "{:.3f}"),
         ("grf_roughness_N_per_s", "{:.0f}"),
         ("foot_friction_required", "{:.2f}"),
         ("activation_reversals_per_s", "{:.1f}"),

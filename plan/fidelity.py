@@ -11,7 +11,8 @@ activations reverse (``activation_reversals_per_s``: flicker shows there), the f
 feet need (``foot_friction_required``: the largest ratio of the floor's horizontal to its
 vertical force, the required coefficient of friction of slip studies; the model welds the foot
 to the floor, so nothing in the plan stops it above what a shoe on a floor gives, about 0.4-0.8)
-and, with a seat, when the plan leaves it (``seat_off_s``) against the expert's seat-off keyframe.
+and, with a seat, when the plan leaves it (``seat_off_s``) against the expert's seat-off keyframe,
+and how long and how far the feet's own COP leaves the foot while seated (``seated_feet_outside``).
 """
 
 from __future__ import annotations
@@ -117,7 +118,22 @@ def metrics(problem: Problem, result: Plan) -> dict:
         expert_off = next((kf.time for kf in problem.keyframes if kf.seat == "off"), None)
         if ref is not None and expert_off is not None:
             out["expert_seat_off_s"] = float(expert_off - ref.time[0])
+        out["seated_feet_outside_s"], out["seated_feet_outside_m"] = seated_feet_outside(model, result)
     return out
+
+
+def seated_feet_outside(model, result: Plan) -> tuple[float, float]:
+    """While the seat carries the body: how long the feet's own COP lies outside the foot [s],
+    and how far at most [m] (0 inside). The plan's balance is judged by the COP of feet and seat
+    together there (``sim.reference.support_margin``), and the model welds the foot to the floor,
+    so nothing in the simulation stops this; a real foot would lift its heel or toes."""
+    seated = result.seat_force[:, 1] > 0.0
+    if not seated.any():
+        return 0.0, 0.0
+    cop = result.cop[seated]
+    beyond = np.maximum(model.heel_x - cop, cop - model.toe_x)
+    dt = float(result.time[1] - result.time[0]) if len(result.time) > 1 else 0.0
+    return float(np.count_nonzero(beyond > 0.0) * dt), float(max(beyond.max(), 0.0))
 
 
 EXTENSORS = ("vasti", "gluteus_maximus", "hamstrings")

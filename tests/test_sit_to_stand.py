@@ -365,3 +365,29 @@ def test_a_sit_down_that_slides_after_touching_the_seat_sits_where_it_landed(pap
     second_off = next(k for k in targets.keyframes if k.name == "seat-off 2").time
     held = (ref.time >= seated.time) & (ref.time <= second_off)
     assert np.ptp(sim.kinematics(model, ref.q[held]).joint_pos[:, 2, 0]) < 1e-3
+
+
+def test_the_feet_cop_outside_the_foot_while_seated_is_measured_and_said(paper):
+    """``fidelity.seated_feet_outside``: how long and how far the feet's own COP lies outside the
+    foot while the seat carries the body (balance there counts feet and seat together, and the
+    welded foot takes any moment), counted only on seated rows; ``plain_words`` says it from
+    ``pages.SEATED_FEET_NOTE_S`` on, and nothing below that or without a seat."""
+    import types
+
+    model, _ = sim.settle_on_seat(paper, np.radians(demo.SEATED_DEG))
+    heel, toe = model.heel_x, model.toe_x
+    cop = np.array([0.0, heel - 0.01, heel - 0.03, toe + 0.02, 0.05, toe, toe + 0.5, heel - 0.4, 0.05, 0.05])
+    seat = np.zeros((10, 2))
+    seat[:6, 1] = 300.0  # seated for six rows, then off (the last rows' COP is the feet's alone)
+    rows = types.SimpleNamespace(time=np.arange(10) * 0.01, cop=cop, seat_force=seat)
+    outside, by = fidelity.seated_feet_outside(model, rows)
+    assert outside == pytest.approx(0.03) and by == pytest.approx(0.03)
+    seat[:] = 0.0
+    assert fidelity.seated_feet_outside(model, rows) == (0.0, 0.0)
+    summary = {"complete": True, "keyframes": [{"reached": True}], "inputs": {"seat": {"height_m": 0.45}}}
+    said = "the feet's own centre of pressure lies outside the foot for 0.28 s (by up to 66 cm)"
+    fid = {"seated_feet_outside_s": 0.279, "seated_feet_outside_m": 0.664}
+    assert said in pages.plain_words({**summary, "fidelity": fid})
+    brief = {"seated_feet_outside_s": pages.SEATED_FEET_NOTE_S / 2, "seated_feet_outside_m": 0.664}
+    assert "centre of pressure lies outside" not in pages.plain_words({**summary, "fidelity": brief})
+    assert "centre of pressure lies outside" not in pages.plain_words({"complete": True, "fidelity": fid})
