@@ -13,7 +13,9 @@ for every control interval, from the simulated state at its start,
    changed the least (mass-matrix metric) that keeps the COP ``Refine.cop_margin`` inside the
    foot (the COP is affine in qdd: ``_cop_rows``) and every joint inside its range; while a
    seat carries the body, with no part that would slide the thighs over it (``_held``: the
-   seat's static friction holds them, and the error along the slip is not corrected);
+   seat's static friction holds them, and the error along the slip is not corrected), the feet
+   pressed on the floor, and their own COP inside the foot under a seat friction the seat and
+   the floor can give (``_seated_balanced``);
 2. the joint torques that give qdd* at the interval's midpoint (inverse dynamics of the chain,
    float64 ``sim.reference``), less the joint-limit and damping torques;
 3. static optimisation: activations a in [floor, 1] minimising
@@ -530,6 +532,78 @@ def _pressed(model, q, qd, qdd, share: float = SEAT_FOOT_SHARE):
     return _least_change(reference.mass_matrix(model, q, kin)[0][np.ix_(free, free)], row, value, qdd, free)
 
 
+def _feet_friction_window(model, q, qd, qdd, seat, margin: float):
+    """While seated: the seat friction forces F [N] (lo, hi) that keep the feet's own COP at
+    least ``margin`` inside the foot at (q, qd, qdd). The friction acts at the thighs' centre of
+    pressure, ``seat.lever`` above the floor, so the feet carry its moment lever F
+    (``sim.reference.SeatReaction.with_friction``) on their small share of the weight: a few
+    tens of newtons of friction move their COP by decimetres. (lo > hi: no friction does.)"""
+    g0, g1, m0, m1 = _cop_rows(model, q, qd)
+    load, moment = g0 + g1 @ qdd, m0 + m1 @ qdd
+    lever = float(seat.lever[0])
+    if lever <= 0.0 or load <= 0.0:
+        return -math.inf, math.inf
+    return ((model.heel_x + margin) * load - moment) / lever, ((model.toe_x - margin) * load - moment) / lever
+
+
+def _seated_balanced(model, q, qd, qdd, seat, settings: Refine):
+    """While seated: the joint accelerations nearest qdd (mass-matrix metric) that keep the feet
+    pressed on the floor (``_pressed``'s share of the weight) and the thighs held where they sit
+    (``_held``'s slip law), with some seat friction force F that the seat (mu N) and the floor
+    (the feet's ``Refine.foot_friction``) can give and under which the feet's own COP lies
+    ``Refine.cop_margin`` inside the foot. The friction acts ``seat.lever`` above the floor, so
+    the feet carry its moment lever F on their small share of the weight. Every bound on F is
+    affine in qdd (``_cop_rows``), so "some F" is "every lower bound below every upper bound": a
+    small quadratic programme in qdd alone. (A welded foot takes any moment; a real one lifts
+    its heel or toes when its COP leaves it, so a plan that drives the shank with the feet's COP
+    out of the foot uses moments nobody has.) Where no accelerations meet all of them, the
+    feet's COP is let go; where none meet even the rest, only the feet's share and the thighs'
+    hold are asked for (``_pressed``, ``_held``)."""
+    free = ~model.joint_locked
+    kin = reference.kinematics(model, q, qd)
+    mass = reference.mass_matrix(model, q, kin)[0][np.ix_(free, free)]
+    g0, g1, m0, m1 = _cop_rows(model, q, qd, kin)
+    load = np.append(g0, g1[free])  # affine forms: value = f[0] + f[1:] . qdd[free]
+    moment = np.append(m0, m1[free])
+    push = np.append(model.body_mass @ kin.bias_accel[0, :, 0], (model.body_mass @ kin.jacobian[0, :, 0])[free])
+    lever, limit, mu = float(seat.lever[0]), float(seat.limit[0]), settings.foot_friction
+    constant = np.zeros_like(load)
+    constant[0] = 1.0
+    heel, toe = model.heel_x + settings.cop_margin, model.toe_x - settings.cop_margin
+    cone = [(-limit * constant, limit * constant), (push - mu * load, push + mu * load)]  # (lower, upper) of F
+    feet = [((heel * load - moment) / lever, (toe * load - moment) / lever)] if lever > 0.0 else []
+    pressed = load - SEAT_FOOT_SHARE * model.total_mass * model.gravity * constant
+    slip = np.append(seat.slip_bias[0] + seat.slip[0] / SEAT_STICK_TIME, seat.row[0][free])
+    target = qdd[free]
+    for bounds in (cone + feet, cone):
+        rows = [pressed] + [hi - lo for i, (_, hi) in enumerate(bounds) for j, (lo, _) in enumerate(bounds) if i != j]
+        rows = np.array(rows)
+        constraints = [
+            {"type": "ineq", "fun": lambda x, r=rows: r[:, 0] + r[:, 1:] @ x, "jac": lambda x, r=rows: r[:, 1:]}
+        ]
+        held = bool(np.any(slip[1:]))  # the legs can slide the thighs: their slip law holds
+        if held:
+            constraints.append(
+                {"type": "eq", "fun": lambda x: slip[:1] + slip[1:] @ x, "jac": lambda x: slip[None, 1:]}
+            )
+        found = scipy.optimize.minimize(
+            lambda x: 0.5 * (x - target) @ mass @ (x - target),
+            target,
+            jac=lambda x: mass @ (x - target),
+            constraints=constraints,
+            method="SLSQP",
+            options={"maxiter": 100, "ftol": 1e-12},
+        )
+        # SLSQP may stop on its line search at a point that meets every condition: that will do
+        x = found.x
+        met = np.all(rows[:, 0] + rows[:, 1:] @ x > -1e-6 * (1.0 + np.abs(rows[:, 0])))
+        if met and (not held or abs(slip[0] + slip[1:] @ x) < 1e-6 * (1.0 + abs(slip[0]))):
+            out = qdd.copy()
+            out[free] = x
+            return out
+    return _held(model, seat, _pressed(model, q, qd, qdd))
+
+
 def _slide_direction(model, seat):
     """The ankle-and-knee direction that moves the thighs' centre of pressure along the seat and
     not into it (zero at the hip and lumbar: only the legs move the thigh), and the slip's rate
@@ -573,7 +647,9 @@ def _seat_friction_box(model, q, qd, qdd, seat, foot_friction: float):
     (the floor's horizontal push P_x - F, with P = sum_b m_b (pddot_b - g), at most that times
     the feet's vertical load); preferred: the seat taking all of P_x that it can. (Keeping the
     feet's own COP inside the foot as well, which F moves by its height times F over their small
-    load, made the box push the thighs forward at the start: friction 1.42 on the built-in rise.)"""
+    load, made the box push the thighs forward at the start: friction 1.42 on the built-in rise;
+    ``track`` now asks for it where the accelerations allow, ``_seated_balanced`` and
+    ``_feet_friction_window``.)"""
     kin = reference.kinematics(model, q, qd)
     accel = np.einsum("nbcj,j->nbc", kin.jacobian, qdd)[0] + kin.bias_accel[0]
     push = model.body_mass @ accel
@@ -591,13 +667,16 @@ def track(
 ) -> Tracked:
     """Follow ``nominal`` from ``problem.start`` with least-effort activations (module text).
     While a seat carries the body, the desired accelerations also keep the feet pressed on the
-    floor by ``sim.statics.SEAT_FOOT_SHARE`` of the weight, as the settled seat leaves them
-    (``_pressed``).
+    floor by ``sim.statics.SEAT_FOOT_SHARE`` of the weight, as the settled seat leaves them, and
+    the feet's own COP inside the foot under a seat friction the seat and floor can give
+    (``_seated_balanced``), and that friction is asked of the muscles' solution
+    (``_feet_friction_window``).
 
     ``times``: when the nominal is at each keyframe [s, from its start]. A keyframe before the
     last then counts as reached at the interval nearest its time while the body is inside its
-    tolerances (or at the last one inside them, if it leaves them before that time), not where
-    it first enters them: a motion that passes through a pose enters its tolerance band early
+    tolerances (or at the last one inside them, if it is outside them at that time; one that
+    leaves them and comes back before its time is judged when it is back), not where it first
+    enters them: a motion that passes through a pose enters its tolerance band early
     (the real squat's deepest pose 0.09 s early), a pose held a while (seated) from when it
     settles there (1.1 s early), and everything aligned on the keyframe times would lead by as
     much. Without ``times``: where the body first enters them. The last keyframe is reached on
@@ -644,13 +723,10 @@ def track(
         middle = (q + 0.5 * interval * qd)[None]
         seat = reference.seat_reaction(model, middle, qd[None]) if model.has_seat else None
         on = seat is not None and seat.limit[0] > 0.0
-        if problem.balance:
-            for _ in range(3 if on else 1):
-                if on:  # the feet take their share of the load, with their COP in the foot
-                    qdd = _pressed(model, middle, qd[None], qdd)
-                qdd = _balanced(model, middle, qd[None], qdd, settings.cop_margin)
-                if on:  # the thighs stay where they sit
-                    qdd = _held(model, seat, qdd)
+        if problem.balance and on:  # the feet pressed, their COP in the foot, the thighs held
+            qdd = _seated_balanced(model, middle, qd[None], qdd, seat, settings)
+        elif problem.balance:
+            qdd = _balanced(model, middle, qd[None], qdd, settings.cop_margin)
         elif on:
             qdd = _held(model, seat, qdd)
         q_mid = q + 0.5 * interval * qd + 0.125 * interval**2 * qdd
@@ -659,6 +735,13 @@ def track(
         if on:  # the seat's friction force is the muscles' to choose, within its cone and the feet's
             seat = reference.seat_reaction(model, q_mid[None], qd_mid[None])
             box = _seat_friction_box(model, q_mid[None], qd_mid[None], qdd, seat, settings.foot_friction)
+            if problem.balance:  # and within what keeps the feet's own COP in the foot, where it can
+                low, high = _feet_friction_window(
+                    model, q_mid[None], qd_mid[None], qdd, seat, 0.5 * settings.cop_margin
+                )
+                if max(low, box[0]) <= min(high, box[1]):
+                    lo, hi = max(low, box[0]), min(high, box[1])
+                    box = (lo, hi, float(np.clip(box[2], lo, hi)))
             friction = (seat.row[0], *box)
             a_new, _ = _solve(model, q_mid[None], qd_mid[None], need, a, settings, floor=floor, friction=friction)
         else:
@@ -696,8 +779,8 @@ def track(
                 due = times[index] / interval  # interval count at the keyframe's time
                 if inside and (best is None or abs(k + 1 - due) < abs(best - due)):
                     best = k + 1
-                if best is None or (inside and k + 1 < due):
-                    break  # not there yet, or there before its time: wait for it
+                if best is None or k + 1 < due:
+                    break  # not there yet, or there before its time: wait for it (it may come back)
                 reached_at.append(best)
                 best = None
                 index += 1

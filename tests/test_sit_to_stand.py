@@ -191,7 +191,9 @@ def test_run_plans_a_rise_from_the_seat(sts_csv, tmp_path):
     balanced; the seat carries the body at the start and nothing after seat-off, and lets go
     within 15% of the expert's seat-off (0.53 s against 0.58 s; 0.35 s before the seat-off pose
     kept the thighs' settling, ``pipeline.seat_off_settled``); the rise runs on the hip and knee
-    extensors; the report says so."""
+    extensors; while seated, the feet's own COP stays in the foot but for a moment at seat-off
+    (0.019 s, where it was outside for 0.253 s, by up to 3.1 m, before ``refine._seated_balanced``);
+    the report says so."""
     out = tmp_path / "plan"
     assert main(["run", str(sts_csv), "--out", str(out), "--quiet"]) == 0
     summary = json.loads((out / "plan.json").read_text())
@@ -209,6 +211,7 @@ def test_run_plans_a_rise_from_the_seat(sts_csv, tmp_path):
     extensors = rise["vasti"] + rise["gluteus_maximus"] + rise["adductor_magnus"] + rise["hamstrings"]
     assert extensors >= 0.5 and rise["rectus_femoris"] + rise["tibialis_anterior"] <= 0.35
     assert fid["end_activation_excess"] <= 0.05
+    assert fid["seated_feet_outside_s"] <= 0.05
     assert summary["min_cop_margin_m"] > 0  # balance as the simulator judged it, with the seat while seated
     assert "It rises from a seat" in (out / "report.html").read_text()
 
@@ -391,3 +394,71 @@ def test_the_feet_cop_outside_the_foot_while_seated_is_measured_and_said(paper):
     brief = {"seated_feet_outside_s": pages.SEATED_FEET_NOTE_S / 2, "seated_feet_outside_m": 0.664}
     assert "centre of pressure lies outside" not in pages.plain_words({**summary, "fidelity": brief})
     assert "centre of pressure lies outside" not in pages.plain_words({"complete": True, "fidelity": fid})
+
+
+def test_seated_accelerations_keep_the_feet_cop_inside_the_foot(paper):
+    """``refine._seated_balanced``: the accelerations nearest the wanted ones (mass-matrix metric)
+    for which some seat friction F lies in the seat's cone, the feet's friction cone and the
+    window that keeps the feet's own COP inside the foot, with the feet pressed and the thighs
+    held. Checked against the same programme written independently, in (qdd, F) with F as an
+    unknown (trust-constr instead of the pairwise bounds on F in qdd alone), and on the plan:
+    the built-in rise's feet COP was outside the foot for 0.28 s of its seated 0.51 s, by up to
+    66 cm (this change: 0.05 s, by 2.3 cm, at seat-off where the activations cannot follow)."""
+    import scipy.optimize
+    from muscleplan.plan import refine
+
+    model, pose = sim.settle_on_seat(paper, np.radians(demo.SEATED_DEG))
+    settings = refine.Refine()
+    q, qd = pose[None], np.zeros((1, 4))
+    seat = reference.seat_reaction(model, q, qd)
+    free = ~model.joint_locked
+    wanted = np.radians([0.0, 10.0, 400.0, 300.0])  # the trunk thrown forward: the feet unload
+    got = refine._seated_balanced(model, q, qd, wanted, seat, settings)
+    kin = reference.kinematics(model, q, qd)
+    mass = reference.mass_matrix(model, q, kin)[0][np.ix_(free, free)]
+    g0, g1, m0, m1 = refine._cop_rows(model, q, qd, kin)
+    push0, push1 = model.body_mass @ kin.bias_accel[0, :, 0], model.body_mass @ kin.jacobian[0, :, 0]
+    lever, limit, mu, margin = float(seat.lever[0]), float(seat.limit[0]), settings.foot_friction, settings.cop_margin
+    share = SEAT_FOOT_SHARE * model.total_mass * model.gravity
+
+    def parts(x):
+        acc = np.zeros(4)
+        acc[free] = x[:-1]
+        return acc, x[-1]
+
+    def conditions(x):
+        acc, force = parts(x)
+        load, moment = g0 + g1 @ acc, m0 + m1 @ acc + lever * force
+        horizontal = push0 + push1 @ acc - force
+        return np.array([
+            load - share, limit - force, limit + force, mu * load - horizontal, mu * load + horizontal,
+            moment - (model.heel_x + margin) * load, (model.toe_x - margin) * load - moment,
+        ])  # fmt: skip
+
+    def slip(x):
+        return seat.row[0] @ parts(x)[0] + seat.slip_bias[0] + seat.slip[0] / reference.SEAT_STICK_TIME
+
+    # the wanted accelerations unload the feet and put their COP outside under every friction
+    assert g0 + g1 @ wanted < share or not any(
+        np.all(conditions(np.append(wanted[free], f)) >= 0) for f in np.linspace(-limit, limit, 201)
+    )
+    independent = scipy.optimize.minimize(
+        lambda x: 0.5 * (x[:-1] - wanted[free]) @ mass @ (x[:-1] - wanted[free]),
+        np.append(wanted[free], 0.0),
+        constraints=[
+            scipy.optimize.NonlinearConstraint(conditions, 0.0, np.inf),
+            scipy.optimize.NonlinearConstraint(slip, 0.0, 0.0),
+        ],  # fmt: skip
+        method="trust-constr",
+        options={"gtol": 1e-10, "xtol": 1e-12, "maxiter": 5000},
+    )
+    np.testing.assert_allclose(got[free], independent.x[:-1], atol=2e-3 * np.abs(wanted).max())
+    # some friction satisfies every condition at the accelerations found
+    load, moment = g0 + g1 @ got, m0 + m1 @ got
+    push = push0 + push1 @ got
+    lowest = max(-limit, push - mu * load, ((model.heel_x + margin) * load - moment) / lever)
+    highest = min(limit, push + mu * load, ((model.toe_x - margin) * load - moment) / lever)
+    assert lowest <= highest + 1e-6 * limit and load >= share * (1 - 1e-9)
+    assert np.all(conditions(np.append(got[free], 0.5 * (lowest + highest))) >= -1e-6 * limit)
+    assert abs(slip(np.append(got[free], 0.0))) < 1e-6
+    assert not np.allclose(got, wanted)
