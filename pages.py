@@ -119,7 +119,7 @@ def plain_words(summary: dict) -> str:
             parts.append(
                 f"While seated, the feet's own centre of pressure lies outside the foot for {outside:.2f} s "
                 f"(by up to {100 * by:.0f} cm): a real foot would lift its heel or toes there, so the ankle "
-                "muscles' activations while seated are not to be trusted (the model holds the foot on the floor)."
+                "muscles' activations at those moments are not a real body's (the model holds the foot on the floor)."
             )
     friction, at = fidelity.get("foot_friction_required"), fidelity.get("foot_friction_required_at_s")
     if friction is not None and at is not None and friction > SHOE_FRICTION:

@@ -442,13 +442,20 @@ def test_seated_accelerations_keep_the_feet_cop_inside_the_foot(paper):
     assert g0 + g1 @ wanted < share or not any(
         np.all(conditions(np.append(wanted[free], f)) >= 0) for f in np.linspace(-limit, limit, 201)
     )
+    # every condition is affine in (qdd, F): as matrices, from their values at the unit vectors
+    n = int(free.sum()) + 1
+    zero = np.zeros(n)
+    matrix = np.stack([conditions(e) - conditions(zero) for e in np.eye(n)], 1)
+    slip_row = np.array([slip(e) - slip(zero) for e in np.eye(n)])
     independent = scipy.optimize.minimize(
         lambda x: 0.5 * (x[:-1] - wanted[free]) @ mass @ (x[:-1] - wanted[free]),
         np.append(wanted[free], 0.0),
+        jac=lambda x: np.append(mass @ (x[:-1] - wanted[free]), 0.0),
+        hess=lambda x: np.pad(mass, ((0, 1), (0, 1))),
         constraints=[
-            scipy.optimize.NonlinearConstraint(conditions, 0.0, np.inf),
-            scipy.optimize.NonlinearConstraint(slip, 0.0, 0.0),
-        ],  # fmt: skip
+            scipy.optimize.LinearConstraint(matrix, -conditions(zero), np.inf),
+            scipy.optimize.LinearConstraint(slip_row[None], -slip(zero), -slip(zero)),
+        ],
         method="trust-constr",
         options={"gtol": 1e-10, "xtol": 1e-12, "maxiter": 5000},
     )
