@@ -532,18 +532,24 @@ def _pressed(model, q, qd, qdd, share: float = SEAT_FOOT_SHARE):
     return _least_change(reference.mass_matrix(model, q, kin)[0][np.ix_(free, free)], row, value, qdd, free)
 
 
-def _feet_friction_window(model, q, qd, qdd, seat, margin: float):
-    """While seated: the seat friction forces F [N] (lo, hi) that keep the feet's own COP at
-    least ``margin`` inside the foot at (q, qd, qdd). The friction acts at the thighs' centre of
-    pressure, ``seat.lever`` above the floor, so the feet carry its moment lever F
-    (``sim.reference.SeatReaction.with_friction``) on their small share of the weight: a few
-    tens of newtons of friction move their COP by decimetres. (lo > hi: no friction does.)"""
-    g0, g1, m0, m1 = _cop_rows(model, q, qd)
-    load, moment = g0 + g1 @ qdd, m0 + m1 @ qdd
-    lever = float(seat.lever[0])
+def _feet_bounds(model, load, moment, lever: float, margin: float):
+    """The seat friction forces F [N] (lower, upper) under which the feet's own COP lies at least
+    ``margin`` inside the foot, for the feet's vertical load and moment about the floor under the
+    ankle without friction: the friction acts at the thighs' centre of pressure, ``lever`` above
+    the floor, so the feet carry its moment lever F (``sim.reference.SeatReaction.with_friction``)
+    on their small share of the weight, and a few tens of newtons of it move their COP by
+    decimetres. Numbers, or affine forms in the accelerations alike."""
+    return ((model.heel_x + margin) * load - moment) / lever, ((model.toe_x - margin) * load - moment) / lever
+
+
+def _feet_friction_window(model, q, qd, qdd, seat, margin: float, kin=None):
+    """While seated: ``_feet_bounds`` at (q, qd, qdd) (lo > hi: no friction does); ``kin`` as in
+    ``_cop_rows``."""
+    g0, g1, m0, m1 = _cop_rows(model, q, qd, kin)
+    load, lever = g0 + g1 @ qdd, float(seat.lever[0])
     if lever <= 0.0 or load <= 0.0:
         return -math.inf, math.inf
-    return ((model.heel_x + margin) * load - moment) / lever, ((model.toe_x - margin) * load - moment) / lever
+    return _feet_bounds(model, load, m0 + m1 @ qdd, lever, margin)
 
 
 def _seated_balanced(model, q, qd, qdd, seat, settings: Refine):
@@ -569,23 +575,20 @@ def _seated_balanced(model, q, qd, qdd, seat, settings: Refine):
     lever, limit, mu = float(seat.lever[0]), float(seat.limit[0]), settings.foot_friction
     constant = np.zeros_like(load)
     constant[0] = 1.0
-    heel, toe = model.heel_x + settings.cop_margin, model.toe_x - settings.cop_margin
     cone = [(-limit * constant, limit * constant), (push - mu * load, push + mu * load)]  # (lower, upper) of F
-    feet = [((heel * load - moment) / lever, (toe * load - moment) / lever)] if lever > 0.0 else []
+    feet = [_feet_bounds(model, load, moment, lever, settings.cop_margin)] if lever > 0.0 else []
     pressed = load - SEAT_FOOT_SHARE * model.total_mass * model.gravity * constant
     slip = np.append(seat.slip_bias[0] + seat.slip[0] / SEAT_STICK_TIME, seat.row[0][free])
+    held = bool(np.any(slip[1:]))  # the legs can slide the thighs: their slip law holds
+    hold = [{"type": "eq", "fun": lambda x: slip[:1] + slip[1:] @ x, "jac": lambda x: slip[None, 1:]}] if held else []
     target = qdd[free]
     for bounds in (cone + feet, cone):
         rows = [pressed] + [hi - lo for i, (_, hi) in enumerate(bounds) for j, (lo, _) in enumerate(bounds) if i != j]
         rows = np.array(rows)
         constraints = [
-            {"type": "ineq", "fun": lambda x, r=rows: r[:, 0] + r[:, 1:] @ x, "jac": lambda x, r=rows: r[:, 1:]}
+            {"type": "ineq", "fun": lambda x, r=rows: r[:, 0] + r[:, 1:] @ x, "jac": lambda x, r=rows: r[:, 1:]},
+            *hold,
         ]
-        held = bool(np.any(slip[1:]))  # the legs can slide the thighs: their slip law holds
-        if held:
-            constraints.append(
-                {"type": "eq", "fun": lambda x: slip[:1] + slip[1:] @ x, "jac": lambda x: slip[None, 1:]}
-            )
         found = scipy.optimize.minimize(
             lambda x: 0.5 * (x - target) @ mass @ (x - target),
             target,
@@ -641,7 +644,7 @@ def _held(model, seat, qdd):
     return qdd - slide * (asked / gain)
 
 
-def _seat_friction_box(model, q, qd, qdd, seat, foot_friction: float):
+def _seat_friction_box(model, q, qd, qdd, seat, foot_friction: float, kin=None):
     """The seat friction forces F [N] a plan may use at (q, qd, qdd) while seated, (lo, hi,
     preferred): within the seat's mu N and, where it can, within the feet's ``foot_friction``
     (the floor's horizontal push P_x - F, with P = sum_b m_b (pddot_b - g), at most that times
@@ -649,8 +652,9 @@ def _seat_friction_box(model, q, qd, qdd, seat, foot_friction: float):
     feet's own COP inside the foot as well, which F moves by its height times F over their small
     load, made the box push the thighs forward at the start: friction 1.42 on the built-in rise;
     ``track`` now asks for it where the accelerations allow, ``_seated_balanced`` and
-    ``_feet_friction_window``.)"""
-    kin = reference.kinematics(model, q, qd)
+    ``_feet_friction_window``.) ``kin``: ``reference.kinematics(model, q, qd)`` when the caller
+    has it."""
+    kin = reference.kinematics(model, q, qd) if kin is None else kin
     accel = np.einsum("nbcj,j->nbc", kin.jacobian, qdd)[0] + kin.bias_accel[0]
     push = model.body_mass @ accel
     limit = float(seat.limit[0])
@@ -734,10 +738,11 @@ def track(
         need = _torque_needed(model, q_mid[None], qd_mid[None], qdd)
         if on:  # the seat's friction force is the muscles' to choose, within its cone and the feet's
             seat = reference.seat_reaction(model, q_mid[None], qd_mid[None])
-            box = _seat_friction_box(model, q_mid[None], qd_mid[None], qdd, seat, settings.foot_friction)
+            kin = reference.kinematics(model, q_mid[None], qd_mid[None])
+            box = _seat_friction_box(model, q_mid[None], qd_mid[None], qdd, seat, settings.foot_friction, kin)
             if problem.balance:  # and within what keeps the feet's own COP in the foot, where it can
                 low, high = _feet_friction_window(
-                    model, q_mid[None], qd_mid[None], qdd, seat, 0.5 * settings.cop_margin
+                    model, q_mid[None], qd_mid[None], qdd, seat, 0.5 * settings.cop_margin, kin
                 )
                 if max(low, box[0]) <= min(high, box[1]):
                     lo, hi = max(low, box[0]), min(high, box[1])
