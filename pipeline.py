@@ -540,11 +540,15 @@ def seat_block(model: sim.Model, target: retarget.Target):
     """The seat for ``model`` sitting as ``target`` (``sim.settle_on_seat``): its targets.json
     block, the target in the pose the body rests in on it, and the changes that made."""
     chair, pose = sim.settle_on_seat(model, target.q)
-    touching = sim.seat_under(model, pose)
+    where = (
+        "under the user's buttocks, the thighs out over its front edge (they slope down to the knee),"
+        if sim.perched(chair, pose)
+        else "under the user's thighs"
+    )
     doc = {
         **{k: float(v) for k, v in zip(SEAT_FIELDS, chair.seat, strict=True)},
-        "sink_m": float(chair.seat[0] - touching.seat[0]),
-        "source": f"under the user's thighs in the pose of keyframe {target.name!r} "
+        "sink_m": float(sim.seat_sink(chair, pose)),
+        "source": f"{where} in the pose of keyframe {target.name!r} "
         f"(the expert's at {target.time:.2f} s), settled under the body's weight",
     }
     settled, changes = _settled(model, target, pose, doc["sink_m"])

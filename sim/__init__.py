@@ -21,7 +21,9 @@ from muscleplan.sim.simulator import PROFILE_FIELDS, SharedSimulator, Simulator
 from muscleplan.sim.statics import (
     gravity_torque,
     hold_activations,
+    perched,
     rebalance_pose,
+    seat_sink,
     seat_under,
     settle_on_seat,
     whole_body_com,
@@ -58,6 +60,8 @@ __all__ = [
     "Trajectory",
     "build_model",
     "seat_under",
+    "seat_sink",
+    "perched",
     "settle_on_seat",
     "energy",
     "evaluate",

@@ -109,6 +109,11 @@ SEAT_FOOT_SHARE = 0.1
 floor: measured shares are 15-25 %)."""
 
 
+PERCHED_FRONT = 0.5
+"""Where a perched seat's front edge lies (``seat_under(perched=True)``), as a share of the way
+from the hip centre to the thigh's front contact point (mid-thigh)."""
+
+
 def seat_under(
     model: Model,
     q,
@@ -118,26 +123,62 @@ def seat_under(
     stiffness: float = 5.0e4,
     damping: float = 3.0e3,
     friction: float = 0.6,
+    perched: bool = False,
 ) -> Model:
     """``model`` with a seat under its thighs at the sitting pose ``q`` (e.g. a recording's first
     frame): the seat top ``tissue`` below the lower of the thigh's contact points (its axis at
     the hip centre and mid-thigh), its front edge 3 cm behind the knee, ``depth`` deep. At ``q``
     the body then touches the seat without load; it settles by a few millimetres under its weight
-    (``settle_on_seat`` finds where)."""
+    (``settle_on_seat`` finds where). ``perched``: the body sits on the front of the seat, on its
+    buttocks alone: the seat top ``tissue`` below the hip centre and its front edge
+    ``PERCHED_FRONT`` of the way to mid-thigh, so the thighs reach out over the edge (a thigh
+    that slopes down to the knee, on a high seat or with the feet forward, cannot rest on a
+    flat seat at both points)."""
     q = np.atleast_2d(np.asarray(q, dtype=np.float64))[:1]
-    kin = reference.kinematics(model, q)
-    knee, hip = kin.joint_pos[0, 1], kin.joint_pos[0, 2]
-    lowest = min((knee + share * (hip - knee))[1] for share in SEAT_POINTS)
+    points = _seat_points(model, q)
+    knee = reference.kinematics(model, q).joint_pos[0, 1]
+    hip = points[SEAT_POINTS.index(1.0)]
+    if perched:
+        front = min(points, key=lambda p: -p[0])  # the contact point nearest the knee
+        lowest, edge = hip[1], hip[0] + PERCHED_FRONT * (front[0] - hip[0])
+    else:
+        lowest, edge = min(p[1] for p in points), knee[0] - 0.03
     height = lowest - tissue
     if height <= 0.05:
         raise InputError(
             f"model {model.name!r}: the thighs at pose {np.degrees(q[0]).round(1).tolist()} deg are "
             f"{lowest:.3f} m above the floor, tissue {tissue} m: not a sitting pose (no room for a seat)"
         )
-    seat = np.array([height, knee[0] - 0.03, depth, tissue, stiffness, damping, friction])
+    seat = np.array([height, edge, depth, tissue, stiffness, damping, friction])
     return dataclasses.replace(model, seat=seat)
 
 
+def _seat_points(model: Model, q) -> list[np.ndarray]:
+    """The thigh's seat contact points (``SEAT_POINTS``) at pose ``q`` [m], as (x, y)."""
+    kin = reference.kinematics(model, np.atleast_2d(np.asarray(q, dtype=np.float64))[:1])
+    knee, hip = kin.joint_pos[0, 1], kin.joint_pos[0, 2]
+    return [knee + share * (hip - knee) for share in SEAT_POINTS]
+
+
+def seat_sink(model: Model, q) -> float:
+    """How deep [m] the deepest of the thigh's contact points over ``model``'s seat lies in it
+    at pose ``q`` (0 when none is: the seat carries nothing)."""
+    height, front, depth, tissue = model.seat[:4]
+    sinks = [height + tissue - p[1] for p in _seat_points(model, q) if front - depth <= p[0] <= front]
+    return max([0.0, *sinks])
+
+
+def perched(model: Model, q) -> bool:
+    """True when at pose ``q`` only the hip centre's contact point lies over ``model``'s seat:
+    the body sits on the front of the seat, its thighs out over the edge (``seat_under``)."""
+    height, front, depth = model.seat[:3]
+    over = [front - depth <= p[0] <= front for p in _seat_points(model, q)]
+    return bool(height > 0.0 and over[SEAT_POINTS.index(1.0)] and not all(over))
+
+
+SEAT_REST_SHORTFALL = 1e4 * 0.002**2
+"""The most the thighs' best rest on the seat may miss its feet conditions by, in the cost of
+``settle_on_seat`` (the feet's COP 2 mm outside its band), before perching is tried."""
 SEAT_TILT = np.radians(6.0)
 """[rad] Most a settled sitting pose tilts the thighs from the recorded one (``settle_on_seat``)."""
 
@@ -149,7 +190,10 @@ def settle_on_seat(model: Model, q, **seat) -> tuple[Model, np.ndarray]:
     the muscles hold the pose at rest with the least effort (``hold_activations``), with the
     feet carrying at least ``SEAT_FOOT_SHARE`` of the weight and their COP ``SEAT_COP_MARGIN``
     inside the foot. (A level thigh loads both contact points alike, so an upright trunk over
-    the hips needs the thighs to tip back a little, as a body settles into a chair.)"""
+    the hips needs the thighs to tip back a little, as a body settles into a chair.) Where no
+    such rest exists with the thighs on the seat (thighs that slope down to the knee put the
+    seat under mid-thigh alone, and the trunk tips back over it), the body perches on the front
+    of the seat (``seat_under(perched=True)``) in the recorded pose, if that rests better."""
     import scipy.optimize
 
     q = np.asarray(q, dtype=np.float64).reshape(4)
@@ -157,20 +201,24 @@ def settle_on_seat(model: Model, q, **seat) -> tuple[Model, np.ndarray]:
     weight = model.total_mass * model.gravity
     tilt = np.array([0.0, 1.0, -1.0, 0.0])
 
-    def seated(x):
+    def seated(x, perched):
         pose = np.clip(q + x[0] * tilt, model.joint_min, model.joint_max)
-        touching = seat_under(model, pose, **seat)
+        touching = seat_under(model, pose, perched=perched, **seat)
         return dataclasses.replace(touching, seat=touching.seat + [x[1], 0, 0, 0, 0, 0, 0]), pose
 
-    def cost(x):
-        if abs(x[0]) > SEAT_TILT or not 0.0 <= x[1] <= SEAT_MAX_SINK:
-            return 1e9
-        chair, pose = seated(x)
+    def terms(x, perched):
+        """(effort and tilt, the rest's shortfall: feet COP outside, feet too light)."""
+        chair, pose = seated(x, perched)
         act, residual = hold_activations(chair, pose)
         dyn = reference.dynamics(chair, pose[None], np.zeros((1, 4)), act[None])
         outside = max(lo - dyn.cop[0], dyn.cop[0] - hi, 0.0)
         light = max(SEAT_FOOT_SHARE - dyn.grf[0, 1] / weight, 0.0)  # the feet pressed down, not lifted
-        return float(act @ act + 1e2 * residual @ residual + 1e4 * (outside**2 + light**2) + 0.1 * x[0] ** 2)
+        return float(act @ act + 1e2 * residual @ residual + 0.1 * x[0] ** 2), 1e4 * (outside**2 + light**2)
+
+    def cost(x):
+        if abs(x[0]) > SEAT_TILT or not 0.0 <= x[1] <= SEAT_MAX_SINK:
+            return 1e9
+        return sum(terms(x, False))
 
     # the cost has several minima: a grid, then a local search from its best point
     grid = [(t, s) for t in np.linspace(-SEAT_TILT, SEAT_TILT, 7) for s in np.linspace(0.0, SEAT_MAX_SINK, 11)]
@@ -185,4 +233,14 @@ def settle_on_seat(model: Model, q, **seat) -> tuple[Model, np.ndarray]:
             "initial_simplex": [start, (start[0] + 0.01, start[1]), (start[0], start[1] + 0.001)],
         },
     )
-    return seated(best.x)
+    back = terms(best.x, False)
+    if back[1] > SEAT_REST_SHORTFALL:
+        # perched on the buttocks alone the seat meets the body where it sits: the recorded
+        # pose, only the sink to find
+        sink = scipy.optimize.minimize_scalar(
+            lambda s: sum(terms((0.0, s), True)), bounds=(0.0, SEAT_MAX_SINK), method="bounded",
+            options={"xatol": 1e-5},
+        ).x  # fmt: skip
+        if sum(terms((0.0, sink), True)) < sum(back):
+            return seated((0.0, sink), True)
+    return seated(best.x, False)

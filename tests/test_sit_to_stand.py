@@ -93,6 +93,54 @@ def test_settled_seat_holds_the_sitting_pose(paper):
     assert sim.hold_activations(touching, q)[0] @ sim.hold_activations(touching, q)[0] > start.a @ start.a
 
 
+HIGH_SEAT_DEG = np.array([10.0, 95.0, 85.0, 0.0])
+"""Sitting on a high seat with the feet forward: the thighs slope 5 deg down to the knee."""
+
+
+def test_thighs_that_slope_to_the_knee_perch_on_the_seat(paper):
+    """settle_on_seat: a body whose thighs slope down to the knee sits on its buttocks at the
+    seat's front (``sim.perched``), in the recorded pose, held at rest for 1 s by low activations
+    with the feet pressed and their COP in the foot. A seat under mid-thigh (the lower contact
+    point), as before, carried nothing: the trunk sat behind it and the muscles held the body
+    above the seat with the feet's COP 14 cm behind the heel. The built-in sitting pose still
+    sits on its thighs."""
+    model, pose = sim.settle_on_seat(paper, np.radians(HIGH_SEAT_DEG))
+    assert sim.perched(model, pose) and not sim.perched(*sim.settle_on_seat(paper, np.radians(demo.SEATED_DEG)))
+    np.testing.assert_allclose(pose, np.radians(HIGH_SEAT_DEG))
+    start = plan.standing_start(model, pose)
+    dyn = reference.dynamics(model, pose[None], np.zeros((1, 4)), start.a[None])
+    weight = model.total_mass * model.gravity
+    assert dyn.grf[0, 1] >= (SEAT_FOOT_SHARE - 0.01) * weight and dyn.seat_force[0, 1] > 0.5 * weight
+    assert model.heel_x + SEAT_COP_MARGIN - 0.005 <= dyn.cop[0] <= model.toe_x - SEAT_COP_MARGIN
+    assert start.a @ start.a < 0.1 and 0 < sim.seat_sink(model, pose) <= sim.statics.SEAT_MAX_SINK
+    out = sim.Simulator(model).rollout(pose[None], np.zeros((1, 4)), start.a[None], start.a[None], 1000)
+    assert out.flags[0] == 0 and np.abs(out.q[0] - pose).max() < np.radians(0.1)
+    # on the seat under mid-thigh, no rest: the best the muscles do leaves the feet's COP outside
+    under = sim.seat_under(paper, np.radians(HIGH_SEAT_DEG))
+    for sink in (0.0, 0.005, 0.01, 0.02):
+        sunk = dataclasses.replace(under, seat=under.seat + [sink, 0, 0, 0, 0, 0, 0])
+        act, _ = sim.hold_activations(sunk, pose)
+        d = reference.dynamics(sunk, pose[None], np.zeros((1, 4)), act[None])
+        assert not (model.heel_x <= d.cop[0] <= model.toe_x and d.grf[0, 1] >= SEAT_FOOT_SHARE * weight)
+
+
+def test_a_rise_from_a_high_seat_is_planned(paper):
+    """A sit-to-stand from ``HIGH_SEAT_DEG`` (before the perched seat, every nominal lost its
+    balance at 0.01 s and the plan ended incomplete at the start): complete, the seat carrying the
+    body until it lets go within 15% of the expert's seat-off, the feet's COP in the foot while
+    seated but for moments."""
+    t, q, _ = demo.expert_sit_to_stand(seated_deg=HIGH_SEAT_DEG, lean_deg=[10.0, 95.0, 108.0, 35.0])
+    kin = capture.kinematics_from_angles(t, q, paper, source="high_seat.mot")
+    targets = pipeline.retarget_kinematics(kin, source="high_seat.mot")
+    assert "buttocks" in targets.seat["source"]
+    problem = targets.problem()
+    result = plan.plan(problem)
+    assert result.complete and result.feasible, result.diagnosis
+    fid = fidelity.metrics(problem, result)
+    assert abs(fid["seat_off_s"] - fid["expert_seat_off_s"]) <= 0.15 * fid["expert_seat_off_s"]
+    assert fid["seated_feet_outside_s"] <= 0.05 and abs(fid["duration_s"] / fid["expert_duration_s"] - 1) <= 0.2
+
+
 def test_support_while_seated_is_feet_and_seat_together(paper):
     """Seated, balance is the COP of feet and seat together within the seat's rear edge..toe
     (closed form from the forces), so a feet COP behind the heel is balanced on a seat; off the
