@@ -358,7 +358,7 @@ def body_note(keyframes, model: sim.Model, base_name: str) -> str | None:
     )
 
 
-def trunk_by_movement(kin, model: sim.Model):
+def trunk_by_movement(kin, model: sim.Model, seat: str = "auto"):
     """``kin`` (``capture.read_kinematics`` with no ``lumbar_share`` given) with the trunk-thigh
     flexion of markers or video without a lumbar point split by the rhythm of the movement it
     shows, found on ``model``'s body as the keyframes are (``retarget.find_rises``,
@@ -366,14 +366,16 @@ def trunk_by_movement(kin, model: sim.Model):
     1:3 (measured in sit-to-stand); squats get McKean et al. 2010's lumbar flexion at their
     deepest trunk-thigh flexion (``capture.split_as_squats``). On the OpenCap phone clip 1:3 put
     the hip 12 deg below the mocap's at the squats' bottom, where the lumbar share measured is
-    0.19 (the squat rhythm gives 0.15 there)."""
+    0.19 (the squat rhythm gives 0.15 there). ``seat`` "on" finds rises as ``retarget_kinematics``
+    does with it."""
     from muscleplan import capture
     from muscleplan.retarget.keyframes import smoothed_velocity
 
     if not capture.split_by_default(kin) or len(kin.time) < 2:
         return kin  # a lumbar point measured it, a share was given, or angles were read
     qd = smoothed_velocity(kin.time, kin.q)[0]
-    if retarget.find_rises(kin.time, kin.q, model, qd):
+    behind = SEAT_ON_BEHIND if seat == "on" else retarget.keyframes.SEATED_BEHIND
+    if retarget.find_rises(kin.time, kin.q, model, qd, behind=behind):
         return kin
     if not retarget.find_repetitions(kin.time, sim.whole_body_com(model, kin.q)[:, 1], qd):
         return kin
@@ -444,9 +446,12 @@ def retarget_kinematics(
     """Stage 2: identify the keyframes of ``kin`` on the expert's body and adapt them to the user.
 
     ``seat`` "auto": a motion that rises from a seat (``retarget.find_rises``) is planned from a
-    seat under the user's seated pose (``seat_block``); "none": never a seat."""
-    if seat not in ("auto", "none"):
-        raise InputError(f"--seat {seat!r}: expected 'auto' or 'none'")
+    seat under the user's seated pose (``seat_block``); "on": the same, with sitting found
+    wherever the body holds still with its COM behind the heels (``SEAT_ON_BEHIND``), for a
+    recording known to rise from a seat, an error if it has no such rise; "none": never a seat.
+    Where "auto" finds no rise but "on" would, the capture notes say so (``seat_note``)."""
+    if seat not in ("auto", "on", "none"):
+        raise InputError(f"--seat {seat!r}: expected 'auto', 'on' or 'none'")
     angles_only = set(kin.points) == {"ankle", "knee", "hip", "lumbar"} and Path(source).suffix.lower() in (
         ".mot",
         ".sto",
@@ -484,7 +489,17 @@ def retarget_kinematics(
                         f"clipped to {CLIP_INSIDE_DEG:g} deg inside it",
                     )
                 )
-    found = retarget.identify_keyframes(kin.time, q, expert, times=times, rep=rep, seats=seat == "auto")
+    behind = SEAT_ON_BEHIND if seat == "on" else retarget.keyframes.SEATED_BEHIND
+    found = retarget.identify_keyframes(
+        kin.time, q, expert, times=times, rep=rep, seats=seat != "none", seat_behind=behind
+    )
+    if seat == "on" and times is None and rep is not None and not any(t.seat for t in found):
+        raise InputError(
+            f"{source}: --seat on, but the recording never sits still with the thighs within "
+            f"{retarget.keyframes.SEATED_THIGH_DEG:g} deg of level and the whole-body COM behind the heels, "
+            "then rises: no rise from a seat to plan (--seat auto plans it as what it is)"
+        )
+    seat_line = seat_note(kin.time, q, expert) if seat == "auto" and times is None and rep is not None else None
     distinct = [found[0]]
     for target in found[1:]:  # e.g. a recording that starts at its lowest point
         if target.frame != distinct[-1].frame:
@@ -516,7 +531,7 @@ def retarget_kinematics(
                 changes += kept
                 keyframes[i + 1], kept = seat_off_in_place(user, keyframes[i], keyframes[i + 1])
                 changes += kept
-    notes = tuple(kin.notes)
+    notes = tuple(kin.notes) + (() if seat_line is None else (seat_line,))
     # no body given: the preset's own, the seed's for paper (moco-squat's is OpenSim's human model)
     if angles_only and user_dict is None and base_name == "paper":
         line = body_note(keyframes, user, base_name)
@@ -533,6 +548,34 @@ def retarget_kinematics(
         capture_notes=notes,
         video=None if kin.video is None else video_block(kin, adapted.targets[0].time),
         seat=seat_doc,
+    )
+
+
+SEAT_ON_BEHIND = 0.0
+"""[m] With ``--seat on``, how far behind the heel a seated COM must lie (``retarget.find_rises``'s
+``behind``; "auto" asks for ``retarget.keyframes.SEATED_BEHIND``, since a body estimated from
+markers can put a squat's slow bottom behind the heel)."""
+
+
+def seat_note(time, q, model: sim.Model) -> str | None:
+    """A capture note where ``--seat auto`` finds no rise from a seat in the motion (time [s],
+    q [rad] (T, 4)) on ``model`` but ``--seat on`` would: the body holds still with the COM behind
+    the heels by less than ``SEATED_BEHIND`` (sitting on a low seat leaning forward, or a squat
+    held on a body estimated a little off), so the recording is planned as a movement on the
+    feet, its start rebalanced. None otherwise."""
+    from muscleplan.retarget import keyframes
+
+    if keyframes.find_rises(time, q, model):
+        return None
+    rises = keyframes.find_rises(time, q, model, behind=SEAT_ON_BEHIND)
+    if not rises:
+        return None
+    sit = rises[0][0]
+    back = 100 * (model.heel_x - sim.whole_body_com(model, np.asarray(q)[sit : sit + 1])[0, 0])
+    return (
+        f"seat: at {time[sit]:.2f} s the body holds still with its COM {back:.1f} cm behind the heels and then rises; "
+        f"--seat auto takes that for sitting from {100 * keyframes.SEATED_BEHIND:g} cm on, so it is planned on the "
+        "feet (the start rebalanced); if it rises from a seat, plan it with --seat on"
     )
 
 

@@ -484,8 +484,8 @@ def _read_input(args):
         progress=_frame_progress(args),
         log=log,
     )
-    if args.lumbar_share is None:  # the trunk split by the movement found
-        kin = pipeline.trunk_by_movement(kin, sim.preset(preset))
+    if args.lumbar_share is None:  # the trunk split by the movement found (`capture` has no --seat)
+        kin = pipeline.trunk_by_movement(kin, sim.preset(preset), seat=getattr(args, "seat", "auto"))
     if args.verbose:
         for note in kin.notes:
             print(f"  capture: {note}", file=sys.stderr)
@@ -552,7 +552,7 @@ def _plan_targets(args, targets, input_files) -> int:
             flush=True,
         )
         for note in targets.capture_notes:
-            if note.startswith("body:"):  # pipeline.body_note: what the preset's own body does
+            if note.startswith(("body:", "seat:")):  # pipeline.body_note, pipeline.seat_note
                 print(f"  {note}", file=sys.stderr)
     inputs = {
         "source": targets.source,
@@ -906,10 +906,12 @@ def _retarget_options(parser) -> None:
     )
     parser.add_argument(
         "--seat",
-        choices=("auto", "none"),
+        choices=("auto", "on", "none"),
         default="auto",
-        help="'auto': a recording that sits (thighs level, body behind the heels) and rises is planned from "
-        "a seat under the user's seated pose; 'none': never a seat [auto]",
+        help="'auto': a recording that sits (thighs level, body 5 cm or more behind the heels) and rises is "
+        "planned from a seat under the user's seated pose; 'on': the same for a recording known to rise from a "
+        "seat, sitting found with the body anywhere behind the heels (a low seat, leaning forward); 'none': never "
+        "a seat [auto]",
     )
     parser.add_argument(
         "--energy-ratio",

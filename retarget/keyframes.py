@@ -127,10 +127,11 @@ def _runs(mask) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1, strict=True))
 
 
-def find_rises(time, q, model: sim.Model, qd=None) -> list[tuple[int, int, int]]:
+def find_rises(time, q, model: sim.Model, qd=None, *, behind: float = SEATED_BEHIND) -> list[tuple[int, int, int]]:
     """Rises from a seat (seated, seat-off, standing frame) in a motion (time (T,) [s], q (T, 4)
     [rad]) on ``model``'s body; ``qd``: its low-passed joint velocities (``smoothed_velocity``,
-    computed here when not given).
+    computed here when not given); ``behind``: how far behind the heel [m] a seated COM must lie
+    (``SEATED_BEHIND``; 0 where the recording is known to sit: ``--seat on``).
 
     Seated: held still (the COM, low-passed as ``lowpass``, slower than ``SEATED_STILL_SPEED``)
     for ``SEATED_MIN_S`` or longer with the thigh within ``SEATED_THIGH_DEG`` of horizontal and
@@ -151,8 +152,8 @@ def find_rises(time, q, model: sim.Model, qd=None) -> list[tuple[int, int, int]]
     joints = _joint_speed(smoothed_velocity(time, q)[0] if qd is None else qd)
     standing_still = (speed < REP_REST_SPEED) & (joints < REP_REST_JOINT_SPEED)
     # held still with the COM behind the heel: only a seat can do that (a squat passes through)
-    behind = com[:, 0] < model.heel_x - SEATED_BEHIND
-    seated = (thigh <= SEATED_THIGH_DEG) & behind & (speed < SEATED_STILL_SPEED)
+    back = com[:, 0] < model.heel_x - behind
+    seated = (thigh <= SEATED_THIGH_DEG) & back & (speed < SEATED_STILL_SPEED)
     runs = [(a, b) for a, b in _runs(seated) if time[b] - time[a] >= SEATED_MIN_S]
     rises = []
     for i, (first, last) in enumerate(runs):
@@ -208,13 +209,22 @@ def movement_in_view(time, q, model: sim.Model) -> str | None:
 
 
 def identify_keyframes(
-    time, q, model: sim.Model, *, times=None, extrema: bool = False, rep=1, seats: bool = True
+    time,
+    q,
+    model: sim.Model,
+    *,
+    times=None,
+    extrema: bool = False,
+    rep=1,
+    seats: bool = True,
+    seat_behind: float = SEATED_BEHIND,
 ) -> list[Target]:
     """Keyframes of an expert motion (time (T,) [s], q (T, 4) [rad]) on ``model``'s body.
 
     Automatic (``times`` None): a motion that rises from a seat (``find_rises``) gives, for
     ``rep`` = N, that rise's seated, seat-off and standing frames (targets with ``seat`` "on"
-    and "off"), for ``rep`` = "all" those of every rise in order (not with ``seats`` False).
+    and "off"), for ``rep`` = "all" those of every rise in order (not with ``seats`` False;
+    ``seat_behind``: ``find_rises``'s ``behind``).
     Otherwise repetitions are found from the whole-body COM height (``find_repetitions``);
     ``rep`` = N (1-based) gives that repetition's start, lowest point and end, ``rep`` = "all"
     the start of the first, then each repetition's lowest point and end. A motion without a
@@ -241,7 +251,7 @@ def identify_keyframes(
             frames.append(int(np.argmin(np.abs(time - t))))
         names = [f"t={time[f]:.2f}s" for f in frames]
     else:
-        rises = find_rises(time, q, model, qd) if rep is not None and seats else []
+        rises = find_rises(time, q, model, qd, behind=seat_behind) if rep is not None and seats else []
         reps = rises or (find_repetitions(time, height, qd) if rep is not None else [])
         kinds = ("seated", "seat-off", "standing") if rises else ("start", "deepest", "end")
         what = "rise(s) from a seat" if rises else "repetition(s)"

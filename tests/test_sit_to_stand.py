@@ -141,6 +141,45 @@ def test_a_rise_from_a_high_seat_is_planned(paper):
     assert fid["seated_feet_outside_s"] <= 0.05 and abs(fid["duration_s"] / fid["expert_duration_s"] - 1) <= 0.2
 
 
+LOW_SEAT_DEG = np.array([25.0, 120.0, 95.0, 5.0])
+"""Sitting on a low seat, feet drawn back and leaning a little forward: the whole-body COM lies
+4.5 cm behind the heel, inside the 5 cm that ``--seat auto`` leaves for a body's estimate."""
+
+
+def test_seat_on_plans_a_rise_that_auto_takes_for_a_squat(paper, tmp_path):
+    """``--seat auto`` plans a rise from ``LOW_SEAT_DEG`` as a movement on the feet (start,
+    deepest, end; the start rebalanced) and says in a capture note that ``--seat on`` would plan
+    it from a seat; ``--seat on`` finds seated -> seat-off -> standing and plans it completely
+    (the lean at the expert's pace: seat-off within 15%, duration within 20%). On a squat, which
+    never sits, ``--seat on`` is an error naming the option."""
+    t, q, _ = demo.expert_sit_to_stand(seated_deg=LOW_SEAT_DEG, lean_deg=[25.0, 120.0, 108.0, 35.0])
+    kin = capture.kinematics_from_angles(t, q, paper, source="low_seat.mot")
+    auto = pipeline.retarget_kinematics(kin, source="low_seat.mot")
+    assert [k.name for k in auto.keyframes] == ["start", "deepest", "end"] and auto.seat is None
+    (note,) = [n for n in auto.capture_notes if n.startswith("seat:")]
+    assert "--seat on" in note and "4.5 cm behind the heels" in note
+    rows = "\n".join(f"{ti:.4f}\t" + "\t".join(f"{v:.6f}" for v in np.degrees(qi)) for ti, qi in zip(t, q))
+    mot = tmp_path / "low_seat.mot"
+    mot.write_text(
+        f"low seat\nversion=1\nnRows={len(t)}\nnColumns=5\ninDegrees=yes\nendheader\n"
+        "time\tankle_dorsiflexion\tknee_flexion\thip_flexion\tlumbar_flexion\n" + rows + "\n"
+    )
+    out = tmp_path / "plan"
+    assert main(["run", str(mot), "--seat", "on", "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "plan.json").read_text())
+    assert summary["complete"] and summary["feasible"] and summary["inputs"]["seat"]["height_m"] > 0.3
+    assert [k["name"] for k in summary["keyframes"]] == ["seat-off", "standing"]
+    assert not any(n.startswith("seat:") for n in summary["inputs"]["capture_notes"])
+    fid = summary["fidelity"]
+    assert abs(fid["seat_off_s"] - fid["expert_seat_off_s"]) <= 0.15 * fid["expert_seat_off_s"]
+    assert abs(fid["duration_s"] / fid["expert_duration_s"] - 1) <= 0.2
+    ts, qs, _ = demo.expert_squat()
+    squat = capture.kinematics_from_angles(ts, qs, paper, source="squat.mot")
+    assert not any(n.startswith("seat:") for n in pipeline.retarget_kinematics(squat, source="squat.mot").capture_notes)
+    with pytest.raises(ValueError, match=r"squat.mot: --seat on, but the recording never sits"):
+        pipeline.retarget_kinematics(squat, source="squat.mot", seat="on")
+
+
 def test_support_while_seated_is_feet_and_seat_together(paper):
     """Seated, balance is the COP of feet and seat together within the seat's rear edge..toe
     (closed form from the forces), so a feet COP behind the heel is balanced on a seat; off the
