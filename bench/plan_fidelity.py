@@ -34,7 +34,11 @@ Cases:
   (``seat_off_s`` against ``expert_seat_off_s``); sit-to-stand-sliding: the same rise from feet
   placed 5 deg further forward, so that the shank tilts forward during the lean and the recorded
   hip slides 2.9 cm over the seat before seat-off (the built-in rise until this round; the
-  seat's static friction holds the thighs, and retarget takes the slide out).
+  seat's static friction holds the thighs, and retarget takes the slide out);
+  sit-to-stand-high-seat: from a high seat with the feet forward (``HIGH_SEAT_DEG``: the thighs
+  slope down to the knee, so the body perches on the seat's front, ``sim.perched``);
+  sit-to-stand-low-seat: from a low seat with the feet drawn back and the trunk already forward
+  (``LOW_SEAT_DEG``, the COM 4.5 cm behind the heel), planned as ``--seat on`` plans it.
 
 Per case: ``plan.fidelity.metrics`` (effort, duration against the expert's, angle RMS against
 the time-aligned expert, keyframe time errors, per-phase effort shares, end activation excess
@@ -248,15 +252,27 @@ SLIDING_SEATED_DEG = (15.0, 105.0, 90.0, 0.0)
 """The sitting pose of ``sit-to-stand-sliding`` (the built-in rise's until this round)."""
 
 
-def sit_to_stand_problem(*, sliding: bool = False) -> plan.Problem:
+HIGH_SEAT_DEG = ((10.0, 95.0, 85.0, 0.0), (10.0, 95.0, 108.0, 35.0))
+"""Sitting and seat-off poses of ``sit-to-stand-high-seat``: the feet forward, the thighs sloping
+5 deg down to the knee, so the body perches on the seat's front (``sim.perched``)."""
+LOW_SEAT_DEG = ((25.0, 120.0, 95.0, 5.0), (25.0, 120.0, 108.0, 35.0))
+"""The same for ``sit-to-stand-low-seat``: the feet drawn back, the trunk already a little forward,
+the COM 4.5 cm behind the heel: planned with ``--seat on`` (``--seat auto`` plans it on the feet)."""
+
+
+def sit_to_stand_problem(*, sliding: bool = False, poses=None, seat: str = "auto") -> plan.Problem:
     """The built-in sit-to-stand (``demo.expert_sit_to_stand``) as joint angles through the
     pipeline: a rise found, a seat under the seated pose, seated -> seat-off -> standing;
-    ``sliding``: from ``SLIDING_SEATED_DEG``."""
+    ``sliding``: from ``SLIDING_SEATED_DEG``; ``poses``: (sitting, seat-off) poses [deg];
+    ``seat``: as ``--seat``."""
     from muscleplan import capture
 
-    t, q, _ = demo.expert_sit_to_stand(**({"seated_deg": np.array(SLIDING_SEATED_DEG)} if sliding else {}))
+    kw = {"seated_deg": np.array(SLIDING_SEATED_DEG)} if sliding else {}
+    if poses is not None:
+        kw = {"seated_deg": np.array(poses[0]), "lean_deg": np.array(poses[1])}
+    t, q, _ = demo.expert_sit_to_stand(**kw)
     kin = capture.kinematics_from_angles(t, q, sim.preset("paper"), source="sit_to_stand.mot")
-    return pipeline.retarget_kinematics(kin, source="sit_to_stand.mot").problem()
+    return pipeline.retarget_kinematics(kin, source="sit_to_stand.mot", seat=seat).problem()
 
 
 def _refine_for(name: str) -> plan.Refine:
@@ -287,6 +303,8 @@ CASES = {
     ),
     "sit-to-stand": lambda moco: (sit_to_stand_problem(), None),
     "sit-to-stand-sliding": lambda moco: (sit_to_stand_problem(sliding=True), None),
+    "sit-to-stand-high-seat": lambda moco: (sit_to_stand_problem(poses=HIGH_SEAT_DEG), None),
+    "sit-to-stand-low-seat": lambda moco: (sit_to_stand_problem(poses=LOW_SEAT_DEG, seat="on"), None),
 }
 DEFAULT_CASES = [
     "demo-squat",
@@ -300,6 +318,8 @@ DEFAULT_CASES = [
     "moco-rise-poses",
     "sit-to-stand",
     "sit-to-stand-sliding",
+    "sit-to-stand-high-seat",
+    "sit-to-stand-low-seat",
 ]
 """What runs without ``--cases``; the cubic and volume-weighted rises need ``--moco-python``."""
 
