@@ -33,6 +33,12 @@ SEATED_STILL_SPEED = 0.06
 ``REP_REST_SPEED``: keypoint noise of a few millimetres alone moves it by up to 5 cm/s)..."""
 SEATED_MIN_S = 0.2
 """[s] ... for at least this long: the seat carries the body."""
+SEATED_CALM_SPEED = 0.005
+"""[m/s] The seated keyframe is the last frame sitting with the COM no faster than this (or than
+1.5 times the seated stretch's median speed, its noise, where that is more): where the lean has
+not yet begun, so the plan starts at rest. (With ``REP_REST_SPEED``, 0.03 m/s, the built-in rise
+started 0.04 s into its lean, already accelerating: the plan's first 20 ms jumped to rectus
+femoris 0.44 and asked the feet for friction 0.63 at 0.01 s.)"""
 SEAT_OFF_RISE = 0.01
 """[m] Seat-off: the first frame after sitting with the hip this far above its lowest since."""
 
@@ -136,7 +142,7 @@ def find_rises(time, q, model: sim.Model, qd=None, *, behind: float = SEATED_BEH
     Seated: held still (the COM, low-passed as ``lowpass``, slower than ``SEATED_STILL_SPEED``)
     for ``SEATED_MIN_S`` or longer with the thigh within ``SEATED_THIGH_DEG`` of horizontal and
     the whole-body COM ``SEATED_BEHIND`` behind the heel, which the feet alone cannot do. The
-    seated keyframe is the last frame there no faster than ``REP_REST_SPEED`` or 1.5 times the
+    seated keyframe is the last frame there no faster than ``SEATED_CALM_SPEED`` or 1.5 times the
     stretch's median speed (its noise), whichever is more. Seat-off: the first frame after it
     with the hip ``SEAT_OFF_RISE`` above the lowest it has been since. Standing: the first frame
     after seat-off within ``REP_STANDING_BAND`` of the highest COM before the next sitting, that
@@ -158,7 +164,7 @@ def find_rises(time, q, model: sim.Model, qd=None, *, behind: float = SEATED_BEH
     rises = []
     for i, (first, last) in enumerate(runs):
         # the last frame sitting still: where the COM is no faster than while sitting (its noise)
-        calm = max(REP_REST_SPEED, 1.5 * float(np.median(speed[first : last + 1])))
+        calm = max(SEATED_CALM_SPEED, 1.5 * float(np.median(speed[first : last + 1])))
         sit = first + int(np.flatnonzero(speed[first : last + 1] <= calm)[-1])
         stop = runs[i + 1][0] if i + 1 < len(runs) else len(time) - 1
         height = hip[sit : stop + 1, 1]
