@@ -97,6 +97,7 @@ class Targets:
                 reference = thighs_held(model, reference, self.keyframes)
             if self.video is not None:  # keypoint jitter: followed smoother than a mocap recording
                 reference = dataclasses.replace(reference, smoothing_hz=VIDEO_SMOOTHING_HZ)
+        goals = rebalanced_velocity_free(goals, self.changes)
         steps = SEATED_CONTROL_STEPS if model.has_seat else plan.Problem.control_steps
         return plan.Problem(model=model, start=start, keyframes=goals, reference=reference, control_steps=steps)
 
@@ -397,6 +398,25 @@ def expert_reference(time, q, start_time: float, anchors) -> plan.Reference:
     from muscleplan.plan.refine import through_anchors
 
     return plan.Reference(t, through_anchors(t, qq, anchors))
+
+
+def rebalanced_velocity_free(goals, changes) -> tuple:
+    """``goals`` with every keyframe passed through (all but the last, which is reached at rest)
+    that retarget moved for balance (a change whose reason begins with
+    ``retarget.adapt.BALANCE_REASON``) judged by its pose and COM alone, its velocity free. The
+    recorded velocity belongs to the expert's pose; the motion followed is bent through the moved
+    one and balanced again by refinement, and reaches it at a velocity of its own. Judged by the
+    recorded one (0.33 rad/s tolerance), a rise from a high seat for a 1.95 m, 90 kg user, its
+    seat-off leaned 7.6 deg further at the hip, was passed within 3 deg and 3 cm of the pose but
+    0.46 rad/s off at the hip and 0.61 at the lumbar, and every nominal missed it (the same for
+    1.75 m / 75 kg and 1.70 m / 100 kg); every case of bench/plan_fidelity.py is the same either
+    way."""
+    from muscleplan.retarget.adapt import BALANCE_REASON
+
+    moved = {c.target for c in changes if c.reason.startswith(BALANCE_REASON)}
+    return tuple(
+        dataclasses.replace(g, qd=None) if g.name in moved and i < len(goals) - 1 else g for i, g in enumerate(goals)
+    )
 
 
 def keyframe_from_target(target: retarget.Target, *, last: bool) -> plan.Keyframe:

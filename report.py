@@ -256,6 +256,8 @@ def plan_summary(record) -> dict:
                         )
                     ),
                     "velocity_tol_rad_s": kf.velocity_tol,
+                    # a keyframe retarget moved for balance: judged by pose and COM alone
+                    "velocity_free": kf.qd is None,
                 }
                 for kf in problem.keyframes
             ],

@@ -118,6 +118,11 @@ further), nor the start and the end, held at rest (Moco's squat pose, the start 
 ``moco-squat``, would turn 3 deg more)."""
 
 
+BALANCE_REASON = "balance"
+"""How the reason of a change that ``over_the_foot`` made begins (``Change.reason``): the pose
+moved so that the body is balanced over the foot (``pipeline.rebalanced_velocity_free``)."""
+
+
 def over_the_foot(
     user: sim.Model,
     name: str,
@@ -169,7 +174,7 @@ def over_the_foot(
         name,
         q,
         after,
-        f"balance: {what} at x = {com_x + worst:+.3f} m was not over the foot "
+        f"{BALANCE_REASON}: {what} at x = {com_x + worst:+.3f} m was not over the foot "
         f"({lo_x:+.3f}..{hi_x:+.3f} m); now {new_x + worst:+.3f} m",
     )
     return after, changes

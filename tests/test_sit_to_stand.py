@@ -141,6 +141,27 @@ def test_a_rise_from_a_high_seat_is_planned(paper):
     assert fid["seated_feet_outside_s"] <= 0.05 and abs(fid["duration_s"] / fid["expert_duration_s"] - 1) <= 0.2
 
 
+def test_a_rise_from_a_high_seat_is_planned_for_a_tall_user(paper):
+    """The high-seat rise for a 1.95 m, 90 kg user (de Leva's body: its COM at seat-off 11 cm
+    behind the ankle): retarget leans the seat-off pose over the foot, and that keyframe is judged
+    by its pose and COM alone (``pipeline.rebalanced_velocity_free``). Judged by the recorded
+    velocity too, every nominal passed it 0.4-0.6 rad/s off (tolerance 0.33) and the plan ended
+    incomplete; now it follows the expert at its pace."""
+    t, q, _ = demo.expert_sit_to_stand(seated_deg=HIGH_SEAT_DEG, lean_deg=[10.0, 95.0, 108.0, 35.0])
+    kin = capture.kinematics_from_angles(t, q, paper, source="high_seat.mot")
+    tall = retarget.profile_from_dict({"user": {"height_m": 1.95, "mass_kg": 90.0, "sex": "male"}}, origin="tall")
+    targets = pipeline.retarget_kinematics(kin, source="high_seat.mot", user_profile=tall)
+    assert any(c.target == "seat-off" and c.reason.startswith("balance") for c in targets.changes)
+    problem = targets.problem()
+    seat_off, standing = problem.keyframes
+    assert seat_off.qd is None and standing.qd is not None  # the last is still reached at rest
+    result = plan.plan(problem)
+    assert result.complete and result.feasible, result.diagnosis
+    assert result.stats["refinement"]["nominal"] == "expert"
+    fid = fidelity.metrics(problem, result)
+    assert abs(fid["duration_s"] / fid["expert_duration_s"] - 1) <= 0.2 and fid["angle_rms_deg"] <= 5.0
+
+
 LOW_SEAT_DEG = np.array([25.0, 120.0, 95.0, 5.0])
 """Sitting on a low seat, feet drawn back and leaning a little forward: the whole-body COM lies
 4.5 cm behind the heel, inside the 5 cm that ``--seat auto`` leaves for a body's estimate."""
