@@ -421,7 +421,8 @@ def rebalanced_velocity_free(goals, changes) -> tuple:
 
 def keyframe_from_target(target: retarget.Target, *, last: bool) -> plan.Keyframe:
     """The one Target -> Keyframe policy: the last keyframe is reached at rest; the others are
-    passed through with the expert's velocity."""
+    passed through with the expert's velocity (``Targets.problem`` frees it where retarget moved
+    the pose for balance: ``rebalanced_velocity_free``)."""
     return plan.Keyframe(
         q=target.q,
         qd=np.zeros(4) if last else target.qd,
@@ -582,7 +583,7 @@ def seat_note(time, q, model: sim.Model) -> str | None:
     q [rad] (T, 4)) on ``model`` but ``--seat on`` would: the body holds still with the COM behind
     the heels by less than ``SEATED_BEHIND`` (sitting on a low seat leaning forward, or a squat
     held on a body estimated a little off), so the recording is planned as a movement on the
-    feet, its start rebalanced. None otherwise."""
+    feet, a pose off balance there rebalanced. None otherwise."""
     from muscleplan.retarget import keyframes
 
     if keyframes.find_rises(time, q, model):
@@ -595,7 +596,7 @@ def seat_note(time, q, model: sim.Model) -> str | None:
     return (
         f"seat: at {time[sit]:.2f} s the body holds still with its COM {back:.1f} cm behind the heels and then rises; "
         f"--seat auto takes that for sitting from {100 * keyframes.SEATED_BEHIND:g} cm on, so it is planned on the "
-        "feet (the start rebalanced); if it rises from a seat, plan it with --seat on"
+        "feet (a pose off balance there rebalanced); if it rises from a seat, plan it with --seat on"
     )
 
 

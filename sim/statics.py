@@ -135,11 +135,10 @@ def seat_under(
     that slopes down to the knee, on a high seat or with the feet forward, cannot rest on a
     flat seat at both points)."""
     q = np.atleast_2d(np.asarray(q, dtype=np.float64))[:1]
-    points = _seat_points(model, q)
-    knee = reference.kinematics(model, q).joint_pos[0, 1]
+    points, knee = _seat_points(model, q)
     hip = points[SEAT_POINTS.index(1.0)]
     if perched:
-        front = min(points, key=lambda p: -p[0])  # the contact point nearest the knee
+        front = max(points, key=lambda p: p[0])  # the contact point nearest the knee
         lowest, edge = hip[1], hip[0] + PERCHED_FRONT * (front[0] - hip[0])
     else:
         lowest, edge = min(p[1] for p in points), knee[0] - 0.03
@@ -153,18 +152,19 @@ def seat_under(
     return dataclasses.replace(model, seat=seat)
 
 
-def _seat_points(model: Model, q) -> list[np.ndarray]:
-    """The thigh's seat contact points (``SEAT_POINTS``) at pose ``q`` [m], as (x, y)."""
+def _seat_points(model: Model, q) -> tuple[list[np.ndarray], np.ndarray]:
+    """The thigh's seat contact points (``SEAT_POINTS``) at pose ``q`` [m], as (x, y), and the
+    knee centre's."""
     kin = reference.kinematics(model, np.atleast_2d(np.asarray(q, dtype=np.float64))[:1])
     knee, hip = kin.joint_pos[0, 1], kin.joint_pos[0, 2]
-    return [knee + share * (hip - knee) for share in SEAT_POINTS]
+    return [knee + share * (hip - knee) for share in SEAT_POINTS], knee
 
 
 def seat_sink(model: Model, q) -> float:
     """How deep [m] the deepest of the thigh's contact points over ``model``'s seat lies in it
     at pose ``q`` (0 when none is: the seat carries nothing)."""
     height, front, depth, tissue = model.seat[:4]
-    sinks = [height + tissue - p[1] for p in _seat_points(model, q) if front - depth <= p[0] <= front]
+    sinks = [height + tissue - p[1] for p in _seat_points(model, q)[0] if front - depth <= p[0] <= front]
     return max([0.0, *sinks])
 
 
@@ -172,13 +172,14 @@ def perched(model: Model, q) -> bool:
     """True when at pose ``q`` only the hip centre's contact point lies over ``model``'s seat:
     the body sits on the front of the seat, its thighs out over the edge (``seat_under``)."""
     height, front, depth = model.seat[:3]
-    over = [front - depth <= p[0] <= front for p in _seat_points(model, q)]
+    over = [front - depth <= p[0] <= front for p in _seat_points(model, q)[0]]
     return bool(height > 0.0 and over[SEAT_POINTS.index(1.0)] and not all(over))
 
 
 SEAT_REST_SHORTFALL = 1e4 * 0.002**2
 """The most the thighs' best rest on the seat may miss its feet conditions by, in the cost of
 ``settle_on_seat`` (the feet's COP 2 mm outside its band), before perching is tried."""
+
 SEAT_TILT = np.radians(6.0)
 """[rad] Most a settled sitting pose tilts the thighs from the recorded one (``settle_on_seat``)."""
 
