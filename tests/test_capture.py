@@ -36,6 +36,16 @@ def noisy_marker_csv(path, time, q, *, sd_mm: float = 4.0, seed: int = 7):
     return path
 
 
+def write_angles_mot(path, time, q, title: str = "motion"):
+    """An OpenSim-style .mot of the four joint angles q [rad] (T, 4) in degrees, by our names."""
+    rows = "\n".join(f"{ti:.4f}\t" + "\t".join(f"{v:.6f}" for v in np.degrees(qi)) for ti, qi in zip(time, q))
+    path.write_text(
+        f"{title}\nversion=1\nnRows={len(time)}\nnColumns=5\ninDegrees=yes\nendheader\n"
+        "time\tankle_dorsiflexion\tknee_flexion\thip_flexion\tlumbar_flexion\n" + rows + "\n"
+    )
+    return path
+
+
 def write_csv(path, time, points, *, header_comment=None, names=None):
     names = names or {}
     cols = ["time"] + [f"{names.get(k, k)}_{a}" for k in points for a in "xy"]

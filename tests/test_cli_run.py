@@ -7,7 +7,7 @@ import pytest
 from muscleplan import capture, demo, pipeline, retarget, sim
 from muscleplan.cli.main import main
 
-from tests.test_capture import marker_table, noisy_marker_csv, write_csv
+from tests.test_capture import marker_table, noisy_marker_csv, write_angles_mot, write_csv
 
 ADULT_USER = retarget.profile_from_dict({"user": {"height_m": 1.75, "mass_kg": 75.0, "sex": "male"}}, origin="test")
 
@@ -35,12 +35,7 @@ def test_run_on_marker_csv(marker_csv, tmp_path):
 
 def test_run_on_mot_with_keyframe_times(tmp_path):
     t, q, _ = demo.expert_squat()
-    rows = "\n".join(f"{ti:.4f}\t" + "\t".join(f"{v:.6f}" for v in np.degrees(qi)) for ti, qi in zip(t, q))
-    mot = tmp_path / "expert.mot"
-    mot.write_text(
-        f"squat\nversion=1\nnRows={len(t)}\nnColumns=5\ninDegrees=yes\nendheader\n"
-        "time\tankle_dorsiflexion\tknee_flexion\thip_flexion\tlumbar_flexion\n" + rows + "\n"
-    )
+    mot = write_angles_mot(tmp_path / "expert.mot", t, q, "squat")
     out = tmp_path / "plan"
     assert main(["run", str(mot), "--out", str(out), "--keyframes", "0,1.5,3.0", "--quiet"]) == 0
     summary = json.loads((out / "plan.json").read_text())

@@ -13,7 +13,7 @@ from muscleplan.plan.planner import touch_down_index
 from muscleplan.sim import reference
 from muscleplan.sim.statics import SEAT_COP_MARGIN, SEAT_FOOT_SHARE
 
-from tests.test_capture import marker_table, noisy_marker_csv, write_csv
+from tests.test_capture import marker_table, noisy_marker_csv, write_angles_mot, write_csv
 
 
 @pytest.fixture(scope="module")
@@ -179,12 +179,7 @@ def test_seat_on_plans_a_rise_that_auto_takes_for_a_squat(paper, tmp_path):
     assert [k.name for k in auto.keyframes] == ["start", "deepest", "end"] and auto.seat is None
     (note,) = [n for n in auto.capture_notes if n.startswith("seat:")]
     assert "--seat on" in note and "4.5 cm behind the heels" in note
-    rows = "\n".join(f"{ti:.4f}\t" + "\t".join(f"{v:.6f}" for v in np.degrees(qi)) for ti, qi in zip(t, q))
-    mot = tmp_path / "low_seat.mot"
-    mot.write_text(
-        f"low seat\nversion=1\nnRows={len(t)}\nnColumns=5\ninDegrees=yes\nendheader\n"
-        "time\tankle_dorsiflexion\tknee_flexion\thip_flexion\tlumbar_flexion\n" + rows + "\n"
-    )
+    mot = write_angles_mot(tmp_path / "low_seat.mot", t, q, "low seat")
     out = tmp_path / "plan"
     assert main(["run", str(mot), "--seat", "on", "--out", str(out), "--quiet"]) == 0
     summary = json.loads((out / "plan.json").read_text())
