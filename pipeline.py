@@ -375,8 +375,7 @@ def trunk_by_movement(kin, model: sim.Model, seat: str = "auto"):
     if not capture.split_by_default(kin) or len(kin.time) < 2:
         return kin  # a lumbar point measured it, a share was given, or angles were read
     qd = smoothed_velocity(kin.time, kin.q)[0]
-    behind = SEAT_ON_BEHIND if seat == "on" else retarget.keyframes.SEATED_BEHIND
-    if retarget.find_rises(kin.time, kin.q, model, qd, behind=behind):
+    if retarget.find_rises(kin.time, kin.q, model, qd, behind=seat_behind(seat)):
         return kin
     if not retarget.find_repetitions(kin.time, sim.whole_body_com(model, kin.q)[:, 1], qd):
         return kin
@@ -510,9 +509,8 @@ def retarget_kinematics(
                         f"clipped to {CLIP_INSIDE_DEG:g} deg inside it",
                     )
                 )
-    behind = SEAT_ON_BEHIND if seat == "on" else retarget.keyframes.SEATED_BEHIND
     found = retarget.identify_keyframes(
-        kin.time, q, expert, times=times, rep=rep, seats=seat != "none", seat_behind=behind
+        kin.time, q, expert, times=times, rep=rep, seats=seat != "none", seat_behind=seat_behind(seat)
     )
     if seat == "on" and times is None and rep is not None and not any(t.seat for t in found):
         raise InputError(
@@ -520,7 +518,8 @@ def retarget_kinematics(
             f"{retarget.keyframes.SEATED_THIGH_DEG:g} deg of level and the whole-body COM behind the heels, "
             "then rises: no rise from a seat to plan (--seat auto plans it as what it is)"
         )
-    seat_line = seat_note(kin.time, q, expert) if seat == "auto" and times is None and rep is not None else None
+    auto_missed = seat == "auto" and times is None and rep is not None and not any(t.seat for t in found)
+    seat_line = seat_note(kin.time, q, expert) if auto_missed else None
     distinct = [found[0]]
     for target in found[1:]:  # e.g. a recording that starts at its lowest point
         if target.frame != distinct[-1].frame:
@@ -578,16 +577,20 @@ SEAT_ON_BEHIND = 0.0
 markers can put a squat's slow bottom behind the heel)."""
 
 
+def seat_behind(seat: str) -> float:
+    """How far behind the heel [m] a seated COM must lie under ``--seat`` ``seat``
+    (``retarget.find_rises``'s ``behind``)."""
+    return SEAT_ON_BEHIND if seat == "on" else retarget.keyframes.SEATED_BEHIND
+
+
 def seat_note(time, q, model: sim.Model) -> str | None:
-    """A capture note where ``--seat auto`` finds no rise from a seat in the motion (time [s],
-    q [rad] (T, 4)) on ``model`` but ``--seat on`` would: the body holds still with the COM behind
-    the heels by less than ``SEATED_BEHIND`` (sitting on a low seat leaning forward, or a squat
-    held on a body estimated a little off), so the recording is planned as a movement on the
-    feet, a pose off balance there rebalanced. None otherwise."""
+    """For a motion (time [s], q [rad] (T, 4)) in which ``--seat auto`` found no rise from a seat
+    on ``model``: a capture note if ``--seat on`` would find one (the body holds still with the
+    COM behind the heels by less than ``SEATED_BEHIND``: sitting on a low seat leaning forward, or
+    a squat held on a body estimated a little off), since the recording is then planned as a
+    movement on the feet, a pose off balance there rebalanced. None otherwise."""
     from muscleplan.retarget import keyframes
 
-    if keyframes.find_rises(time, q, model):
-        return None
     rises = keyframes.find_rises(time, q, model, behind=SEAT_ON_BEHIND)
     if not rises:
         return None

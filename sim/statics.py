@@ -160,20 +160,25 @@ def _seat_points(model: Model, q) -> tuple[list[np.ndarray], np.ndarray]:
     return [knee + share * (hip - knee) for share in SEAT_POINTS], knee
 
 
+def _over_seat(model: Model, q) -> list[tuple[np.ndarray, bool]]:
+    """Each contact point at pose ``q`` (``_seat_points``) and whether it lies over ``model``'s
+    seat (between its rear and front edges)."""
+    front, depth = model.seat[1], model.seat[2]
+    return [(p, bool(front - depth <= p[0] <= front)) for p in _seat_points(model, q)[0]]
+
+
 def seat_sink(model: Model, q) -> float:
     """How deep [m] the deepest of the thigh's contact points over ``model``'s seat lies in it
     at pose ``q`` (0 when none is: the seat carries nothing)."""
-    height, front, depth, tissue = model.seat[:4]
-    sinks = [height + tissue - p[1] for p in _seat_points(model, q)[0] if front - depth <= p[0] <= front]
-    return max([0.0, *sinks])
+    height, tissue = model.seat[0], model.seat[3]
+    return max([0.0, *(height + tissue - p[1] for p, over in _over_seat(model, q) if over)])
 
 
 def perched(model: Model, q) -> bool:
     """True when at pose ``q`` only the hip centre's contact point lies over ``model``'s seat:
     the body sits on the front of the seat, its thighs out over the edge (``seat_under``)."""
-    height, front, depth = model.seat[:3]
-    over = [front - depth <= p[0] <= front for p in _seat_points(model, q)[0]]
-    return bool(height > 0.0 and over[SEAT_POINTS.index(1.0)] and not all(over))
+    over = [o for _, o in _over_seat(model, q)]
+    return bool(model.has_seat and over[SEAT_POINTS.index(1.0)] and not all(over))
 
 
 SEAT_REST_SHORTFALL = 1e4 * 0.002**2
@@ -239,9 +244,8 @@ def settle_on_seat(model: Model, q, **seat) -> tuple[Model, np.ndarray]:
         # perched on the buttocks alone the seat meets the body where it sits: the recorded
         # pose, only the sink to find
         sink = scipy.optimize.minimize_scalar(
-            lambda s: sum(terms((0.0, s), True)), bounds=(0.0, SEAT_MAX_SINK), method="bounded",
-            options={"xatol": 1e-5},
-        ).x  # fmt: skip
-        if sum(terms((0.0, sink), True)) < sum(back):
-            return seated((0.0, sink), True)
+            lambda s: sum(terms((0.0, s), True)), bounds=(0.0, SEAT_MAX_SINK), method="bounded", options={"xatol": 1e-5}
+        )
+        if sink.fun < sum(back):
+            return seated((0.0, sink.x), True)
     return seated(best.x, False)
