@@ -49,6 +49,9 @@ def test_rises_found_and_squats_are_not_seats(paper, rise, marker_body):
     ((sit, off, stand),) = retarget.find_rises(t, q, paper)
     hip = sim.kinematics(paper, q).joint_pos[:, 2, 1]
     assert t[sit] == pytest.approx(demo.expert_sit_to_stand.__kwdefaults__["sit_s"], abs=0.1)
+    # before the lean begins (at sit_s, analytically), so the plan starts at rest: with 3 cm/s as
+    # "still" (REP_REST_SPEED) the seated frame was 0.54 s, 0.04 s into the lean
+    assert t[sit] <= demo.expert_sit_to_stand.__kwdefaults__["sit_s"] + 1e-9
     assert hip[off] - hip[sit : off + 1].min() > 0.01 >= hip[off - 1] - hip[sit:off].min()
     assert np.ptp(q[stand:], axis=0).max() < np.radians(0.5)  # standing still from there on
     for depth in (demo.SQUAT_DEG, [25.0, 115.0, 110.0, 10.0]):
